@@ -1,0 +1,48 @@
+# One-command set-up: `make run` and `make test` create the venv, install the pinned
+# dependencies, build the colcon workspace, then run the main job or every check.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+BIN := $(VENV)/bin
+PKGS := rpgpe_learner robot_sim_bridge psmove_bridge ball_tracker
+PKG_SRC := $(shell find src -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name 'setup.cfg' | sort)
+export MUJOCO_GL ?= egl
+export PYTHONHASHSEED ?= 0
+RUN_DIR ?= runs/demo
+
+.PHONY: venv build run test lint typecheck pytest bench clean
+
+venv: $(VENV)/.installed
+$(VENV)/.installed: requirements.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation $(addprefix -e src/,$(PKGS))
+	touch $@
+
+build: ros2_ws/install/.built
+ros2_ws/install/.built: $(VENV)/.installed $(PKG_SRC)
+	cd ros2_ws && PATH="$(abspath $(BIN)):$$PATH" ../$(BIN)/colcon --log-base log build --symlink-install --event-handlers console_cohesion- summary+
+	touch $@
+
+run: build
+	$(BIN)/rpgpe learn --run-dir $(RUN_DIR)
+
+lint: venv
+	$(BIN)/ruff check src tests
+	$(BIN)/ruff format --check src tests
+
+typecheck: venv
+	$(BIN)/mypy
+
+pytest: build
+	$(BIN)/pytest
+
+test: build lint typecheck pytest
+
+bench: build
+	$(BIN)/rpgpe bench all
+
+clean:
+	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log $(VENV)

@@ -1,0 +1,1 @@
+"""Stereo-camera ball tracker: colour detection, triangulation, ballistic fit, plane crossing."""

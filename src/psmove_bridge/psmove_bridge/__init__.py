@@ -1,0 +1,1 @@
+"""Virtual cart-pole driven by the PS Move controller's pitch angular velocity."""

@@ -1,0 +1,29 @@
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "psmove_bridge"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={package_name: ["models/*.xml", "config/*.yaml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        (os.path.join("share", package_name, "config"), glob(package_name + "/config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="rpgpe maintainers",
+    maintainer_email="maintainers@rpgpe.dev",
+    description="Virtual cart-pole driven by the PS Move controller's pitch angular velocity.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'bridge_node = psmove_bridge.bridge_node:main',
+        ],
+    },
+)
