@@ -1,0 +1,41 @@
+# Defaults of the learner, shared by `rpgpe learn` (in-process) and learner_node (ROS).
+# Task sections hold the paper's constants and hyperparameters; see tasks.py for each key.
+learner_node:
+  ros__parameters:
+    task: cartpole            # cartpole | basketball
+    method: riwpgpe           # reinforce | pgpe | iwpgpe | riwpgpe
+    iterations: 100
+    seed: 0
+    record: true              # write one rosbag2 (MCAP) bag per episode
+    cartpole:
+      duration: 2.0           # s, length of one trial
+      dt: 0.002               # s, control period (500 Hz)
+      alpha: 0.5              # eq. 9
+      beta: 0.0005            # eq. 10
+      gamma: 0.999            # discount per step
+      trials: 10              # N
+      reuse: 100              # L
+      recursions: 100         # S
+      learning_rate: 0.05     # epsilon
+      initial_std: 0.5
+      max_joint_velocity: 4.0
+      success_angle: 0.3
+      success_window: 0.5
+    basketball:
+      duration: 0.5
+      dt: 0.002
+      n_basis: 10
+      alpha0: 100.0           # eq. 11
+      alpha1: 5.0             # eq. 11
+      beta: 0.0005            # eq. 12
+      gamma: 0.999
+      goal_y: 2.0
+      plane_height: 1.0       # text says 1 m; Fig. 9 caption says 0.5 m
+      ring_radius: 0.23
+      flight_timeout: 2.5
+      trials: 10              # N
+      reuse: 10               # L
+      recursions: 10          # S
+      learning_rate: 0.05
+      initial_std: 0.5
+      max_joint_velocity: 12.0

@@ -1,0 +1,556 @@
+"""The in-process learning loop: ask -> run the trials -> tell, all cores in one process.
+
+The learner talks to trials through one narrow interface, :class:`TrialBackend`:
+``run(iteration, params, explorer=None) -> TrialBatch``. The in-process backends below step
+a batch of MuJoCo robots and virtual cart-poles in lockstep; the ROS transport implements the
+same interface over topics (``learner_node.py``). Both use the episode logic of ``tasks.py``,
+so for one seed they compute the same returns.
+
+This module composes the other packages' cores; they are imported here only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rpgpe_learner import config as cfg
+from rpgpe_learner.tasks import (
+    BasketballTask,
+    CartPoleEpisode,
+    CartPoleTask,
+    basketball_terminal_reward,
+    control_cost,
+    plan_basketball,
+)
+
+FloatArray = NDArray[np.float64]
+METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
+TASKS = ("cartpole", "basketball")
+
+
+@dataclass
+class TrialBatch:
+    """What a batch of trials gave back: one entry per trial (row of ``params``)."""
+
+    returns: FloatArray
+    valid: NDArray[np.bool_]
+    success: NDArray[np.bool_]
+    components: dict[str, FloatArray] = field(default_factory=dict)
+    extras: dict[str, FloatArray] = field(default_factory=dict)
+    robot_time: float = 0.0  # simulated seconds of this batch (all trials together)
+
+
+class Explorer(Protocol):
+    """Per-step action exploration (REINFORCE): actions from features and mean actions."""
+
+    def act(self, features: FloatArray, mean_action: FloatArray) -> FloatArray: ...
+
+
+class TrialBackend(Protocol):
+    def run(
+        self, iteration: int, params: FloatArray, explorer: Explorer | None = None
+    ) -> TrialBatch: ...
+
+
+# ------------------------------------------------------------------------ cart-pole
+
+
+class CartPoleInProcess:
+    """Batched cart-pole trials: N MuJoCo CB-i robots, N virtual cart-poles, one loop."""
+
+    def __init__(
+        self,
+        task: CartPoleTask,
+        *,
+        sim_params: dict[str, Any] | None = None,
+        cartpole_params: dict[str, Any] | None = None,
+        log: bool = False,
+    ) -> None:
+        from psmove_bridge.cartpole import CartPoleParams
+        from robot_sim_bridge import sim
+
+        self.task = task
+        self._sim_mod = sim
+        self.sim_params = dict(sim_params if sim_params is not None else default_sim_params())
+        self.sim_params["scene"] = "cartpole"
+        cp = dict(cartpole_params if cartpole_params is not None else default_cartpole_params())
+        self.cartpole = CartPoleParams.from_dict(cp)
+        self.log = log
+        self.last_log: dict[str, FloatArray] = {}
+        self._sims: dict[int, Any] = {}
+        self.joint_idx = sim.joint_indices(task.joints)
+
+    def _sim(self, b: int) -> Any:
+        if b not in self._sims:
+            self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
+        return self._sims[b]
+
+    def run(
+        self, iteration: int, params: FloatArray, explorer: Explorer | None = None
+    ) -> TrialBatch:
+        from psmove_bridge.cartpole import CartPole, force_from_gyro
+
+        b = params.shape[0]
+        sim = self._sim(b)
+        sim.reset()
+        pole = CartPole(self.cartpole, batch=b)
+        pole.reset()
+        idx = self.joint_idx
+        q_all = sim.qpos()
+        ep = CartPoleEpisode(
+            self.task, params, q_all[:, idx], sim.q_min[idx], sim.q_max[idx]
+        )
+        if explorer is not None:
+            ep.explorer = explorer
+        cp = self.cartpole
+        k_steps = self.task.steps
+        logs = _Log(self.log, k_steps, b)
+        joints = self.task.joints
+        if logs.on:
+            logs.initial = {"q": q_all, "qd": sim.qvel(), "cartpole": pole.state.copy()}
+        for k in range(k_steps):
+            q = sim.qpos()
+            z = pole.observation()
+            q_des, qd_des = ep.step(q[:, idx], z)
+            sim.command(q_des, qd_des, joints)
+            sim.step()
+            gyro = sim.psmove_angular_velocity()
+            force = force_from_gyro(gyro[:, cp.gyro_axis], cp.gyro_gain, cp.force_limit)
+            state = pole.step(force)
+            if logs.on:  # commands at t_k, everything else at t_{k+1}
+                logs.put(k, q_des=q_des, qd_des=qd_des, q=sim.qpos(), qd=sim.qvel(),
+                         tau=sim.torques(), gyro=gyro, force=force, cartpole=state)
+        self.last_log = dict(logs.data, **{f"initial_{k}": v for k, v in logs.initial.items()})
+        comps = ep.components()
+        return TrialBatch(
+            returns=ep.returns.copy(),
+            valid=np.ones(b, dtype=bool),
+            success=ep.success(),
+            components=comps,
+            extras={"max_abs_psi_last_window": ep.max_abs_psi_window.copy()},
+            robot_time=b * self.task.duration,
+        )
+
+
+class _Log:
+    """Preallocated per-step arrays of a batch run (only when asked: recording, plots)."""
+
+    def __init__(self, on: bool, steps: int, batch: int) -> None:
+        self.on = on
+        self.steps, self.batch = steps, batch
+        self.data: dict[str, FloatArray] = {}
+        self.initial: dict[str, FloatArray] = {}
+
+    def put(self, k: int, **values: Any) -> None:
+        for name, v in values.items():
+            a = np.asarray(v, dtype=float)
+            if name not in self.data:
+                self.data[name] = np.zeros((self.steps, *a.shape))
+            self.data[name][k] = a
+
+
+# ------------------------------------------------------------------------ basketball
+
+
+class BasketballInProcess:
+    """Batched basketball shots: the whole desired trajectory is planned, then executed;
+    the crossing point comes from the stereo ball tracker on rendered images.
+
+    Each robot keeps flying (arm holding its final posture) until its tracker reports the
+    descending crossing of the goal plane or ``flight_timeout`` has passed.
+    """
+
+    def __init__(
+        self,
+        task: BasketballTask,
+        *,
+        sim_params: dict[str, Any] | None = None,
+        tracker_params: dict[str, Any] | None = None,
+        log: bool = False,
+    ) -> None:
+        from robot_sim_bridge import sim
+
+        self.task = task
+        self._sim_mod = sim
+        self.sim_params = dict(sim_params if sim_params is not None else default_sim_params())
+        self.sim_params["scene"] = "basketball"
+        self.tracker_params = dict(
+            tracker_params if tracker_params is not None else default_tracker_params()
+        )
+        self.tracker_params["plane_height"] = task.plane_height
+        self.log = log
+        self.last_log: dict[str, Any] = {}
+        self._sims: dict[int, Any] = {}
+        self._rig: Any = None
+        self.joint_idx = sim.joint_indices(task.joints)
+        k = task.steps
+        nominal = [sim.nominal_basketball_trajectory(i * task.dt) for i in range(k)]
+        self.nominal_velocity = np.array([qd for _, qd in nominal])
+
+    def _sim(self, b: int) -> Any:
+        if b not in self._sims:
+            self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
+        return self._sims[b]
+
+    def rig(self, sim: Any) -> Any:
+        if self._rig is None:
+            self._rig = sim.stereo_rig()
+            self.calibration = self._rig.calibration()
+        return self._rig
+
+    def run(
+        self, iteration: int, params: FloatArray, explorer: Explorer | None = None
+    ) -> TrialBatch:
+        from ball_tracker.stereo import BallTracker
+
+        task = self.task
+        b = params.shape[0]
+        sim = self._sim(b)
+        sim.reset()
+        rig = self.rig(sim)
+        P_l, P_r = self.calibration.projection_matrices()
+        T = self.calibration.T_world_left()
+        trackers = [
+            BallTracker.from_params(self.tracker_params, P_left=P_l, P_right=P_r, T_world_left=T)
+            for _ in range(b)
+        ]
+        idx = self.joint_idx
+        q0 = sim.qpos()[0, idx]
+        plan = plan_basketball(
+            task, params, q0, self.nominal_velocity, sim.q_min[idx], sim.q_max[idx], explorer
+        )
+        k_steps = task.steps
+        n_j = len(idx)
+        q_meas = np.empty((b, k_steps, n_j))
+        q_target = np.empty_like(q_meas)
+        theta_des = np.broadcast_to(q0, (b, n_j)).copy()
+        done = np.zeros(b, dtype=bool)
+        end_time = np.full(b, task.flight_timeout)
+        period = 1.0 / rig.rate_hz
+        next_frame = 0
+        frames: list[list[Any]] = [[] for _ in range(b)]
+        max_steps = int(round(task.flight_timeout / task.dt))
+        k = 0
+        while k < max_steps and not done.all():
+            if k < k_steps:
+                q_meas[:, k] = sim.qpos()[:, idx]
+                q_target[:, k] = theta_des
+                sim.command(plan.positions[:, k], plan.velocities[:, k], task.joints)
+                theta_des = plan.positions[:, k]
+            elif k == k_steps:  # hold the final posture while the ball flies
+                sim.command(theta_des, np.zeros_like(theta_des), task.joints)
+            t = k * task.dt
+            if t >= next_frame * period - 1e-9:
+                next_frame = int(np.floor(t / period + 1e-9)) + 1
+                for i in np.flatnonzero(~done):
+                    left, right = rig.render(sim.data(i))
+                    xyz = trackers[i].add(t, left, right)
+                    if self.log:
+                        frames[i].append((t, left, right, xyz))
+                    if trackers[i].complete:
+                        done[i] = True
+                        end_time[i] = t
+            sim.step()
+            k += 1
+        crossings = np.full((b, 3), np.nan)
+        for i, tr in enumerate(trackers):
+            c = tr.crossing()
+            if c is not None:
+                crossings[i] = c
+        self.last_log = {"frames": frames, "crossings": crossings, "plan": plan}
+        cost = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)
+        px, py = crossings[:, 0], crossings[:, 1]
+        found = np.isfinite(px)
+        terminal = np.zeros(b)
+        terminal[found] = basketball_terminal_reward(
+            px[found], py[found], alpha0=task.alpha0, alpha1=task.alpha1, goal_y=task.goal_y
+        )
+        returns = terminal - cost  # eq. 1: the terminal reward Phi is not discounted
+        dist = np.full(b, np.inf)
+        dist[found] = np.hypot(px[found], py[found] - task.goal_y)
+        return TrialBatch(
+            returns=returns,
+            valid=np.ones(b, dtype=bool),
+            success=dist < task.ring_radius,
+            components={"terminal": terminal, "control_cost": cost},
+            extras={"crossing_x": px, "crossing_y": py, "distance": dist},
+            robot_time=float(np.sum(end_time)),
+        )
+
+
+# ------------------------------------------------------------------------ learners
+
+
+class Learner(Protocol):
+    """What the loop needs from a method: parameters to try, and an update from returns."""
+
+    iteration: int
+
+    def ask(self) -> tuple[FloatArray, Explorer | None]: ...
+
+    def tell(self, batch: TrialBatch) -> dict[str, Any]: ...
+
+    def rho(self) -> tuple[FloatArray, FloatArray]: ...
+
+
+class PGPELearner:
+    """PGPE, IW-PGPE and R-IW-PGPE: one :class:`~rpgpe_learner.pgpe.RIWPGPE`, three settings.
+
+    ``pgpe``: L = 0, S = 0; ``iwpgpe``: L = task.reuse, S = 0; ``riwpgpe``: L, S of the task.
+    """
+
+    def __init__(self, method: str, task: CartPoleTask | BasketballTask, dim: int, seed: int):
+        from rpgpe_learner.pgpe import RIWPGPE
+
+        reuse = 0 if method == "pgpe" else task.reuse
+        recursions = task.recursions if method == "riwpgpe" else 0
+        self.opt = RIWPGPE(
+            np.zeros(dim),
+            np.full(dim, task.initial_std),
+            trials=task.trials,
+            reuse=reuse,
+            recursions=recursions,
+            learning_rate=task.learning_rate,
+            seed=seed,
+        )
+
+    @property
+    def iteration(self) -> int:
+        return int(self.opt.iteration)
+
+    def ask(self) -> tuple[FloatArray, Explorer | None]:
+        return self.opt.ask(), None
+
+    def tell(self, batch: TrialBatch) -> dict[str, Any]:
+        info = self.opt.tell(batch.returns, valid=batch.valid)
+        ess = np.asarray(info.ess_last)
+        return {
+            "ess_min": float(np.min(ess)),
+            "ess_current": float(ess[-1]),
+            "mean_step": float(np.sum(info.mean_step_norms)),
+            "std_mean": float(np.mean(self.opt.std)),
+        }
+
+    def rho(self) -> tuple[FloatArray, FloatArray]:
+        return self.opt.mean.copy(), self.opt.std.copy()
+
+
+class ReinforceLearner:
+    """REINFORCE (Williams 1992): Gaussian noise on every action, one ``w`` for all trials."""
+
+    def __init__(
+        self, task: CartPoleTask | BasketballTask, n_outputs: int, dim: int, seed: int
+    ) -> None:
+        from rpgpe_learner.reinforce import Reinforce
+
+        self.dim = dim
+        self.trials = task.trials
+        self.opt = Reinforce(
+            np.zeros(dim),
+            n_outputs=n_outputs,
+            action_std=task.initial_std,
+            trials=task.trials,
+            learning_rate=task.learning_rate,
+            seed=seed,
+        )
+
+    @property
+    def iteration(self) -> int:
+        return int(self.opt.iteration)
+
+    def ask(self) -> tuple[FloatArray, Explorer | None]:
+        self.opt.begin()
+        w = self.opt.params.reshape(1, -1)
+        return np.repeat(w, self.trials, axis=0), self.opt
+
+    def tell(self, batch: TrialBatch) -> dict[str, Any]:
+        info = self.opt.tell(batch.returns)
+        return {"mean_step": float(info.step_norm)}
+
+    def rho(self) -> tuple[FloatArray, FloatArray]:
+        return self.opt.params.reshape(-1), np.zeros(self.dim)
+
+
+def make_learner(
+    method: str, task: CartPoleTask | BasketballTask, seed: int
+) -> PGPELearner | ReinforceLearner:
+    """The learner of ``method`` for ``task`` (all methods share the task's learning rate)."""
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    policy = task.policy()
+    if method == "reinforce":
+        return ReinforceLearner(task, len(task.joints), policy.dim, seed)
+    return PGPELearner(method, task, policy.dim, seed)
+
+
+def make_backend(
+    task: CartPoleTask | BasketballTask, *, log: bool = False
+) -> CartPoleInProcess | BasketballInProcess:
+    if isinstance(task, CartPoleTask):
+        return CartPoleInProcess(task, log=log)
+    return BasketballInProcess(task, log=log)
+
+
+# ------------------------------------------------------------------------ the loop
+
+
+@dataclass
+class IterationSummary:
+    iteration: int
+    trials_so_far: int
+    mean_return: float
+    max_return: float
+    success_rate: float
+    valid: int
+    elapsed_s: float
+    robot_time_s: float
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+def learn(
+    *,
+    task_name: str,
+    method: str,
+    iterations: int,
+    seed: int,
+    run_dir: str | Path,
+    record: bool = True,
+    overrides: dict[str, Any] | None = None,
+    backend: TrialBackend | None = None,
+    progress: Callable[[str], None] | None = print,
+) -> dict[str, Any]:
+    """Run ``iterations`` learning iterations and write ``run_dir/summary.json``.
+
+    Returns the summary document. ``progress`` receives one line per iteration.
+    """
+    if iterations < 1:
+        raise ValueError(f"iterations: expected an integer >= 1, got {iterations}")
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    task = make_task(task_name, overrides)
+    learner = make_learner(method, task, seed)
+    if backend is None:
+        backend = make_backend(task, log=record)
+    summary: dict[str, Any] = {
+        "task": task_name,
+        "method": method,
+        "seed": seed,
+        "transport": "inprocess",
+        "task_parameters": _task_dict(task),
+        "iterations": [],
+    }
+    t_start = time.perf_counter()
+    trials_so_far = 0
+    for it in range(iterations):
+        params, explorer = learner.ask()
+        mean, std = learner.rho()
+        batch = backend.run(it, params, explorer)
+        if record:
+            from rpgpe_learner.episodes import record_batch
+
+            record_batch(run, it, task_name, backend, params, mean, std, batch)
+        diag = learner.tell(batch)
+        trials_so_far += int(np.sum(batch.valid))
+        ok = batch.valid
+        row = IterationSummary(
+            iteration=it,
+            trials_so_far=trials_so_far,
+            mean_return=float(np.mean(batch.returns[ok])) if ok.any() else float("nan"),
+            max_return=float(np.max(batch.returns[ok])) if ok.any() else float("nan"),
+            success_rate=float(np.mean(batch.success[ok])) if ok.any() else 0.0,
+            valid=int(np.sum(ok)),
+            elapsed_s=time.perf_counter() - t_start,
+            robot_time_s=batch.robot_time,
+            diagnostics=diag,
+        )
+        summary["iterations"].append(row.__dict__)
+        write_json(run / "summary.json", summary)
+        if progress is not None:
+            progress(format_progress(row, iterations))
+    return summary
+
+
+def format_progress(row: IterationSummary, iterations: int) -> str:
+    d = row.diagnostics
+    extra = ""
+    if "ess_min" in d:
+        extra = f"  ESS min {d['ess_min']:5.2f}  std {d['std_mean']:.3f}"
+    return (
+        f"iter {row.iteration + 1:4d}/{iterations}  trials {row.trials_so_far:5d}  "
+        f"mean return {row.mean_return:9.3f}  best {row.max_return:9.3f}  "
+        f"success {100 * row.success_rate:5.1f}%{extra}  elapsed {elapsed_str(row.elapsed_s)}"
+    )
+
+
+def _task_dict(task: CartPoleTask | BasketballTask) -> dict[str, Any]:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in task.__dict__.items()}
+
+
+def default_sim_params() -> dict[str, Any]:
+    return cfg.node_parameters("robot_sim_bridge", "sim_node")
+def default_cartpole_params() -> dict[str, Any]:
+    return cfg.node_parameters("psmove_bridge", "bridge_node")
+
+
+def default_tracker_params() -> dict[str, Any]:
+    return cfg.node_parameters("ball_tracker", "tracker_node")
+
+
+def learner_defaults() -> dict[str, Any]:
+    return cfg.node_parameters("rpgpe_learner", "learner_node")
+
+
+def make_task(name: str, overrides: dict[str, Any] | None = None) -> CartPoleTask | BasketballTask:
+    if name not in TASKS:
+        raise ValueError(f"task: expected one of {TASKS}, got {name!r}")
+    values = dict(learner_defaults().get(name, {}))
+    values.update(overrides or {})
+    if name == "cartpole":
+        return CartPoleTask.from_mapping(values)
+    return BasketballTask.from_mapping(values)
+
+
+def elapsed_str(seconds: float) -> str:
+    m, s = divmod(seconds, 60.0)
+    return f"{int(m)}m{s:04.1f}s" if m else f"{s:.1f}s"
+
+
+def write_json(path: Path, doc: dict[str, Any]) -> None:
+    """Write atomically (tmp + rename) so a killed run never leaves a torn summary."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1, allow_nan=False, default=_json_default))
+    tmp.replace(path)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+__all__ = [
+    "METHODS",
+    "TASKS",
+    "BasketballInProcess",
+    "CartPoleInProcess",
+    "TrialBackend",
+    "TrialBatch",
+    "elapsed_str",
+    "make_task",
+    "time",
+]
