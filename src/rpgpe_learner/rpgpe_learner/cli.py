@@ -1,25 +1,171 @@
-"""The ``rpgpe`` command line: learn, bench (more subcommands arrive with the runner)."""
+"""The ``rpgpe`` command: learn, plot, bench, replay.
+
+Examples::
+
+    rpgpe learn --task cartpole --method riwpgpe --iterations 50 --seed 0 --run-dir runs/cp
+    rpgpe learn --task cartpole --transport ros --iterations 2 --run-dir runs/cp_ros
+    rpgpe learn --resume runs/cp --iterations 80
+    rpgpe plot runs/cp
+    rpgpe bench all
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+from typing import Any
+
+from rpgpe_learner.runner import METHODS, TASKS
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def _override(text: str) -> tuple[str, Any]:
+    import yaml
+
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (a task parameter), got {text!r}")
+    key, value = text.split("=", 1)
+    return key.strip(), yaml.safe_load(value)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rpgpe", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="rpgpe",
+        description="R-IW-PGPE humanoid motor learning (Sugimoto et al. 2016).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__,
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    bench = sub.add_parser("bench", help="run a benchmark and print its figures")
-    bench.add_argument("what", choices=["core", "all"], help="which benchmark")
+
+    learn = sub.add_parser("learn", help="run a learning experiment")
+    learn.add_argument("--task", choices=TASKS, default=None, help="default: cartpole")
+    learn.add_argument("--method", choices=METHODS, default=None, help="default: riwpgpe")
+    learn.add_argument("--iterations", type=_positive_int, default=None,
+                       help="total iterations of N trials (default: learner_node.yaml)")
+    learn.add_argument("--seed", type=_nonneg_int, default=None, help="default: 0")
+    learn.add_argument("--transport", choices=("inprocess", "ros"), default="inprocess")
+    learn.add_argument("--run-dir", type=Path, default=None, help="output directory")
+    learn.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                       help="continue the run in DIR from its recorded episodes")
+    learn.add_argument("--no-record", action="store_true", help="do not write episode bags")
+    learn.add_argument("--set", type=_override, action="append", default=[], metavar="KEY=VALUE",
+                       help="override a task parameter, e.g. --set recursions=10")
+    learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+
+    plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
+    plot.add_argument("run_dir", type=Path)
+
+    bench = sub.add_parser("bench", help="run benchmarks and print their figures")
+    bench.add_argument("what", nargs="?", default="all", help="core | sim | inprocess | all")
+
+    replay = sub.add_parser("replay", help="publish a recorded episode (see episode_player)")
+    replay.add_argument("args", nargs=argparse.REMAINDER)
     return parser
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from rpgpe_learner import runner
+
+    overrides = dict(args.set)
+    if args.resume is not None:
+        from rpgpe_learner.resume import resume_run
+
+        summary = resume_run(
+            args.resume,
+            iterations=args.iterations,
+            record=not args.no_record,
+            progress=None if args.quiet else print,
+        )
+        run_dir = args.resume
+    else:
+        defaults = runner.learner_defaults()
+        task = args.task or defaults.get("task", "cartpole")
+        method = args.method or defaults.get("method", "riwpgpe")
+        iterations = args.iterations or int(defaults.get("iterations", 100))
+        seed = args.seed if args.seed is not None else int(defaults.get("seed", 0))
+        run_dir = args.run_dir or Path("runs") / f"{task}_{method}_seed{seed}"
+        if (run_dir / "summary.json").exists():
+            print(f"rpgpe: {run_dir} already holds a run; use --resume {run_dir} to continue it "
+                  "or choose another --run-dir", file=sys.stderr)
+            return 2
+        if args.transport == "ros":
+            from rpgpe_learner.ros_transport import learn_over_ros
+
+            summary = learn_over_ros(
+                task_name=task, method=method, iterations=iterations, seed=seed,
+                run_dir=run_dir, record=not args.no_record, overrides=overrides,
+                progress=None if args.quiet else print,
+            )
+        else:
+            print(f"rpgpe: {task} / {method} / seed {seed}: {iterations} iterations "
+                  f"in-process -> {run_dir}")
+            summary = runner.learn(
+                task_name=task, method=method, iterations=iterations, seed=seed,
+                run_dir=run_dir, record=not args.no_record, overrides=overrides,
+                progress=None if args.quiet else print,
+            )
+    last = summary["iterations"][-1]
+    print(f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
+          f"{last['mean_return']:.3f}, success {100 * last['success_rate']:.0f}%")
+    try:
+        from rpgpe_learner.plots import plot_run
+
+        png = plot_run(run_dir)
+        print(f"rpgpe: learning curve: {png}")
+    except ImportError as exc:  # matplotlib missing: the run itself is complete
+        print(f"rpgpe: no plot ({exc})", file=sys.stderr)
+    print(f"rpgpe: summary: {run_dir / 'summary.json'}")
+    if not args.no_record:
+        print(f"rpgpe: episode bags: {run_dir / 'episodes'}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "bench":
-        from rpgpe_learner import bench as bench_mod
+    try:
+        if args.command == "learn":
+            return cmd_learn(args)
+        if args.command == "plot":
+            from rpgpe_learner.plots import plot_run
 
-        return bench_mod.main(args.what)
+            print(plot_run(args.run_dir))
+            return 0
+        if args.command == "bench":
+            from rpgpe_learner import bench as bench_mod
+
+            return bench_mod.main(args.what)
+        if args.command == "replay":
+            from rpgpe_learner import player
+
+            player.main(args.args)
+            return 0
+    except KeyboardInterrupt:
+        print("rpgpe: interrupted; completed iterations are in the run directory",
+              file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"rpgpe: error: {exc}", file=sys.stderr)
+        return 2
     return 2
 
 
