@@ -1,0 +1,278 @@
+"""The episode player, run as its own process, publishes what was recorded (and /clock)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rpgpe_learner.recording as R
+from rpgpe_learner.trial_record import TRIAL_TOPIC, TrialRecord
+
+pytestmark = pytest.mark.ros
+
+rclpy = pytest.importorskip("rclpy")
+
+STEP_NS = 2_000_000
+T0_NS = 5_000_000_000
+RECORDED = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/psmove/imu": "sensor_msgs/msg/Imu",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/stereo/left/image_raw": "sensor_msgs/msg/Image",
+    TRIAL_TOPIC: "std_msgs/msg/Float64MultiArray",
+}
+
+
+def write_bag(path: Path, steps: int, step_ns: int = STEP_NS) -> None:
+    rng = np.random.default_rng(4)
+    with R.EpisodeWriter(path, topics=RECORDED) as bag:
+        for i in range(steps):
+            t = T0_NS + i * step_ns
+            q = rng.normal(size=3)
+            bag.write("/clock", t, R.clock(t))
+            bag.write("/joint_states", t, R.joint_state(t, ["a", "b", "c"], q, -q))
+            bag.write("/psmove/imu", t, R.imu(t, q))
+            if i % 10 == 0:
+                img = rng.integers(0, 256, size=(6, 8, 3), dtype=np.uint8)
+                bag.write("/stereo/left/image_raw", t, R.image_rgb8(t, img, frame_id="cam"))
+        record = TrialRecord(0, 0, True, 1.5, np.zeros(3), np.ones(3), q)
+        bag.write_trial_record(T0_NS + steps * step_ns, record)
+
+
+class Listener:
+    """Raw subscriptions in this process, on a private context and domain."""
+
+    def __init__(self, domain_id: int, topics: dict[str, str]) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rpgpe_learner.player import message_class
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("player_test_listener", context=self.context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.received: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topics}
+        self.lock = threading.Lock()
+        for topic, msgtype in topics.items():
+            self.node.create_subscription(
+                message_class(msgtype), topic, self._callback(topic), qos, raw=True
+            )
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # shut down while spinning
+            pass
+
+    def _callback(self, topic: str) -> Any:
+        def store(data: bytes) -> None:
+            with self.lock:
+                self.received[topic].append((time.monotonic(), bytes(data)))
+
+        return store
+
+    def counts(self) -> dict[str, int]:
+        with self.lock:
+            return {t: len(v) for t, v in self.received.items()}
+
+    def wait_for(self, expected: dict[str, int], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and any(
+            self.counts()[t] < n for t, n in expected.items()
+        ):
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self.context.try_shutdown()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def domain_id(request: pytest.FixtureRequest) -> int:
+    """A ROS domain per test (pid and test), isolating parallel test runs on this machine."""
+    offset = sum(map(ord, request.node.name)) % 7
+    return 1 + (os.getpid() * 7 + offset) % 100
+
+
+@pytest.fixture
+def listener_factory(domain_id: int) -> Iterator[Any]:
+    made: list[Listener] = []
+
+    def make(topics: dict[str, str]) -> Listener:
+        made.append(Listener(domain_id, topics))
+        return made[-1]
+
+    yield make
+    for listener in made:
+        listener.close()
+
+
+def start_player(domain_id: int, *args: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    return subprocess.Popen(
+        [sys.executable, "-m", "rpgpe_learner.player", "--flush-timeout", "0.1", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def finish(proc: subprocess.Popen[str], timeout_s: float = 20.0) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        pytest.fail(f"player did not finish:\n{out}")
+    return out
+
+
+def test_replays_recorded_messages_and_clock(
+    tmp_path: Path, listener_factory: Any, domain_id: int
+) -> None:
+    bag = R.episode_path(tmp_path, 0, 0)
+    write_bag(bag, steps=30)
+    recorded = R.read_episode(bag, raw=True)
+    topics = {
+        "/replay/joint_states": RECORDED["/joint_states"],
+        "/psmove/imu": RECORDED["/psmove/imu"],
+        "/stereo/left/image_raw": RECORDED["/stereo/left/image_raw"],
+        TRIAL_TOPIC: RECORDED[TRIAL_TOPIC],
+        "/clock": RECORDED["/clock"],
+    }
+    listener = listener_factory(topics)
+    proc = start_player(
+        domain_id,
+        str(tmp_path),  # a run directory: all its episodes
+        "--rate", "0",
+        "--remap", "/joint_states:=/replay/joint_states",
+        "--wait-for-subscribers", "1",
+        "--ros-args", "--log-level", "info",
+    )  # fmt: skip
+    out = finish(proc)
+    assert proc.returncode == 0, out
+    expected = {
+        "/replay/joint_states": recorded.count("/joint_states"),
+        "/psmove/imu": 30,
+        "/stereo/left/image_raw": 3,
+        TRIAL_TOPIC: 1,
+        "/clock": 31,  # one per distinct timestamp (30 steps + the trial record)
+    }
+    listener.wait_for(expected, timeout_s=10)
+    assert listener.counts() == expected, out
+
+    # the bytes on the wire are the recorded CDR bytes, in order
+    for out_topic, in_topic in [
+        ("/replay/joint_states", "/joint_states"),
+        ("/psmove/imu", "/psmove/imu"),
+        ("/stereo/left/image_raw", "/stereo/left/image_raw"),
+        (TRIAL_TOPIC, TRIAL_TOPIC),
+    ]:
+        got = [data for _, data in listener.received[out_topic]]
+        assert got == [bytes(b) for _, b in recorded.messages[in_topic]], out_topic
+
+    # and they decode with rclpy to the recorded content
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    js = deserialize_message(listener.received["/replay/joint_states"][7][1], JointState)
+    want = R.read_episode(bag).messages["/joint_states"][7][1]
+    assert list(js.name) == ["a", "b", "c"]
+    assert np.array_equal(np.asarray(js.position), want.position)
+    assert (js.header.stamp.sec, js.header.stamp.nanosec) == (5, 7 * STEP_NS)
+    rec = TrialRecord.from_msg(
+        deserialize_message(listener.received[TRIAL_TOPIC][0][1], Float64MultiArray)
+    )
+    assert rec == recorded.trial_record
+
+    # /clock follows the recorded timestamps
+    clocks = [deserialize_message(d, Clock).clock for _, d in listener.received["/clock"]]
+    stamps = [c.sec * 1_000_000_000 + c.nanosec for c in clocks]
+    assert stamps == [T0_NS + i * STEP_NS for i in range(31)]
+
+
+def test_rate_and_topic_filter(tmp_path: Path, listener_factory: Any, domain_id: int) -> None:
+    bag = tmp_path / "bag"
+    write_bag(bag, steps=21, step_ns=30_000_000)  # 0.6 s of recording
+    listener = listener_factory(
+        {"/psmove/imu": RECORDED["/psmove/imu"], "/clock": RECORDED["/clock"]}
+    )
+    spans = {}
+    for rate in ("1.0", "3.0"):
+        for values in listener.received.values():
+            values.clear()
+        proc = start_player(
+            domain_id,
+            str(bag),
+            "--rate",
+            rate,
+            "--topics",
+            "/psmove/imu",
+            "--wait-for-subscribers",
+            "1",
+        )
+        out = finish(proc)
+        assert proc.returncode == 0, out
+        listener.wait_for({"/psmove/imu": 21, "/clock": 21}, timeout_s=10)
+        assert listener.counts() == {"/psmove/imu": 21, "/clock": 21}, out
+        arrivals = [t for t, _ in listener.received["/psmove/imu"]]
+        spans[rate] = arrivals[-1] - arrivals[0]
+    # recorded span 0.6 s: about 0.6 s at --rate 1 and 0.2 s at --rate 3 (loose bounds: the
+    # first arrival may be late on a loaded machine; nothing can arrive before it is due)
+    assert 0.45 < spans["1.0"] < 1.5, spans
+    assert 0.12 < spans["3.0"] < 0.7 * spans["1.0"], spans
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_shuts_down_cleanly(
+    tmp_path: Path, listener_factory: Any, domain_id: int, signum: signal.Signals
+) -> None:
+    bag = tmp_path / "long"
+    write_bag(bag, steps=500, step_ns=200_000_000)  # 100 s at recorded pace
+    listener = listener_factory({"/psmove/imu": RECORDED["/psmove/imu"]})
+    proc = start_player(
+        domain_id, str(bag), "--no-clock", "--topics", "/psmove/imu", "--wait-for-subscribers", "1"
+    )
+    listener.wait_for({"/psmove/imu": 2}, timeout_s=15)
+    assert listener.counts()["/psmove/imu"] >= 2
+    proc.send_signal(signum)
+    out = finish(proc, timeout_s=10)
+    assert proc.returncode == 0, out
+    assert "Traceback" not in out and "Failed" not in out, out
+
+
+def test_rejects_bad_arguments(tmp_path: Path) -> None:
+    from rpgpe_learner.player import collect_bags, message_class, parse_remaps
+
+    with pytest.raises(ValueError, match="expected '/old:=/new'"):
+        parse_remaps(["/a=/b"])
+    with pytest.raises(ValueError, match="expected an episode bag or a run directory"):
+        collect_bags([tmp_path])
+    with pytest.raises(ValueError, match="no Python message class"):
+        message_class("nonexistent_msgs/msg/Thing")
+    assert message_class("sensor_msgs/msg/JointState").__name__ == "JointState"
+    proc = subprocess.run(
+        [sys.executable, "-m", "rpgpe_learner.player", str(tmp_path), "--rate", "-1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode == 2 and "expected" in proc.stderr
