@@ -75,16 +75,22 @@ def record_batch(
     mean: FloatArray,
     std: FloatArray,
     batch: Any,
+    trials: Any = None,
 ) -> list[Path]:
-    """Write one bag per trial of this iteration; returns their paths."""
+    """Write one bag per trial of this iteration; returns their paths.
+
+    ``trials`` (default all) are the trial indices that ran; row ``j`` of the backend's log
+    belongs to trial ``trials[j]``.
+    """
     records = trial_records(iteration, params, mean, std, batch)
+    ran = list(range(params.shape[0])) if trials is None else [int(i) for i in trials]
     paths = []
-    for i, record in enumerate(records):
+    for row, i in enumerate(ran):
         path = rec.episode_path(run_dir, iteration, i)
         if task_name == "cartpole":
-            _write_cartpole(path, backend, i, record)
+            _write_cartpole(path, backend, row, records[i])
         else:
-            _write_basketball(path, backend, i, record)
+            _write_basketball(path, backend, row, records[i])
         paths.append(path)
     return paths
 

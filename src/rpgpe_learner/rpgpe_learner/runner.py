@@ -427,6 +427,7 @@ def learn(
     overrides: dict[str, Any] | None = None,
     backend: TrialBackend | None = None,
     progress: Callable[[str], None] | None = print,
+    transport: str = "inprocess",
 ) -> dict[str, Any]:
     """Run ``iterations`` learning iterations and write ``run_dir/summary.json``.
 
@@ -444,23 +445,53 @@ def learn(
         "task": task_name,
         "method": method,
         "seed": seed,
-        "transport": "inprocess",
+        "transport": transport,
+        "overrides": dict(overrides or {}),
         "task_parameters": _task_dict(task),
+        "requested_iterations": iterations,
         "iterations": [],
     }
-    t_start = time.perf_counter()
-    trials_so_far = 0
-    for it in range(iterations):
+    return run_loop(
+        learner, backend, task_name, summary, run, iterations, record=record, progress=progress
+    )
+
+
+def run_loop(
+    learner: Learner,
+    backend: TrialBackend,
+    task_name: str,
+    summary: dict[str, Any],
+    run: Path,
+    iterations: int,
+    *,
+    record: bool,
+    progress: Callable[[str], None] | None,
+    done_trials: dict[int, tuple[float, bool, bool]] | None = None,
+) -> dict[str, Any]:
+    """Iterate from ``learner.iteration`` to ``iterations`` (total), appending to ``summary``.
+
+    ``done_trials`` (resume) maps trial index -> (return, valid, success) of trials of the
+    first iteration that were already recorded: they are not run again.
+    """
+    t_start = time.perf_counter() - float(summary.get("elapsed_s", 0.0))
+    rows = summary["iterations"]
+    trials_so_far = int(rows[-1]["trials_so_far"]) if rows else 0
+    while learner.iteration < iterations:
+        it = learner.iteration
         params, explorer = learner.ask()
         mean, std = learner.rho()
-        batch = backend.run(it, params, explorer)
-        if record:
+        todo = np.arange(params.shape[0])
+        if done_trials:
+            todo = np.array([i for i in todo if i not in done_trials], dtype=int)
+        batch = _run_subset(backend, it, params, explorer, todo, done_trials or {})
+        if record and todo.size:
             from rpgpe_learner.episodes import record_batch
 
-            record_batch(run, it, task_name, backend, params, mean, std, batch)
+            record_batch(run, it, task_name, backend, params, mean, std, batch, trials=todo)
+        done_trials = None
         diag = learner.tell(batch)
-        trials_so_far += int(np.sum(batch.valid))
         ok = batch.valid
+        trials_so_far += int(np.sum(ok))
         row = IterationSummary(
             iteration=it,
             trials_so_far=trials_so_far,
@@ -472,11 +503,47 @@ def learn(
             robot_time_s=batch.robot_time,
             diagnostics=diag,
         )
-        summary["iterations"].append(row.__dict__)
+        rows.append(row.__dict__)
+        summary["elapsed_s"] = row.elapsed_s
         write_json(run / "summary.json", summary)
         if progress is not None:
             progress(format_progress(row, iterations))
     return summary
+
+
+def _run_subset(
+    backend: TrialBackend,
+    it: int,
+    params: FloatArray,
+    explorer: Explorer | None,
+    todo: NDArray[np.int_],
+    done: dict[int, tuple[float, bool, bool]],
+) -> TrialBatch:
+    """Run the trials ``todo`` of an iteration; fill the others from ``done`` (resume).
+
+    Trials are independent and a batch is bit-identical to single runs, so running a subset
+    gives the same returns as the full batch would have.
+    """
+    n = params.shape[0]
+    if todo.size == n:
+        return backend.run(it, params, explorer)
+    returns = np.zeros(n)
+    valid = np.zeros(n, dtype=bool)
+    success = np.zeros(n, dtype=bool)
+    for i, (r, v, s_) in done.items():
+        returns[i], valid[i], success[i] = r, v, s_
+    part = backend.run(it, params[todo], explorer) if todo.size else None
+    robot_time = 0.0
+    components: dict[str, FloatArray] = {}
+    if part is not None:
+        returns[todo], valid[todo], success[todo] = part.returns, part.valid, part.success
+        robot_time = part.robot_time
+        for name, values in part.components.items():
+            components[name] = np.full(n, np.nan)
+            components[name][todo] = values
+    return TrialBatch(returns=returns, valid=valid, success=success, components=components,
+                      robot_time=robot_time,
+                      extras={"resumed_trials": np.array(sorted(done), dtype=float)})
 
 
 def format_progress(row: IterationSummary, iterations: int) -> str:
@@ -527,8 +594,19 @@ def elapsed_str(seconds: float) -> str:
 def write_json(path: Path, doc: dict[str, Any]) -> None:
     """Write atomically (tmp + rename) so a killed run never leaves a torn summary."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, allow_nan=False, default=_json_default))
+    tmp.write_text(json.dumps(_finite(doc), indent=1, allow_nan=False, default=_json_default))
     tmp.replace(path)
+
+
+def _finite(x: Any) -> Any:
+    """NaN/inf -> None (JSON has no NaN), recursively."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float | np.floating) and not math.isfinite(float(x)):
+        return None
+    return x
 
 
 def _json_default(x: Any) -> Any:
@@ -537,10 +615,6 @@ def _json_default(x: Any) -> Any:
     if isinstance(x, np.generic):
         return x.item()
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
-def finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
 
 
 __all__ = [

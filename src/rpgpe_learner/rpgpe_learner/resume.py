@@ -1,0 +1,123 @@
+"""``rpgpe learn --resume DIR``: rebuild the database and rho from the recorded episodes.
+
+The trial records in the episode bags hold, per trial, the sampling rho, the sampled w and
+the return. Sampling is seeded per iteration (``default_rng([seed, k])``) and ``tell`` is
+deterministic, so replaying the recorded iterations in order reproduces rho and the database
+bit for bit (``RIWPGPE.replay`` checks that every recorded w is what ``ask`` draws). Trials of
+an iteration that was cut short are kept; only the missing trials run again.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rpgpe_learner import runner
+from rpgpe_learner.recording import scan_run
+
+
+class ResumeError(ValueError):
+    """The run directory cannot be resumed (what was expected and what was found)."""
+
+
+def resume_run(
+    run_dir: str | Path,
+    *,
+    iterations: int | None = None,
+    record: bool = True,
+    progress: Callable[[str], None] | None = print,
+    backend: runner.TrialBackend | None = None,
+) -> dict[str, Any]:
+    """Continue the run in ``run_dir`` up to ``iterations`` in total (default: as before)."""
+    run = Path(run_dir)
+    summary_path = run / "summary.json"
+    try:
+        summary: dict[str, Any] = json.loads(summary_path.read_text())
+    except FileNotFoundError:
+        raise ResumeError(f"{summary_path}: expected the summary.json of a run, found none") from None
+    method, task_name, seed = summary["method"], summary["task"], int(summary["seed"])
+    if method == "reinforce":
+        raise ResumeError(
+            "method: resume needs a PGPE-family run (pgpe, iwpgpe, riwpgpe), got 'reinforce' "
+            "(its per-step exploration noise is not recorded)"
+        )
+    scan = scan_run(run)
+    for skipped in scan.skipped:
+        if progress is not None:
+            progress(f"resume: skipping {skipped.path.name}: {skipped.reason}")
+    task = runner.make_task(task_name, summary.get("overrides") or {})
+    learner = runner.make_learner(method, task, seed)
+    assert isinstance(learner, runner.PGPELearner)
+    by_iter: dict[int, dict[int, Any]] = {}
+    for r in scan.records:
+        by_iter.setdefault(r.iteration, {})[r.trial] = r
+    n = task.trials
+    k = 0
+    partial: dict[int, tuple[float, bool, bool]] = {}
+    while k in by_iter:
+        trials = by_iter[k]
+        if len(trials) < n:
+            partial = {
+                i: (float(r.ret), bool(r.valid), bool(r.extras.get("success", [0.0])[0] > 0.5))
+                for i, r in trials.items()
+            }
+            # check the kept trials against what ask() draws at this iteration
+            expected = learner.opt.ask()
+            for i, r in trials.items():
+                if not np.array_equal(expected[i], r.w):
+                    raise ResumeError(
+                        f"{run}: trial {i} of iteration {k} does not match what the learner "
+                        f"samples with seed {seed}; the recorded run differs from its summary"
+                    )
+            break
+        ordered = [trials[i] for i in range(n)]
+        samples = np.array([r.w for r in ordered])
+        returns = np.array([r.ret if r.valid else np.nan for r in ordered])
+        valid = np.array([r.valid for r in ordered])
+        try:
+            learner.opt.replay(samples, returns, valid=valid)
+        except ValueError as exc:
+            raise ResumeError(f"{run}: cannot replay iteration {k}: {exc}") from exc
+        k += 1
+    later = sorted(i for i in by_iter if i > k)
+    if later:
+        raise ResumeError(
+            f"{run}: expected contiguous iterations, iteration {k} is incomplete or missing "
+            f"but iterations {later[:5]} exist"
+        )
+    rows = {row["iteration"]: row for row in summary["iterations"] if row["iteration"] < k}
+    trials_so_far = 0
+    for i in range(k):  # rows lost when the run was killed between its bags and its summary
+        recs = [r for r in by_iter[i].values() if r.valid]
+        trials_so_far += len(recs)
+        if i not in rows:
+            rets = [r.ret for r in recs]
+            rows[i] = {
+                "iteration": i, "trials_so_far": trials_so_far,
+                "mean_return": float(np.mean(rets)) if rets else float("nan"),
+                "max_return": float(np.max(rets)) if rets else float("nan"),
+                "success_rate": float(np.mean([r.extras.get("success", [0.0])[0] for r in recs]))
+                if recs else 0.0,
+                "valid": len(recs), "elapsed_s": float("nan"), "robot_time_s": 0.0,
+                "diagnostics": {"rebuilt_from_episodes": True},
+            }
+    summary["iterations"] = [rows[i] for i in range(k)]
+    total = iterations if iterations is not None else int(
+        summary.get("requested_iterations", len(summary["iterations"]))
+    )
+    if progress is not None:
+        progress(
+            f"resume: {run}: replayed {k} iterations ({k * n} trials)"
+            + (f", {len(partial)} trials of iteration {k} kept" if partial else "")
+            + f"; continuing to {total} iterations"
+        )
+    if backend is None:
+        backend = runner.make_backend(task, log=record)
+    return runner.run_loop(
+        learner, backend, task_name, summary, run, total, record=record, progress=progress,
+        done_trials=partial or None,
+    )
