@@ -95,9 +95,11 @@ class CartPoleParams:
         1.1 s on, the cart staying within 2.7 m of the centre); with 10 N (``a < g``) it
         takes several pumping swings and does not fit into a 2 s trial.
     gyro_gain : float
-        [N s/rad] ``F = gyro_gain * omega_pitch``. 2.0: the force saturates at 10 rad/s,
-        inside the 5-15 rad/s a human-sized arm reaches when waving the controller, so the
-        full force range is reachable without violent motion.
+        [N s/rad] ``F = gyro_gain * omega_pitch``. 4.0: the force saturates at 5 rad/s of
+        pitch rate. With 2.0 (saturation at 10 rad/s) the robot's arm cannot deliver the
+        swing-up: the force integrates the arm's rotation, which the joint ranges bound, and
+        the resolved-rate controller of tests/test_cartpole_feasibility.py falls short
+        (worst |psi| 1.4 rad over the last 0.5 s); with 3.0 or 4.0 it is up at 1.14 s.
     gyro_axis : int
         Index (0, 1, 2 = x, y, z of the PS Move IMU frame) of the gyro component that is
         the pitch rate. 1: the PS Move's pitch axis is its y axis (across the controller).
@@ -112,7 +114,7 @@ class CartPoleParams:
     track_half_length: float = 6.0
     dt: float = 0.002
     force_limit: float = 20.0
-    gyro_gain: float = 2.0
+    gyro_gain: float = 4.0
     gyro_axis: int = 1
 
     def __post_init__(self) -> None:
@@ -179,7 +181,7 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
     return np.asarray(w, dtype=np.float64)
 
 
-def force_from_gyro(omega_pitch: ArrayLike, gain: float = 2.0, limit: float = 20.0) -> FloatArray:
+def force_from_gyro(omega_pitch: ArrayLike, gain: float = 4.0, limit: float = 20.0) -> FloatArray:
     """Cart force from the PS Move pitch angular velocity: ``clip(gain * omega, -limit, limit)``.
 
     Parameters
@@ -187,7 +189,7 @@ def force_from_gyro(omega_pitch: ArrayLike, gain: float = 2.0, limit: float = 20
     omega_pitch : array_like
         Pitch angular velocity [rad/s], any shape.
     gain : float
-        [N s/rad], default 2.0 (saturation at 10 rad/s; see :class:`CartPoleParams`).
+        [N s/rad], default 4.0 (saturation at 5 rad/s; see :class:`CartPoleParams`).
     limit : float
         [N] saturation, default 20.0.
 

@@ -44,7 +44,9 @@ TRIAL_MSGTYPE = "std_msgs/msg/Float64MultiArray"
 CORE_SECTIONS: tuple[str, ...] = ("iteration", "trial", "valid", "return", "mean", "std", "w")
 """The sections every record has, in this order."""
 
-EXTRA_SECTIONS: frozenset[str] = frozenset({"seed", "return_components", "n_steps"})
+EXTRA_SECTIONS: frozenset[str] = frozenset(
+    {"seed", "return_components", "n_steps", "success", "crossing"}
+)
 """Names allowed for optional extra sections (extend here when a new one is needed)."""
 
 _LABEL_RE = re.compile(r"^[a-z][a-z0-9_]*$")

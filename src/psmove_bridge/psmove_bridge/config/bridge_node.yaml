@@ -11,5 +11,5 @@ bridge_node:
     track_half_length: 6.0    # m, hard inelastic stops at +-6 m
     dt: 0.002                 # s, control period (one RK4 step)
     force_limit: 20.0         # N, saturation of the cart force
-    gyro_gain: 2.0            # N s/rad: F = gyro_gain * omega_pitch (saturates at 10 rad/s)
+    gyro_gain: 4.0            # N s/rad: F = gyro_gain * omega_pitch (saturates at 5 rad/s)
     gyro_axis: 1              # PS Move gyro component that is the pitch rate (0=x, 1=y, 2=z)

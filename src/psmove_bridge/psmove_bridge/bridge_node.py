@@ -1,0 +1,136 @@
+"""ROS node of the virtual cart-pole: PS Move Imu in, one cart-pole step, JointState out.
+
+A thin adapter around :class:`psmove_bridge.cartpole.CartPole` (docs/ros_protocol.md): on
+each ``psmove/imu`` message stamped t_{k+1}, ``F_k = force_from_gyro(gyro pitch)``, one 2 ms
+RK4 step, and ``cartpole/joint_states`` (names ``[cart, pole]``, position ``[eta, psi]``,
+velocity ``[eta_dot, psi_dot]``, effort ``[F_k, 0]``) with the same stamp. The same in
+lockstep and in real time: the PS Move rate drives the cart-pole.
+
+Bad Imu messages (NaN/inf, a rate beyond ``ros.max_angular_velocity``, a stamp that does not
+increase) are dropped with one rate-limited log line, the cart-pole is not stepped, and
+``cartpole/dropped`` (std_msgs/UInt32, latched) counts them.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import rclpy
+import yaml
+from builtin_interfaces.msg import Time
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import UInt32
+from std_srvs.srv import Trigger
+
+from psmove_bridge.cartpole import CartPole, CartPoleParams, force_from_gyro
+
+CONFIG_FILE = Path(__file__).resolve().parent / "config" / "bridge_node.yaml"
+
+
+def core_defaults() -> dict[str, Any]:
+    """The core's keys of config/bridge_node.yaml (CartPoleParams fields)."""
+    doc = yaml.safe_load(CONFIG_FILE.read_text())
+    params = doc["bridge_node"]["ros__parameters"]
+    return {k: v for k, v in params.items() if k in CartPoleParams.__dataclass_fields__}
+
+
+class BridgeNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("bridge_node", **kwargs)
+        defaults = core_defaults()
+        for key, value in defaults.items():
+            self.declare_parameter(key, value)
+        for key, value in (  # node-level keys (docs/ros_protocol.md)
+            [
+                ("qos_depth", 1),
+                ("max_angular_velocity", 35.0),  # rad/s, the PS Move gyro range (2000 deg/s)
+            ]
+        ):
+            self.declare_parameter(f"ros.{key}", value)
+        self.params = CartPoleParams.from_dict({k: self.get_parameter(k).value for k in defaults})
+        self.max_rate = float(self.get_parameter("ros.max_angular_velocity").value)
+        self.cartpole = CartPole(self.params)
+        qos = QoSProfile(depth=int(self.get_parameter("ros.qos_depth").value))
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub = self.create_publisher(JointState, "cartpole/joint_states", qos)
+        self.pub_dropped = self.create_publisher(UInt32, "cartpole/dropped", latched)
+        self.create_subscription(Imu, "psmove/imu", self.on_imu, qos)
+        self.create_service(Trigger, "cartpole/reset", self.on_reset)
+        self.msg = JointState(name=["cart", "pole"])
+        self.dropped = 0
+        self.last_ns = -1
+        self.pub_dropped.publish(UInt32(data=0))
+        self.get_logger().info(f"bridge_node ready: gyro axis {self.params.gyro_axis}")
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.cartpole.reset()
+        self.last_ns = -1
+        self.publish(Time(), 0.0)
+        response.success = True
+        response.message = "reset: hanging at rest, t = 0"
+        return response
+
+    def on_imu(self, msg: Imu) -> None:
+        av = msg.angular_velocity
+        w = (av.x, av.y, av.z)
+        t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        if not all(math.isfinite(x) for x in w):
+            return self.drop(f"psmove/imu: expected a finite angular velocity, got {w}")
+        if max(abs(x) for x in w) > self.max_rate:
+            return self.drop(
+                f"psmove/imu: expected |angular velocity| <= {self.max_rate} rad/s, got {w}"
+            )
+        if t_ns <= self.last_ns:
+            return self.drop(
+                f"psmove/imu: expected a stamp after {self.last_ns * 1e-9:.3f} s, "
+                f"got {t_ns * 1e-9:.3f} s"
+            )
+        self.last_ns = t_ns
+        p = self.params
+        force = float(force_from_gyro(w[p.gyro_axis], p.gyro_gain, p.force_limit))
+        self.cartpole.step([force])
+        self.publish(msg.header.stamp, force)
+
+    def publish(self, stamp: Time, force: float) -> None:
+        eta, eta_dot, psi, psi_dot = self.cartpole.state[0].tolist()
+        m = self.msg
+        m.header.stamp = stamp
+        m.position = [eta, psi]
+        m.velocity = [eta_dot, psi_dot]
+        m.effort = [force, 0.0]
+        self.pub.publish(m)
+
+    def drop(self, why: str) -> None:
+        self.dropped += 1
+        self.pub_dropped.publish(UInt32(data=self.dropped))
+        self.get_logger().warning(
+            f"dropped message #{self.dropped}: {why}", throttle_duration_sec=1.0
+        )
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
+
+    node = None
+    try:
+        node = BridgeNode()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
