@@ -1,0 +1,364 @@
+"""ROS node of the simulated CB-i: JointTrajectory in, MuJoCo step, JointState/Imu/images out.
+
+A thin adapter around :class:`robot_sim_bridge.sim.CBiSim`; the protocol (topics, stamps,
+lockstep handshake, real-time mode, validation) is docs/ros_protocol.md.
+
+* lockstep (``ros.mode: lockstep``): a one-point ``joint_commands`` message stamped with the
+  current sim time t_k advances exactly one 2 ms step; a multi-point message (the basketball
+  throw) is executed by itself, followed by the ball flight, with every camera frame held
+  until the tracker acknowledged it on ``ball/frame_ack``.
+* real time (``ros.mode: realtime``): a 500 Hz wall timer steps with the last command.
+
+Bad commands are dropped with one rate-limited log line; the robot holds its posture and
+``sim/dropped`` (std_msgs/UInt32, latched) counts them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
+from std_msgs.msg import Header, UInt32
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from robot_sim_bridge import sim as core
+
+NS = 1_000_000_000
+DT_NS = round(core.CONTROL_PERIOD * NS)
+
+
+def to_time(ns: int) -> Time:
+    return Time(sec=ns // NS, nanosec=ns % NS)
+
+
+def to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim_node", **kwargs)
+        defaults = core.load_params()
+        for key, value in defaults.items():  # the core's keys, defaults from config/
+            self.declare_parameter(key, value)
+        for key, value in (  # node-level keys (docs/ros_protocol.md)
+            [
+                ("mode", "lockstep"),  # lockstep | realtime
+                ("qos_depth", 1),  # per-step topics (reliable); images use image_qos_depth
+                ("image_qos_depth", 200),
+                ("clock_every", 1),  # publish /clock every N steps (sim time granularity)
+                ("flight_timeout", 2.5),  # s after the trajectory end, basketball
+                ("plane_height", 1.0),  # m, the flight ends once the ball is below it, falling
+                ("ack_timeout", 5.0),  # s of wall time to wait for a frame ack (lockstep)
+                ("joint_tolerance", 1e-6),  # rad beyond the joint range still accepted
+            ]
+        ):
+            self.declare_parameter(f"ros.{key}", value)
+        p = {k: self.get_parameter(k).value for k in defaults}
+        self.mode = self.get_parameter("ros.mode").value
+        if self.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"ros.mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
+        self.clock_every = max(1, int(self.get_parameter("ros.clock_every").value))
+        self.flight_timeout = float(self.get_parameter("ros.flight_timeout").value)
+        self.plane_height = float(self.get_parameter("ros.plane_height").value)
+        self.ack_timeout = float(self.get_parameter("ros.ack_timeout").value)
+        self.tol = float(self.get_parameter("ros.joint_tolerance").value)
+        self.sim = core.CBiSim(**p)
+        self.index = {n: i for i, n in enumerate(core.JOINT_NAMES)}
+
+        qos = QoSProfile(depth=int(self.get_parameter("ros.qos_depth").value))
+        img_qos = QoSProfile(depth=int(self.get_parameter("ros.image_qos_depth").value))
+        latched = QoSProfile(
+            depth=1,
+            history=HistoryPolicy.KEEP_LAST,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.pub_js = self.create_publisher(JointState, "joint_states", qos)
+        self.pub_imu = self.create_publisher(Imu, "psmove/imu", qos)
+        self.pub_clock = self.create_publisher(Clock, "/clock", qos)
+        self.pub_dropped = self.create_publisher(UInt32, "sim/dropped", latched)
+        self.pub_done = self.create_publisher(Header, "sim/trial_done", latched)
+        self.create_subscription(JointTrajectory, "joint_commands", self.on_command, qos)
+        self.create_service(Trigger, "sim/reset", self.on_reset)
+        self.rig = None
+        if self.sim.batch.has_ball:
+            self.rig = self.sim.stereo_rig()
+            self._init_cameras(img_qos, latched)
+            self.create_subscription(Header, "ball/frame_ack", self.on_ack, img_qos)
+        self.dropped = 0
+        self.plan: JointTrajectory | None = None  # a multi-point trajectory being executed
+        self.js = JointState(name=list(core.JOINT_NAMES))
+        self.imu = Imu(header=Header(frame_id="psmove"))
+        self.imu.orientation_covariance[0] = -1.0  # no orientation estimate
+        self.imu.linear_acceleration_covariance[0] = -1.0
+        self._reset_state()
+        if self.mode == "realtime":
+            self.create_timer(core.CONTROL_PERIOD, self.on_tick)
+        elif self.rig is not None:
+            self.create_timer(0.1, self.on_ack_watchdog)
+        self.pub_dropped.publish(UInt32(data=0))
+        self.get_logger().info(
+            f"sim_node ready: scene {p['scene']}, mode {self.mode}, "
+            f"{'cameras' if self.rig else 'no cameras'}"
+        )
+
+    # ---------------------------------------------------------------- set-up
+    def _init_cameras(self, img_qos: QoSProfile, latched: QoSProfile) -> None:
+        assert self.rig is not None
+        calib = self.rig.calibration()
+        P_l, P_r = calib.projection_matrices()
+        self.infos = []
+        for P in (P_l, P_r):
+            info = CameraInfo(width=self.rig.width, height=self.rig.height)
+            info.header.frame_id = "stereo_left_optical"
+            info.distortion_model = "plumb_bob"
+            info.d = [0.0] * 5
+            info.k = calib.left.K.reshape(-1).tolist()
+            info.r = np.eye(3).reshape(-1).tolist()
+            info.p = P.reshape(-1).tolist()
+            self.infos.append(info)
+        self.pub_img = [
+            self.create_publisher(Image, f"stereo/{s}/image_raw", img_qos)
+            for s in ("left", "right")
+        ]
+        self.pub_info = [
+            self.create_publisher(CameraInfo, f"stereo/{s}/camera_info", img_qos)
+            for s in ("left", "right")
+        ]
+        T = calib.T_world_left()
+        pose = PoseStamped()
+        pose.header.frame_id = "world"
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = T[:3, 3].tolist()
+        q = _quaternion(T[:3, :3])
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = q
+        self.create_publisher(PoseStamped, "stereo/left/pose", latched).publish(pose)
+
+    def _reset_state(self) -> None:
+        self.sim.reset()
+        if self.rig is not None:
+            self.rig.reset()
+        self.k = 0
+        self.plan = None
+        self.flight_start = 0
+        self.acked_ns = -1
+        self.waiting_frame_ns: int | None = None
+        self.waiting_since = 0.0
+
+    # ---------------------------------------------------------------- callbacks
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._reset_state()
+        self.publish_state()
+        response.success = True
+        response.message = f"reset: t = 0, home posture, {self.dropped} dropped so far"
+        return response
+
+    def on_command(self, msg: JointTrajectory) -> None:
+        error = self.validate(msg)
+        if error is not None:
+            self.drop(f"joint_commands: {error}; holding posture")
+            return
+        if len(msg.points) == 1:
+            pt = msg.points[0]
+            if self.mode == "lockstep" and to_ns(msg.header.stamp) != self.k * DT_NS:
+                self.drop(
+                    f"joint_commands: expected a command stamped with the sim time "
+                    f"{self.k * DT_NS / NS:.3f} s, got {to_ns(msg.header.stamp) / NS:.3f} s"
+                )
+                return
+            self.sim.command(pt.positions, pt.velocities or None, msg.joint_names)
+            if self.mode == "lockstep":
+                self.advance()
+        else:  # a whole trajectory: executed step by step from its first point
+            self.plan = msg
+            self.plan_start = self.k
+            self.flight_start = 0
+            if self.mode == "lockstep":
+                self.run_plan()
+
+    def on_ack(self, msg: Header) -> None:
+        self.acked_ns = max(self.acked_ns, to_ns(msg.stamp))
+        if self.mode == "lockstep" and self.plan is not None:
+            self.run_plan()
+
+    def on_tick(self) -> None:  # real time: 500 Hz by the wall clock
+        if self.plan is not None:
+            self.plan_step()
+        else:
+            self.advance()
+
+    # ---------------------------------------------------------------- stepping
+    def advance(self) -> int | None:
+        """One 2 ms step with the current targets; publish; return a frame's stamp if one
+        was published."""
+        self.sim.step()
+        self.k += 1
+        return self.publish_state()
+
+    def run_plan(self) -> None:
+        """Lockstep: execute the trajectory (then the flight) until a frame awaits its ack."""
+        while self.plan is not None:
+            if self.waiting_frame_ns is not None:
+                if self.acked_ns < self.waiting_frame_ns:
+                    return  # resumed by on_ack
+                self.waiting_frame_ns = None
+            frame = self.plan_step()
+            if frame is not None:
+                self.waiting_frame_ns = frame
+                self.waiting_since = time.monotonic()
+
+    def on_ack_watchdog(self) -> None:
+        """Lockstep: a frame not acknowledged within ``ros.ack_timeout`` s is given up on."""
+        if self.waiting_frame_ns is None or self.plan is None:
+            return
+        if time.monotonic() - self.waiting_since > self.ack_timeout:
+            self.drop(
+                f"ball/frame_ack: no ack of frame {self.waiting_frame_ns / NS:.3f} s "
+                f"within {self.ack_timeout} s; going on without the tracker"
+            )
+            self.acked_ns = self.waiting_frame_ns
+            self.run_plan()
+
+    def plan_step(self) -> int | None:
+        assert self.plan is not None
+        i = self.k - self.plan_start
+        pts = self.plan.points
+        if i < len(pts):
+            pt = pts[i]
+            self.sim.command(pt.positions, pt.velocities or None, self.plan.joint_names)
+        elif i == len(pts):  # hold the final posture during the flight
+            self.sim.command(pts[-1].positions, None, self.plan.joint_names)
+            self.flight_start = self.k
+        frame = self.advance()
+        if i >= len(pts) and self.sim.batch.has_ball:
+            z, vz = self.sim.ball_position()[2], self.sim.ball_velocity()[2]
+            elapsed = (self.k - self.flight_start) * core.CONTROL_PERIOD
+            reason = "descended" if (z < self.plane_height and vz < 0) else None
+            if reason is None and elapsed >= self.flight_timeout:
+                reason = "timeout"
+            if reason is not None:
+                self.pub_done.publish(Header(stamp=to_time(self.k * DT_NS), frame_id=reason))
+                self.plan = None
+        elif i >= len(pts):
+            self.plan = None
+        return frame
+
+    def publish_state(self) -> int | None:
+        t_ns = self.k * DT_NS
+        stamp = to_time(t_ns)
+        self.imu.header.stamp = stamp
+        w = self.sim.psmove_angular_velocity()
+        av = self.imu.angular_velocity
+        av.x, av.y, av.z = float(w[0]), float(w[1]), float(w[2])
+        self.pub_imu.publish(self.imu)  # first: the bridge is on the critical path
+        js = self.js
+        js.header.stamp = stamp
+        js.position = self.sim.qpos().tolist()
+        js.velocity = self.sim.qvel().tolist()
+        js.effort = self.sim.torques().tolist()
+        self.pub_js.publish(js)
+        if self.k % self.clock_every == 0:
+            self.pub_clock.publish(Clock(clock=stamp))
+        if self.rig is None or not self.rig.frame_due(self.sim.time):
+            return None
+        images = self.rig.render_if_due(self.sim.data)
+        if images is None:
+            return None
+        for img, pub, info, pinfo in zip(
+            images, self.pub_img, self.infos, self.pub_info, strict=True
+        ):
+            msg = Image(
+                height=img.shape[0], width=img.shape[1], encoding="rgb8", step=img.shape[1] * 3
+            )
+            msg.header.stamp = stamp
+            msg.header.frame_id = "stereo_left_optical"
+            msg.data = img.tobytes()
+            info.header.stamp = stamp
+            pub.publish(msg)
+            pinfo.publish(info)
+        return t_ns
+
+    # ---------------------------------------------------------------- validation
+    def validate(self, msg: JointTrajectory) -> str | None:
+        """None if ``msg`` is a usable command, else what is wrong with it."""
+        names = list(msg.joint_names)
+        unknown = [n for n in names if n not in self.index]
+        if not names or unknown or len(set(names)) != len(names):
+            return f"expected distinct names from {list(core.JOINT_NAMES)}, got {names}"
+        if not msg.points:
+            return "expected at least one trajectory point, got none"
+        if self.plan is not None:
+            return "a trajectory is being executed; expected no command until sim/trial_done"
+        idx = [self.index[n] for n in names]
+        lo = self.sim.batch.q_min[idx] - self.tol
+        hi = self.sim.batch.q_max[idx] + self.tol
+        for i, pt in enumerate(msg.points):
+            q, qd = np.asarray(pt.positions), np.asarray(pt.velocities)
+            if q.shape != (len(names),) or qd.shape not in ((0,), (len(names),)):
+                return (
+                    f"point {i}: expected {len(names)} positions and 0 or {len(names)} "
+                    f"velocities, got {q.size} and {qd.size}"
+                )
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+                return f"point {i}: expected finite values, got NaN or inf"
+            if np.any(q < lo) or np.any(q > hi):
+                bad = [n for n, v, a, b in zip(names, q, lo, hi, strict=True) if not a <= v <= b]
+                return f"point {i}: expected positions inside the joint range, got {bad} outside"
+        return None
+
+    def drop(self, why: str) -> None:
+        self.dropped += 1
+        self.pub_dropped.publish(UInt32(data=self.dropped))
+        self.get_logger().warning(
+            f"dropped message #{self.dropped}: {why}", throttle_duration_sec=1.0
+        )
+
+
+def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method, w >= 0)."""
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = math.copysign(
+        math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0, R[2, 1] - R[1, 2]
+    )
+    y = math.copysign(
+        math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0]
+    )
+    z = math.copysign(
+        math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1]
+    )
+    return x, y, z, w
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
+
+    node = None
+    try:
+        node = SimNode()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

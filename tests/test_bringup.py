@@ -1,0 +1,236 @@
+"""The process supervisor (rpgpe_learner.bringup) on small real processes.
+
+Fake "install spaces" under tmp_path hold Python scripts at ``<pkg>/lib/<pkg>/<exe>``, the
+layout ``ros2 run`` resolves; they print a readiness line, record the signals they get and
+exit the way each test needs. No ROS needed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from rpgpe_learner.bringup import (
+    Bringup,
+    BringupError,
+    NodeDied,
+    NotReady,
+    format_param_value,
+    resolve_executable,
+    ros_arguments,
+    workspace_environment,
+)
+
+# A node that logs "ready", then runs until a signal; on SIGINT it writes a marker file
+# and exits 0 (like an rclpy node shutting down cleanly).
+NODE = """
+import os, signal, sys, time
+mode = os.environ.get("FAKE_MODE", "normal")
+print("argv", sys.argv[1:], flush=True)
+print("env ROS_DOMAIN_ID", os.environ.get("ROS_DOMAIN_ID"), flush=True)
+def on_int(signum, frame):
+    with open("got_sigint_" + os.path.basename(sys.argv[0]), "w") as f:
+        f.write("1")
+    print("got SIGINT, shutting down", flush=True)
+    sys.exit(0)
+if mode == "stubborn":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+else:
+    signal.signal(signal.SIGINT, on_int)
+if mode == "slow_start":
+    time.sleep(0.5)
+print("[INFO] [0.0] [fake]: fake ready: up", flush=True)
+if mode == "crash":
+    time.sleep(0.3)
+    print("something went badly wrong", flush=True)
+    sys.exit(3)
+if mode == "finish":
+    time.sleep(0.3)
+    sys.exit(0)
+if mode == "never_ready":
+    pass
+while True:
+    time.sleep(0.05)
+"""
+
+
+def make_exe(install: Path, pkg: str, exe: str, body: str = NODE) -> Path:
+    path = install / pkg / "lib" / pkg / exe
+    path.parent.mkdir(parents=True, exist_ok=True)
+    (install / pkg / "share" / "ament_index").mkdir(parents=True, exist_ok=True)
+    path.write_text(f"#!{sys.executable}\n" + textwrap.dedent(body))
+    path.chmod(0o755)
+    return path
+
+
+@pytest.fixture
+def install(tmp_path: Path) -> Path:
+    inst = tmp_path / "install"
+    make_exe(inst, "pkg_a", "node_a")
+    make_exe(inst, "pkg_b", "node_b")
+    return inst
+
+
+def test_starts_logs_and_stops_cleanly_with_sigint(tmp_path: Path, install: Path) -> None:
+    run = tmp_path / "run"
+    params = tmp_path / "p.yaml"
+    params.write_text("node_a:\n  ros__parameters:\n    x: 1\n")
+    with Bringup(run, domain_id=17, install_dir=install) as b:
+        a = b.start(
+            "pkg_a", "node_a", params_file=params, params={"lockstep": True, "rate": 2.0},
+            remaps={"/joint_states": "/robot/joint_states"},
+        )  # fmt: skip
+        b.start("pkg_b", "node_b", name="second")
+        b.wait_ready(timeout=10)
+        assert b.wait(timeout=0.2) is True  # supervising: nobody died
+        assert a.alive
+    codes = {n: p.returncode for n, p in b.nodes.items()}
+    assert codes == {"node_a": 0, "second": 0}  # SIGINT handler ran, exit 0
+    assert (run / "got_sigint_node_a").exists() and (run / "got_sigint_node_b").exists()
+    log = (run / "logs" / "node_a.log").read_text()
+    assert "fake ready" in log and "got SIGINT" in log
+    assert "env ROS_DOMAIN_ID 17" in log
+    assert f"'--params-file', '{params}'" in log
+    assert "'-p', 'lockstep:=true'" in log and "'-p', 'rate:=2.0'" in log
+    assert "'-r', '/joint_states:=/robot/joint_states'" in log
+    assert (run / "logs" / "second.log").exists()
+    assert b.stop() == codes  # idempotent
+
+
+def test_death_is_detected_reported_and_the_rest_stopped(tmp_path: Path, install: Path) -> None:
+    run = tmp_path / "run"
+    with pytest.raises(NodeDied) as info, Bringup(run, install_dir=install) as b:
+        b.start("pkg_a", "node_a", env={"FAKE_MODE": "crash"})
+        survivor = b.start("pkg_b", "node_b")
+        b.wait_ready(timeout=10)
+        b.wait(timeout=10)
+    err = info.value
+    assert err.name == "node_a" and err.returncode == 3
+    assert "something went badly wrong" in "\n".join(err.tail)
+    assert "exit code 3" in str(err) and "something went badly wrong" in str(err)
+    assert survivor.returncode == 0  # stopped with SIGINT by __exit__
+    assert (run / "got_sigint_node_b").exists()
+
+
+def test_death_during_wait_ready(tmp_path: Path, install: Path) -> None:
+    make_exe(install, "pkg_c", "dies", "import sys\nprint('bad config', flush=True)\nsys.exit(2)\n")
+    with pytest.raises(NodeDied, match="bad config"), Bringup(tmp_path, install_dir=install) as b:
+        b.start("pkg_c", "dies")
+        b.wait_ready(timeout=10)
+
+
+def test_not_ready_times_out_with_the_log_tail(tmp_path: Path, install: Path) -> None:
+    make_exe(
+        install, "pkg_c", "mute", "import time\nprint('starting', flush=True)\ntime.sleep(60)\n"
+    )
+    t0 = time.monotonic()
+    with pytest.raises(NotReady, match="starting"), Bringup(tmp_path, install_dir=install) as b:
+        b.start("pkg_c", "mute")
+        b.wait_ready(timeout=0.5)
+    assert time.monotonic() - t0 < 10.0  # the SIGINT stopped it (default handler)
+    assert b.nodes["mute"].returncode == -signal.SIGINT
+
+
+def test_escalates_to_sigterm_then_sigkill(tmp_path: Path, install: Path) -> None:
+    with Bringup(
+        tmp_path, install_dir=install, sigint_timeout=0.3, sigterm_timeout=0.3, kill_timeout=5
+    ) as b:
+        p = b.start("pkg_a", "node_a", env={"FAKE_MODE": "stubborn"})
+        b.wait_ready(timeout=10)
+        t0 = time.monotonic()
+    assert p.returncode == -signal.SIGKILL
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_ctrl_c_is_forwarded_as_sigint(tmp_path: Path, install: Path) -> None:
+    """A KeyboardInterrupt in the supervisor (what Ctrl-C raises) stops the nodes with SIGINT;
+    the nodes run in their own session, so only the forwarded signal reaches them."""
+    with pytest.raises(KeyboardInterrupt), Bringup(tmp_path, install_dir=install) as b:
+        p = b.start("pkg_a", "node_a")
+        b.wait_ready(timeout=10)
+        assert os.getpgid(p.pid) != os.getpgid(0)
+        os.kill(os.getpid(), signal.SIGINT)  # as the terminal would
+        time.sleep(5)  # interrupted
+    assert p.returncode == 0
+    assert (tmp_path / "got_sigint_node_a").exists()
+
+
+def test_supervisor_sigterm_stops_nodes(tmp_path: Path, install: Path) -> None:
+    with pytest.raises(SystemExit), Bringup(tmp_path, install_dir=install) as b:
+        p = b.start("pkg_a", "node_a")
+        b.wait_ready(timeout=10)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+    assert p.returncode == 0
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored
+
+
+def test_wait_for_a_finishing_node(tmp_path: Path, install: Path) -> None:
+    with Bringup(tmp_path, install_dir=install) as b:
+        b.start("pkg_a", "node_a", env={"FAKE_MODE": "finish"}, may_exit=True)
+        other = b.start("pkg_b", "node_b")
+        b.wait_ready(timeout=10)
+        assert b.wait(exits="node_a", timeout=10) is True
+        b.check_alive()  # a finished may_exit node is not a death
+        assert other.alive
+    assert other.returncode == 0
+
+
+def test_wait_until_and_timeout(tmp_path: Path, install: Path) -> None:
+    with Bringup(tmp_path, install_dir=install) as b:
+        b.start("pkg_a", "node_a")
+        t0 = time.monotonic()
+        assert b.wait(until=lambda: time.monotonic() - t0 > 0.2, timeout=5) is True
+        assert b.wait(until=lambda: False, timeout=0.2) is False
+
+
+def test_missing_executable_and_bad_arguments(tmp_path: Path, install: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="make build"):
+        resolve_executable(install, "pkg_a", "nope")
+    bad = make_exe(install, "pkg_d", "badshebang")
+    bad.write_text("#!/nonexistent/python\nprint(1)\n")
+    with pytest.raises(BringupError, match="interpreter"):
+        resolve_executable(install, "pkg_d", "badshebang")
+    with Bringup(tmp_path, install_dir=install) as b:
+        b.start("pkg_a", "node_a")
+        with pytest.raises(ValueError, match="already started"):
+            b.start("pkg_a", "node_a")
+        with pytest.raises(FileNotFoundError, match="params_file"):
+            b.start("pkg_b", "node_b", params_file=tmp_path / "missing.yaml")
+    with pytest.raises(ValueError, match="domain_id"):
+        Bringup(tmp_path, domain_id=500)
+    with pytest.raises(BringupError, match="stopped"):
+        b.start("pkg_b", "node_b")
+
+
+def test_parameter_formatting() -> None:
+    assert format_param_value(True) == "true"
+    assert format_param_value(3) == "3"
+    assert format_param_value(0.5) == "0.5"
+    assert format_param_value("abc") == "abc"
+    assert format_param_value("1.0") == "'1.0'"  # stays a string
+    assert format_param_value([1.0, 2.0]) == "[1.0, 2.0]"
+    assert format_param_value(["a", "b"]) == "[a, b]"
+    with pytest.raises(ValueError, match="non-empty"):
+        format_param_value([])
+    with pytest.raises(ValueError, match="expected bool"):
+        format_param_value({"a": 1})
+    args = ros_arguments(node_name="sim", namespace="/r0", params={"a.b": 1})
+    assert args == ["--ros-args", "-r", "__node:=sim", "-r", "__ns:=/r0", "-p", "a.b:=1"]
+
+
+def test_workspace_environment(install: Path) -> None:
+    site = (
+        install / "pkg_a" / f"lib/python{sys.version_info[0]}.{sys.version_info[1]}/site-packages"
+    )
+    site.mkdir(parents=True)
+    env = workspace_environment(install, base={"AMENT_PREFIX_PATH": "/opt/x", "PATH": "/bin"})
+    ament = env["AMENT_PREFIX_PATH"].split(os.pathsep)
+    assert ament[:2] == [str(install / "pkg_a"), str(install / "pkg_b")] and "/opt/x" in ament
+    assert env["PYTHONPATH"].split(os.pathsep)[0] == str(site)

@@ -1,0 +1,212 @@
+"""The installed node executables over DDS: sim_node and bridge_node in lockstep.
+
+Each test starts the nodes as separate processes through rpgpe_learner.bringup (from the
+colcon install space: run `make build` first) on its own ROS_DOMAIN_ID, and plays the
+learner from this process with rclpy.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup
+
+pytestmark = pytest.mark.ros
+
+rclpy = pytest.importorskip("rclpy")
+if not (
+    DEFAULT_INSTALL_DIR / "robot_sim_bridge" / "lib" / "robot_sim_bridge" / "sim_node"
+).exists():
+    pytest.skip("the workspace is not built (make build)", allow_module_level=True)
+
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile  # noqa: E402
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+from std_msgs.msg import UInt32  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+DT_NS = 2_000_000
+ARM = ["torso_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_shoulder_yaw", "l_elbow"]
+_counter = iter(range(1000))
+
+
+def domain_id() -> int:
+    return 1 + (os.getpid() * 7 + next(_counter)) % 200
+
+
+def ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+class Learner:
+    """The test's side of the protocol: one node in its own context and domain."""
+
+    def __init__(self, domain: int) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = Node("test_learner", context=self.ctx)
+        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.js: dict[int, JointState] = {}
+        self.cp: dict[int, JointState] = {}
+        self.imu: dict[int, Imu] = {}
+        self.dropped: dict[str, int] = {}
+        q = QoSProfile(depth=10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        n = self.node
+        n.create_subscription(
+            JointState, "/joint_states", lambda m: self.js.update({ns(m.header.stamp): m}), q
+        )
+        n.create_subscription(
+            JointState,
+            "/cartpole/joint_states",
+            lambda m: self.cp.update({ns(m.header.stamp): m}),
+            q,
+        )
+        n.create_subscription(
+            Imu, "/psmove/imu", lambda m: self.imu.update({ns(m.header.stamp): m}), q
+        )
+        for t in ("/sim/dropped", "/cartpole/dropped"):
+            n.create_subscription(
+                UInt32, t, lambda m, t=t: self.dropped.update({t: m.data}), latched
+            )
+        self.cmd = n.create_publisher(JointTrajectory, "/joint_commands", q)
+        self.imu_pub = n.create_publisher(Imu, "/psmove/imu", q)  # fmt: skip
+
+    def spin_until(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            self.ex.spin_once(timeout_sec=0.01)
+        return cond()
+
+    def call(self, srv: str) -> Trigger.Response:
+        cli = self.node.create_client(Trigger, srv)
+        assert cli.wait_for_service(timeout_sec=10.0), srv
+        fut = cli.call_async(Trigger.Request())
+        self.ex.spin_until_future_complete(fut, timeout_sec=10.0)
+        assert fut.done(), srv
+        return fut.result()
+
+    def command(
+        self, k: int, q: list[float], qd: list[float] | None = None, names: list[str] = ARM
+    ) -> None:
+        msg = JointTrajectory(joint_names=names)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * DT_NS, 1_000_000_000)
+        msg.points = [
+            JointTrajectoryPoint(positions=q, velocities=qd if qd is not None else [0.0] * len(q))
+        ]
+        self.cmd.publish(msg)
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def system(tmp_path: Path) -> Iterator[tuple[Bringup, Learner]]:
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node")
+        b.start("psmove_bridge", "bridge_node")
+        b.wait_ready(timeout=40)
+        learner = Learner(dom)
+        try:
+            yield b, learner
+        finally:
+            learner.close()
+
+
+def test_lockstep_command_moves_joints_and_drives_the_cartpole(
+    system: tuple[Bringup, Learner],
+) -> None:
+    from psmove_bridge.cartpole import CartPole, force_from_gyro
+
+    b, L = system
+    assert L.call("/sim/reset").success and L.call("/cartpole/reset").success
+    assert L.spin_until(lambda: 0 in L.js and 0 in L.cp)
+    names = list(L.js[0].name)
+    home = np.array(L.js[0].position)
+    elbow = names.index("l_elbow")
+    target = home[[names.index(n) for n in ARM]].copy()
+    target[4] += 0.4  # flex the elbow: the PS Move pitches
+    steps = 150
+    for k in range(steps):
+        want = (k + 1) * DT_NS
+        L.command(k, target.tolist())
+        assert L.spin_until(lambda w=want: w in L.js and w in L.cp and w in L.imu, 5.0), k
+    b.check_alive()
+    # exactly one joint_states per command, stamps t_k = k * 2 ms
+    assert sorted(L.js) == [k * DT_NS for k in range(steps + 1)]
+    q_end = np.array(L.js[steps * DT_NS].position)
+    assert q_end[elbow] - home[elbow] > 0.2  # moved towards the target (PD at 500 Hz)
+    assert np.allclose(
+        np.delete(q_end, [names.index(n) for n in ARM]),
+        np.delete(home, [names.index(n) for n in ARM]),
+        atol=0.05,
+    )
+    # the cart-pole saw F_k = force_from_gyro(gyro pitch of the Imu stamped t_{k+1})
+    ref = CartPole()
+    for k in range(1, steps + 1):
+        gyro = L.imu[k * DT_NS].angular_velocity.y
+        f = float(force_from_gyro(gyro))
+        ref.step([f])
+        cp = L.cp[k * DT_NS]
+        assert cp.name == ["cart", "pole"]
+        assert cp.effort[0] == pytest.approx(f, abs=0, rel=0)
+        assert np.array_equal(
+            [cp.position[0], cp.velocity[0], cp.position[1], cp.velocity[1]], ref.state[0]
+        )
+    peak = max(abs(m.effort[0]) for m in L.cp.values())
+    assert peak > 0.5  # the arm motion did push the cart
+    assert abs(L.cp[steps * DT_NS].position[0]) > 0.0  # and it moved
+    assert L.dropped == {"/sim/dropped": 0, "/cartpole/dropped": 0}
+
+
+def test_bad_input_is_dropped_logged_and_posture_held(
+    system: tuple[Bringup, Learner], tmp_path: Path
+) -> None:
+    b, L = system
+    assert L.call("/sim/reset").success and L.call("/cartpole/reset").success
+    assert L.spin_until(lambda: 0 in L.js and 0 in L.cp)
+    home = [L.js[0].position[L.js[0].name.index(n)] for n in ARM]
+    bad = [
+        dict(
+            q=home,
+            names=["torso_yaw", "l_shoulder_pitch", "l_shoulder_roll", "l_shoulder_yaw", "nose"],
+        ),
+        dict(q=home[:4]),  # wrong length
+        dict(q=[float("nan"), *home[1:]]),
+        dict(q=[5.0, *home[1:]]),  # torso_yaw beyond its range
+    ]
+    for i, case in enumerate(bad):
+        L.command(0, case["q"], None, case.get("names", ARM))
+        assert L.spin_until(lambda i=i: L.dropped.get("/sim/dropped") == i + 1), case
+    L.command(7, home)  # stale stamp: the sim is at t = 0
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 5)
+    imu = Imu()
+    imu.header.stamp.sec = 1
+    imu.angular_velocity.y = float("inf")
+    L.imu_pub.publish(imu)
+    assert L.spin_until(lambda: L.dropped.get("/cartpole/dropped") == 1)
+    L.spin_until(lambda: False, 0.3)
+    assert sorted(L.js) == [0] and sorted(L.cp) == [0]  # nothing stepped
+    # the posture is held: a good command afterwards steps from home
+    L.command(0, home)
+    assert L.spin_until(lambda: DT_NS in L.js)
+    q1 = [L.js[DT_NS].position[L.js[DT_NS].name.index(n)] for n in ARM]
+    assert np.allclose(q1, home, atol=1e-3)
+    b.check_alive()
+    log = (tmp_path / "logs" / "sim_node.log").read_text()
+    assert "dropped message #1: joint_commands: expected distinct names" in log
+    blog = (tmp_path / "logs" / "bridge_node.log").read_text()
+    assert "dropped message #1: psmove/imu: expected a finite angular velocity" in blog
