@@ -14,10 +14,10 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 from psmove_bridge.cartpole import CartPole, CartPoleParams, force_from_gyro, success
-from robot_sim_bridge import sim as simmod
+from rpgpe_learner.tasks import CARTPOLE_JOINTS, CartPoleTask, cartpole_step_reward
 from test_cartpole import _lqr_upright
 
-from rpgpe_learner.tasks import CARTPOLE_JOINTS, CartPoleTask, cartpole_step_reward
+from robot_sim_bridge import sim as simmod
 
 
 def _pitch_row(model: mujoco.MjModel, data: mujoco.MjData, dofs: np.ndarray) -> np.ndarray:
@@ -77,8 +77,10 @@ def test_robot_can_swing_up_the_virtual_cartpole_within_2_s() -> None:
         pole.step(force[k : k + 1])
         psi[k] = pole.state[0, 2]
     ok, worst = success(psi, p.dt, window=task.success_window, tolerance=task.success_angle)
-    print(f"worst |psi| last 0.5 s {float(worst):.3f} rad, first up "
-          f"{np.argmax(np.abs(psi) < 0.3) * p.dt:.2f} s, return {ret:.1f}")
+    print(
+        f"worst |psi| last 0.5 s {float(worst):.3f} rad, first up "
+        f"{np.argmax(np.abs(psi) < 0.3) * p.dt:.2f} s, return {ret:.1f}"
+    )
     assert abs(psi[0]) > 3.0  # it did start hanging
     assert bool(ok), f"worst |psi| over the last 0.5 s: {float(worst):.3f} rad"
     assert np.argmax(np.abs(psi) < task.success_angle) * p.dt < 1.3  # measured 1.14 s

@@ -19,11 +19,14 @@ setup(
     zip_safe=False,
     maintainer="rpgpe maintainers",
     maintainer_email="maintainers@rpgpe.dev",
-    description="Stereo-camera ball tracker: colour detection, triangulation, ballistic fit, plane crossing.",
+    description=(
+        "Stereo-camera ball tracker: colour detection, triangulation, "
+        "ballistic fit, plane crossing."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'tracker_node = ball_tracker.tracker_node:main',
+            "tracker_node = ball_tracker.tracker_node:main",
         ],
     },
 )

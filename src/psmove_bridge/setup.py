@@ -23,7 +23,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'bridge_node = psmove_bridge.bridge_node:main',
+            "bridge_node = psmove_bridge.bridge_node:main",
         ],
     },
 )

@@ -20,11 +20,14 @@ setup(
     zip_safe=False,
     maintainer="rpgpe maintainers",
     maintainer_email="maintainers@rpgpe.dev",
-    description="Simulated CB-i upper body in MuJoCo with its 500 Hz joint PD controller, PS Move and stereo cameras.",
+    description=(
+        "Simulated CB-i upper body in MuJoCo with its 500 Hz joint PD controller, "
+        "PS Move and stereo cameras."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'sim_node = robot_sim_bridge.sim_node:main',
+            "sim_node = robot_sim_bridge.sim_node:main",
         ],
     },
 )

@@ -19,13 +19,16 @@ setup(
     zip_safe=False,
     maintainer="rpgpe maintainers",
     maintainer_email="maintainers@rpgpe.dev",
-    description="Recursive importance-weighted PGPE learner (R-IW-PGPE), its policies, runner and learner node.",
+    description=(
+        "Recursive importance-weighted PGPE learner (R-IW-PGPE), its policies, "
+        "runner and learner node."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            'rpgpe = rpgpe_learner.cli:main',
-            'learner_node = rpgpe_learner.learner_node:main',
-            'episode_player = rpgpe_learner.player:main',
+            "rpgpe = rpgpe_learner.cli:main",
+            "learner_node = rpgpe_learner.learner_node:main",
+            "episode_player = rpgpe_learner.player:main",
         ],
     },
 )

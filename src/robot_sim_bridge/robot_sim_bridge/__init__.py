@@ -1,1 +1,1 @@
-"""Simulated CB-i upper body in MuJoCo with its 500 Hz joint PD controller, PS Move and stereo cameras."""
+"""Simulated CB-i upper body in MuJoCo: 500 Hz joint PD controller, PS Move, stereo cameras."""

@@ -17,6 +17,7 @@ No rclpy here: this module is shared by the simulator and the ball tracker.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,7 +69,7 @@ def intrinsics(fovy_deg: float, width: int, height: int) -> FloatArray:
     return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-def from_mujoco(model: object, data: object, camera: str, width: int, height: int) -> PinholeCamera:
+def from_mujoco(model: Any, data: Any, camera: str, width: int, height: int) -> PinholeCamera:
     """Build the pinhole model of MuJoCo camera ``camera`` from ``model``/``data``.
 
     ``data`` must have had ``mj_forward`` (or a step) so that ``cam_xpos``/``cam_xmat`` are set.
@@ -78,9 +79,9 @@ def from_mujoco(model: object, data: object, camera: str, width: int, height: in
     cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     if cam_id < 0:
         raise ValueError(f"camera: expected the name of a camera in the model, got {camera!r}")
-    fovy = float(model.cam_fovy[cam_id])  # type: ignore[attr-defined]
-    R_mj = np.asarray(data.cam_xmat[cam_id], dtype=float).reshape(3, 3)  # type: ignore[attr-defined]
-    p = np.asarray(data.cam_xpos[cam_id], dtype=float).copy()  # type: ignore[attr-defined]
+    fovy = float(model.cam_fovy[cam_id])
+    R_mj = np.asarray(data.cam_xmat[cam_id], dtype=np.float64).reshape(3, 3)
+    p = np.array(data.cam_xpos[cam_id], dtype=np.float64)
     return PinholeCamera(width, height, intrinsics(fovy, width, height), R_mj @ _MJ_TO_OPTICAL, p)
 
 

@@ -60,16 +60,31 @@ def build_parser() -> argparse.ArgumentParser:
     learn = sub.add_parser("learn", help="run a learning experiment")
     learn.add_argument("--task", choices=TASKS, default=None, help="default: cartpole")
     learn.add_argument("--method", choices=METHODS, default=None, help="default: riwpgpe")
-    learn.add_argument("--iterations", type=_positive_int, default=None,
-                       help="total iterations of N trials (default: learner_node.yaml)")
+    learn.add_argument(
+        "--iterations",
+        type=_positive_int,
+        default=None,
+        help="total iterations of N trials (default: learner_node.yaml)",
+    )
     learn.add_argument("--seed", type=_nonneg_int, default=None, help="default: 0")
     learn.add_argument("--transport", choices=("inprocess", "ros"), default="inprocess")
     learn.add_argument("--run-dir", type=Path, default=None, help="output directory")
-    learn.add_argument("--resume", type=Path, default=None, metavar="DIR",
-                       help="continue the run in DIR from its recorded episodes")
+    learn.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="continue the run in DIR from its recorded episodes",
+    )
     learn.add_argument("--no-record", action="store_true", help="do not write episode bags")
-    learn.add_argument("--set", type=_override, action="append", default=[], metavar="KEY=VALUE",
-                       help="override a task parameter, e.g. --set recursions=10")
+    learn.add_argument(
+        "--set",
+        type=_override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a task parameter, e.g. --set recursions=10",
+    )
     learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
@@ -105,28 +120,45 @@ def cmd_learn(args: argparse.Namespace) -> int:
         seed = args.seed if args.seed is not None else int(defaults.get("seed", 0))
         run_dir = args.run_dir or Path("runs") / f"{task}_{method}_seed{seed}"
         if (run_dir / "summary.json").exists():
-            print(f"rpgpe: {run_dir} already holds a run; use --resume {run_dir} to continue it "
-                  "or choose another --run-dir", file=sys.stderr)
+            print(
+                f"rpgpe: {run_dir} already holds a run; use --resume {run_dir} to continue it "
+                "or choose another --run-dir",
+                file=sys.stderr,
+            )
             return 2
         if args.transport == "ros":
             from rpgpe_learner.ros_transport import learn_over_ros
 
             summary = learn_over_ros(
-                task_name=task, method=method, iterations=iterations, seed=seed,
-                run_dir=run_dir, record=not args.no_record, overrides=overrides,
+                task_name=task,
+                method=method,
+                iterations=iterations,
+                seed=seed,
+                run_dir=run_dir,
+                record=not args.no_record,
+                overrides=overrides,
                 progress=None if args.quiet else print,
             )
         else:
-            print(f"rpgpe: {task} / {method} / seed {seed}: {iterations} iterations "
-                  f"in-process -> {run_dir}")
+            print(
+                f"rpgpe: {task} / {method} / seed {seed}: {iterations} iterations "
+                f"in-process -> {run_dir}"
+            )
             summary = runner.learn(
-                task_name=task, method=method, iterations=iterations, seed=seed,
-                run_dir=run_dir, record=not args.no_record, overrides=overrides,
+                task_name=task,
+                method=method,
+                iterations=iterations,
+                seed=seed,
+                run_dir=run_dir,
+                record=not args.no_record,
+                overrides=overrides,
                 progress=None if args.quiet else print,
             )
     last = summary["iterations"][-1]
-    print(f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
-          f"{last['mean_return']:.3f}, success {100 * last['success_rate']:.0f}%")
+    print(
+        f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
+        f"{last['mean_return']:.3f}, success {100 * last['success_rate']:.0f}%"
+    )
     try:
         from rpgpe_learner.plots import plot_run
 
@@ -160,8 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             player.main(args.args)
             return 0
     except KeyboardInterrupt:
-        print("rpgpe: interrupted; completed iterations are in the run directory",
-              file=sys.stderr)
+        print("rpgpe: interrupted; completed iterations are in the run directory", file=sys.stderr)
         return 130
     except (ValueError, FileNotFoundError) as exc:
         print(f"rpgpe: error: {exc}", file=sys.stderr)

@@ -40,7 +40,7 @@ CARTPOLE_JOINT_NAMES = ("cart", "pole")
 
 
 def _ns(t: float) -> int:
-    return int(round(t * 1e9))
+    return round(t * 1e9)
 
 
 def trial_records(
@@ -116,9 +116,7 @@ def _write_cartpole(path: Path, backend: Any, i: int, record: TrialRecord) -> No
             bag.write(
                 "/joint_commands",
                 t_k,
-                rec.joint_trajectory(
-                    t_k, task.joints, log["q_des"][k, i], log["qd_des"][k, i], 0
-                ),
+                rec.joint_trajectory(t_k, task.joints, log["q_des"][k, i], log["qd_des"][k, i], 0),
             )
             bag.write("/clock", t_next, rec.clock(t_next))
             bag.write(
@@ -162,8 +160,9 @@ def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord) -> 
                 bag.write(
                     f"/stereo/{side}/camera_info",
                     tn,
-                    rec.camera_info(tn, calib.left.K, P, calib.left.width, calib.left.height,
-                                    frame_id=frame),
+                    rec.camera_info(
+                        tn, calib.left.K, P, calib.left.width, calib.left.height, frame_id=frame
+                    ),
                 )
             if xyz is not None:
                 bag.write("/ball/position", tn, rec.point_stamped(tn, xyz))

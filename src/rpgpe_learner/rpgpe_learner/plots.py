@@ -33,8 +33,9 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     mean = [r["mean_return"] for r in rows]
     best = [r["max_return"] for r in rows]
     succ = [100.0 * r["success_rate"] for r in rows]
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True,
-                                   gridspec_kw={"height_ratios": [3, 1]})
+    fig, (ax1, ax2) = plt.subplots(
+        2, 1, figsize=(7, 5.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    )
     ax1.plot(it, mean, color="tab:red", label="mean return of the N trials")
     ax1.plot(it, best, color="tab:red", alpha=0.3, lw=1, label="best trial")
     ax1.set_ylabel("return R")

@@ -38,7 +38,9 @@ def resume_run(
     try:
         summary: dict[str, Any] = json.loads(summary_path.read_text())
     except FileNotFoundError:
-        raise ResumeError(f"{summary_path}: expected the summary.json of a run, found none") from None
+        raise ResumeError(
+            f"{summary_path}: expected the summary.json of a run, found none"
+        ) from None
     method, task_name, seed = summary["method"], summary["task"], int(summary["seed"])
     if method == "reinforce":
         raise ResumeError(
@@ -97,17 +99,23 @@ def resume_run(
         if i not in rows:
             rets = [r.ret for r in recs]
             rows[i] = {
-                "iteration": i, "trials_so_far": trials_so_far,
+                "iteration": i,
+                "trials_so_far": trials_so_far,
                 "mean_return": float(np.mean(rets)) if rets else float("nan"),
                 "max_return": float(np.max(rets)) if rets else float("nan"),
                 "success_rate": float(np.mean([r.extras.get("success", [0.0])[0] for r in recs]))
-                if recs else 0.0,
-                "valid": len(recs), "elapsed_s": float("nan"), "robot_time_s": 0.0,
+                if recs
+                else 0.0,
+                "valid": len(recs),
+                "elapsed_s": float("nan"),
+                "robot_time_s": 0.0,
                 "diagnostics": {"rebuilt_from_episodes": True},
             }
     summary["iterations"] = [rows[i] for i in range(k)]
-    total = iterations if iterations is not None else int(
-        summary.get("requested_iterations", len(summary["iterations"]))
+    total = (
+        iterations
+        if iterations is not None
+        else int(summary.get("requested_iterations", len(summary["iterations"])))
     )
     if progress is not None:
         progress(
@@ -118,6 +126,13 @@ def resume_run(
     if backend is None:
         backend = runner.make_backend(task, log=record)
     return runner.run_loop(
-        learner, backend, task_name, summary, run, total, record=record, progress=progress,
+        learner,
+        backend,
+        task_name,
+        summary,
+        run,
+        total,
+        record=record,
+        progress=progress,
         done_trials=partial or None,
     )

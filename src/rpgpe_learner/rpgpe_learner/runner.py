@@ -76,6 +76,7 @@ class CartPoleInProcess:
         log: bool = False,
     ) -> None:
         from psmove_bridge.cartpole import CartPoleParams
+
         from robot_sim_bridge import sim
 
         self.task = task
@@ -106,9 +107,7 @@ class CartPoleInProcess:
         pole.reset()
         idx = self.joint_idx
         q_all = sim.qpos()
-        ep = CartPoleEpisode(
-            self.task, params, q_all[:, idx], sim.q_min[idx], sim.q_max[idx]
-        )
+        ep = CartPoleEpisode(self.task, params, q_all[:, idx], sim.q_min[idx], sim.q_max[idx])
         if explorer is not None:
             ep.explorer = explorer
         cp = self.cartpole
@@ -127,8 +126,17 @@ class CartPoleInProcess:
             force = force_from_gyro(gyro[:, cp.gyro_axis], cp.gyro_gain, cp.force_limit)
             state = pole.step(force)
             if logs.on:  # commands at t_k, everything else at t_{k+1}
-                logs.put(k, q_des=q_des, qd_des=qd_des, q=sim.qpos(), qd=sim.qvel(),
-                         tau=sim.torques(), gyro=gyro, force=force, cartpole=state)
+                logs.put(
+                    k,
+                    q_des=q_des,
+                    qd_des=qd_des,
+                    q=sim.qpos(),
+                    qd=sim.qvel(),
+                    tau=sim.torques(),
+                    gyro=gyro,
+                    force=force,
+                    cartpole=state,
+                )
         self.last_log = dict(logs.data, **{f"initial_{k}": v for k, v in logs.initial.items()})
         comps = ep.components()
         return TrialBatch(
@@ -238,7 +246,7 @@ class BasketballInProcess:
         period = 1.0 / rig.rate_hz
         next_frame = 0
         frames: list[list[Any]] = [[] for _ in range(b)]
-        max_steps = int(round(task.flight_timeout / task.dt))
+        max_steps = round(task.flight_timeout / task.dt)
         k = 0
         while k < max_steps and not done.all():
             if k < k_steps:
@@ -262,10 +270,10 @@ class BasketballInProcess:
             sim.step()
             k += 1
         crossings = np.full((b, 3), np.nan)
-        for i, tr in enumerate(trackers):
+        for j, tr in enumerate(trackers):
             c = tr.crossing()
             if c is not None:
-                crossings[i] = c
+                crossings[j] = c
         self.last_log = {"frames": frames, "crossings": crossings, "plan": plan}
         cost = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)
         px, py = crossings[:, 0], crossings[:, 1]
@@ -293,7 +301,8 @@ class BasketballInProcess:
 class Learner(Protocol):
     """What the loop needs from a method: parameters to try, and an update from returns."""
 
-    iteration: int
+    @property
+    def iteration(self) -> int: ...
 
     def ask(self) -> tuple[FloatArray, Explorer | None]: ...
 
@@ -541,9 +550,14 @@ def _run_subset(
         for name, values in part.components.items():
             components[name] = np.full(n, np.nan)
             components[name][todo] = values
-    return TrialBatch(returns=returns, valid=valid, success=success, components=components,
-                      robot_time=robot_time,
-                      extras={"resumed_trials": np.array(sorted(done), dtype=float)})
+    return TrialBatch(
+        returns=returns,
+        valid=valid,
+        success=success,
+        components=components,
+        robot_time=robot_time,
+        extras={"resumed_trials": np.array(sorted(done), dtype=float)},
+    )
 
 
 def format_progress(row: IterationSummary, iterations: int) -> str:
@@ -564,6 +578,8 @@ def _task_dict(task: CartPoleTask | BasketballTask) -> dict[str, Any]:
 
 def default_sim_params() -> dict[str, Any]:
     return cfg.node_parameters("robot_sim_bridge", "sim_node")
+
+
 def default_cartpole_params() -> dict[str, Any]:
     return cfg.node_parameters("psmove_bridge", "bridge_node")
 

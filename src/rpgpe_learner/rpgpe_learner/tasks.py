@@ -117,7 +117,7 @@ class CartPoleTask:
 
     @property
     def steps(self) -> int:
-        return int(round(self.duration / self.dt))
+        return round(self.duration / self.dt)
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> CartPoleTask:
@@ -161,7 +161,7 @@ class CartPoleEpisode:
         self.returns = np.zeros(b)
         self.pole_sum = np.zeros(b)
         self.tracking_sum = np.zeros(b)
-        window = int(round(task.success_window / task.dt))
+        window = round(task.success_window / task.dt)
         self._success_from = task.steps - window
         self.max_abs_psi_window = np.zeros(b)
         #: Optional per-step action exploration (REINFORCE): ``act(features, mean) -> u``.
@@ -230,7 +230,7 @@ class BasketballTask:
 
     @property
     def steps(self) -> int:
-        return int(round(self.duration / self.dt))
+        return round(self.duration / self.dt)
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> BasketballTask:
@@ -278,10 +278,11 @@ def plan_basketball(
     nominal_velocity = np.asarray(nominal_velocity, dtype=float)
     if nominal_velocity.shape != (k, len(task.joints)):
         raise ValueError(
-            f"nominal_velocity: expected shape {(k, len(task.joints))}, got {nominal_velocity.shape}"
+            f"nominal_velocity: expected shape {(k, len(task.joints))}, "
+            f"got {nominal_velocity.shape}"
         )
     b = params.shape[0]
-    times = np.arange(k) * task.dt
+    times = np.arange(k, dtype=np.float64) * task.dt
     vel = np.empty((b, k, len(task.joints)))
     pos = np.empty_like(vel)
     theta = np.broadcast_to(np.asarray(q0, dtype=float), (b, len(task.joints))).copy()
@@ -298,9 +299,7 @@ def plan_basketball(
     return BasketballPlan(times=times, positions=pos, velocities=vel)
 
 
-def control_cost(
-    q: FloatArray, q_des: FloatArray, *, beta: float, gamma: float
-) -> FloatArray:
+def control_cost(q: FloatArray, q_des: FloatArray, *, beta: float, gamma: float) -> FloatArray:
     """Discounted control cost eq. 12 over a trial: ``sum_k gamma^k beta ||q_k - q_des_k||^2``.
 
     ``q`` and ``q_des`` (B, K, J).
