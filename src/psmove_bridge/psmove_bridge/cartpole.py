@@ -15,10 +15,12 @@ is at ``(eta + l sin psi, l cos psi)``: ``psi = 0`` upright, ``psi = +-pi`` hang
     (M + m) eta_dd + m l cos(psi) psi_dd = F + m l sin(psi) psi_d^2 - b_c eta_d
     m l cos(psi) eta_dd + J psi_dd       = m g l sin(psi) - b_p psi_d
 
-solved per cart by Cramer's rule (no BLAS, so a batch is bit-identical to a loop of
-single carts). Integration: one classical RK4 step per 2 ms control period with the force
-held constant over the period (zero-order hold); the step error is ~(omega dt)^5 ~ 1e-12
-relative, far below anything the reward can see.
+solved per cart by Cramer's rule, in plain Python floats cart by cart (for the small
+batches used here that is several times faster than NumPy on ``(B,)`` arrays, and a batch is
+bit-identical to a loop of single carts by construction). Integration: one classical RK4
+step per 2 ms control period with the force held constant over the period (zero-order
+hold); the step error is ~(omega dt)^5 ~ 1e-12 relative, far below anything the reward
+can see.
 
 Track ends
 ----------
@@ -39,6 +41,7 @@ Energy
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -357,18 +360,6 @@ class CartPole:
         return self.state.copy()
 
     # -- dynamics ----------------------------------------------------------------------
-    def _accel(
-        self, eta_d: FloatArray, psi: FloatArray, psi_d: FloatArray, force: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Accelerations ``(eta_dd, psi_dd)`` from the equations of motion (Cramer's rule)."""
-        ml, mgl, J, a11, bc, bp = self._consts
-        s = np.sin(psi)
-        mlc = ml * np.cos(psi)
-        rhs1 = force + ml * s * psi_d * psi_d - bc * eta_d
-        rhs2 = mgl * s - bp * psi_d
-        inv_det = 1.0 / (a11 * J - mlc * mlc)
-        return (J * rhs1 - mlc * rhs2) * inv_det, (a11 * rhs2 - mlc * rhs1) * inv_det
-
     def _check_force(self, force: ArrayLike) -> FloatArray:
         f = np.asarray(force, dtype=np.float64)
         if f.shape != (self.batch,):
@@ -399,50 +390,56 @@ class CartPole:
             ``force`` with the wrong shape or NaN/inf values (the state is left unchanged).
         """
         p = self.params
-        f = np.minimum(np.maximum(self._check_force(force), -p.force_limit), p.force_limit)
+        forces = self._check_force(force).tolist()
+        lim_f = p.force_limit
         h = p.dt
         hh = 0.5 * h
-        st = self.state
-        x0 = np.ascontiguousarray(st[:, 0])
-        v0 = np.ascontiguousarray(st[:, 1])
-        q0 = np.ascontiguousarray(st[:, 2])
-        w0 = np.ascontiguousarray(st[:, 3])
-
-        a1, b1 = self._accel(v0, q0, w0, f)
-        v1 = v0 + hh * a1
-        w1 = w0 + hh * b1
-        a2, b2 = self._accel(v1, q0 + hh * w0, w1, f)
-        v2 = v0 + hh * a2
-        w2 = w0 + hh * b2
-        a3, b3 = self._accel(v2, q0 + hh * w1, w2, f)
-        v3 = v0 + h * a3
-        w3 = w0 + h * b3
-        a4, b4 = self._accel(v3, q0 + h * w2, w3, f)
-
         sixth = h / 6.0
-        x = x0 + sixth * (v0 + 2.0 * (v1 + v2) + v3)
-        v = v0 + sixth * (a1 + 2.0 * (a2 + a3) + a4)
-        q = q0 + sixth * (w0 + 2.0 * (w1 + w2) + w3)
-        w = w0 + sixth * (b1 + 2.0 * (b2 + b3) + b4)
-
-        # Hard inelastic stops: project back, kill the outward velocity with an impulse
-        # that conserves the pole's generalized momentum. (Skipped when no cart is off
-        # the track: the masked updates would be the identity anyway.)
         lim = p.track_half_length
-        over = np.abs(x) >= lim
-        if np.any(over):
-            hit = over & (x * v > 0.0)
-            x = np.where(over, np.copysign(lim, x), x)
-            ml, _, J, _, _, _ = self._consts
-            w = np.where(hit, w + ml * np.cos(q) * v / J, w)
-            v = np.where(hit, 0.0, v)
-        self.at_stop = over
-
-        new = np.empty_like(st)
-        new[:, 0] = x
-        new[:, 1] = v
-        new[:, 2] = wrap_angle(q)
-        new[:, 3] = w
+        ml, mgl, J, a11, bc, bp = self._consts
+        sin, cos = math.sin, math.cos
+        two_pi = 2.0 * math.pi
+        rows = self.state.tolist()
+        at_stop = []
+        for row, f in zip(rows, forces, strict=True):
+            f = min(max(f, -lim_f), lim_f)
+            x0, v0, q0, w0 = row
+            # four evaluations of the equations of motion (Cramer's rule), classical RK4
+            s, c = sin(q0), ml * cos(q0)
+            r1, r2 = f + ml * s * w0 * w0 - bc * v0, mgl * s - bp * w0
+            d = 1.0 / (a11 * J - c * c)
+            a1, b1 = (J * r1 - c * r2) * d, (a11 * r2 - c * r1) * d
+            v1, w1, q1 = v0 + hh * a1, w0 + hh * b1, q0 + hh * w0
+            s, c = sin(q1), ml * cos(q1)
+            r1, r2 = f + ml * s * w1 * w1 - bc * v1, mgl * s - bp * w1
+            d = 1.0 / (a11 * J - c * c)
+            a2, b2 = (J * r1 - c * r2) * d, (a11 * r2 - c * r1) * d
+            v2, w2, q2 = v0 + hh * a2, w0 + hh * b2, q0 + hh * w1
+            s, c = sin(q2), ml * cos(q2)
+            r1, r2 = f + ml * s * w2 * w2 - bc * v2, mgl * s - bp * w2
+            d = 1.0 / (a11 * J - c * c)
+            a3, b3 = (J * r1 - c * r2) * d, (a11 * r2 - c * r1) * d
+            v3, w3, q3 = v0 + h * a3, w0 + h * b3, q0 + h * w2
+            s, c = sin(q3), ml * cos(q3)
+            r1, r2 = f + ml * s * w3 * w3 - bc * v3, mgl * s - bp * w3
+            d = 1.0 / (a11 * J - c * c)
+            a4, b4 = (J * r1 - c * r2) * d, (a11 * r2 - c * r1) * d
+            x = x0 + sixth * (v0 + 2.0 * (v1 + v2) + v3)
+            v = v0 + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            q = q0 + sixth * (w0 + 2.0 * (w1 + w2) + w3)
+            w = w0 + sixth * (b1 + 2.0 * (b2 + b3) + b4)
+            # hard inelastic stops: project back, kill the outward velocity with an impulse
+            # that conserves the pole's generalized momentum
+            over = abs(x) >= lim
+            if over:
+                if x * v > 0.0:
+                    w = w + ml * cos(q) * v / J
+                    v = 0.0
+                x = math.copysign(lim, x)
+            at_stop.append(over)
+            row[0], row[1], row[2], row[3] = x, v, math.pi - (math.pi - q) % two_pi, w
+        new = np.array(rows, dtype=np.float64).reshape(-1, 4)
+        self.at_stop = np.array(at_stop, dtype=bool)
         self.state = new
         return new.copy()
 

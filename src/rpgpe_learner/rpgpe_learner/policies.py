@@ -14,7 +14,7 @@ Parameter layouts (flattened, row-major)::
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,10 +37,12 @@ def normalised_gaussian_basis(sq_dist: NDArray) -> NDArray:
     sq_dist : array (B, M)
         Squared Mahalanobis distances ``(z - c_m)^T Sigma_m^-1 (z - c_m)``.
     """
+    # ufunc reductions directly (the same as np.max/np.sum, without their Python overhead,
+    # which dominates at the sizes of a control step)
     expo = -0.5 * np.minimum(sq_dist, _MAX_SQ_DIST)
-    expo = expo - np.max(expo, axis=-1, keepdims=True)
+    expo = expo - np.maximum.reduce(expo, axis=-1, keepdims=True)
     g = np.exp(expo)
-    return g / np.sum(g, axis=-1, keepdims=True)
+    return g / np.add.reduce(g, axis=-1, keepdims=True)
 
 
 def _batch_params(name: str, params: ArrayLike, dim: int) -> NDArray:
@@ -54,7 +56,7 @@ def _linear_outputs(params: NDArray, features: NDArray, n_outputs: int) -> NDArr
     """``u[b, j] = sum_k params[b, j, k] features[b, k]``, per row (no BLAS over the batch)."""
     B, F = features.shape
     w = params.reshape(B, n_outputs, F)
-    return np.sum(w * features[:, None, :], axis=-1)
+    return np.add.reduce(w * features[:, None, :], axis=-1)
 
 
 class FeedbackPolicy:
@@ -110,6 +112,7 @@ class FeedbackPolicy:
         self.widths = w
         self.n_outputs = n_outputs
         self.periodic = per
+        self._periodic_idx = [int(k) for k in np.flatnonzero(per)]
 
     @classmethod
     def cartpole(cls, n_outputs: int = 5) -> FeedbackPolicy:
@@ -165,11 +168,13 @@ class FeedbackPolicy:
 
     def _basis_and_offsets(self, z: NDArray) -> tuple[NDArray, NDArray]:
         d = z[:, None, :] - self.centers[None, :, :]  # (B, M, dz)
-        if np.any(self.periodic):
-            wrapped = np.mod(d + math.pi, 2.0 * math.pi) - math.pi
-            d = np.where(self.periodic, wrapped, d)
-        scaled = np.clip(d / self.widths, -_MAX_SCALED, _MAX_SCALED)
-        phi = normalised_gaussian_basis(np.sum(scaled * scaled, axis=-1))
+        for k in self._periodic_idx:  # wrap angle differences to [-pi, pi), in place
+            dk = d[:, :, k]
+            np.add(dk, math.pi, out=dk)
+            np.mod(dk, 2.0 * math.pi, out=dk)
+            np.subtract(dk, math.pi, out=dk)
+        scaled = np.minimum(np.maximum(d / self.widths, -_MAX_SCALED), _MAX_SCALED)
+        phi = normalised_gaussian_basis(np.add.reduce(scaled * scaled, axis=-1))
         return phi, d
 
     def features(self, z: ArrayLike) -> NDArray:
@@ -178,9 +183,29 @@ class FeedbackPolicy:
         ``u_j = params_j . features`` for each output ``j``.
         """
         phi, d = self._basis_and_offsets(self._states(z))
-        B = d.shape[0]
-        zt = np.concatenate([d, np.ones((B, self.n_basis, 1))], axis=-1)  # (B, M, dz+1)
-        return (phi[:, :, None] * zt).reshape(B, self.n_features)
+        B, M, dz = d.shape
+        out = np.empty((B, M, dz + 1))  # phi_m * [(z - c_m), 1]
+        np.multiply(phi[:, :, None], d, out=out[:, :, :dz])
+        out[:, :, dz] = phi
+        return out.reshape(B, self.n_features)
+
+    def bind(self, params: ArrayLike) -> Callable[[NDArray], NDArray]:
+        """``u(z)`` for fixed parameters (B, dim): the per-step fast path of a trial.
+
+        Validates ``params`` once; each call then evaluates exactly what ``self(params, z)``
+        does (same operations, bit-identical results) for ``z`` of shape (B, dz).
+        """
+        p = _batch_params("params", params, self.dim)
+        B = p.shape[0]
+        w = np.ascontiguousarray(p).reshape(B, self.n_outputs, self.n_features)
+
+        def evaluate(z: NDArray) -> NDArray:
+            f = self.features(z)
+            if f.shape[0] != B:
+                raise ValueError(f"z: expected {B} rows to match params, got {f.shape[0]}")
+            return np.add.reduce(w * f[:, None, :], axis=-1)
+
+        return evaluate
 
     def __call__(self, params: ArrayLike, z: ArrayLike) -> NDArray:
         """Actions ``u`` (B, J) for parameters (B, dim) and feedback states ``z`` (B, dz)."""

@@ -77,7 +77,7 @@ def cartpole_step_reward(
     """
     pole = np.exp(-alpha * psi * psi)
     err = q - q_des
-    tracking = beta * np.sum(err * err, axis=-1)
+    tracking = beta * np.add.reduce(err * err, axis=-1)
     return pole - tracking, {"pole": pole, "tracking": tracking}
 
 
@@ -154,6 +154,7 @@ class CartPoleEpisode:
                 f"params: expected shape (B, {self.policy.dim}), got {self.params.shape}"
             )
         b = self.params.shape[0]
+        self._u = self.policy.bind(self.params)
         self.theta_des = np.array(q0, dtype=float).reshape(b, len(task.joints))
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
@@ -185,11 +186,11 @@ class CartPoleEpisode:
         self.tracking_sum += disc * comp["tracking"]
         if self.k >= self._success_from:
             np.maximum(self.max_abs_psi_window, np.abs(psi), out=self.max_abs_psi_window)
-        u = self.policy(self.params, z)
+        u = self._u(z)
         if self.explorer is not None:
             u = self.explorer.act(self.policy.features(z), u)
-        u = np.clip(u, -t.max_joint_velocity, t.max_joint_velocity)
-        self.theta_des = np.clip(self.theta_des + t.dt * u, self.lower, self.upper)
+        u = np.minimum(np.maximum(u, -t.max_joint_velocity), t.max_joint_velocity)
+        self.theta_des = np.minimum(np.maximum(self.theta_des + t.dt * u, self.lower), self.upper)
         self.k += 1
         return self.theta_des, u
 
