@@ -65,7 +65,24 @@ def bench_core(repeats: int = 15) -> int:
     return 0 if ok else 1
 
 
-BENCHMARKS: dict[str, Callable[[], int]] = {"core": bench_core}
+def bench_inprocess() -> int:
+    from rpgpe_learner.bench_inprocess import bench_inprocess as run
+
+    return run()
+
+
+def bench_sim() -> int:
+    from robot_sim_bridge.bench import bench_sim as run
+
+    run()
+    return 0
+
+
+BENCHMARKS: dict[str, Callable[[], int]] = {
+    "core": bench_core,
+    "sim": bench_sim,
+    "inprocess": bench_inprocess,
+}
 
 
 def main(what: str) -> int:
