@@ -87,6 +87,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
+    rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
+    rep.add_argument("experiment", choices=("fig4", "fig5", "basketball"))
+    rep.add_argument("--seeds", type=_positive_int, default=5, help="seeds per curve (5)")
+    rep.add_argument(
+        "--iterations",
+        type=_positive_int,
+        default=None,
+        help="iterations per run (default: fig4/fig5 100, basketball 100)",
+    )
+    rep.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="parallel runs (default: the number of cores)",
+    )
+    rep.add_argument(
+        "--test-shots",
+        type=_positive_int,
+        default=50,
+        help="basketball: shots with the final parameters (50)",
+    )
+    rep.add_argument("--out", type=Path, default=None, help="default: results/<experiment>")
+    rep.add_argument(
+        "--smoke", action="store_true", help="a few iterations of one seed, to check the pipeline"
+    )
+
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
     plot.add_argument("run_dir", type=Path)
 
@@ -177,6 +203,22 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "learn":
             return cmd_learn(args)
+        if args.command == "reproduce":
+            from rpgpe_learner.reproduce import run_experiment
+
+            seeds, iterations, shots = args.seeds, args.iterations or 100, args.test_shots
+            if args.smoke:
+                seeds, iterations, shots = 1, args.iterations or 2, min(shots, 2)
+            out = args.out or Path("results") / (args.experiment + ("_smoke" if args.smoke else ""))
+            run_experiment(
+                args.experiment,
+                out,
+                seeds=seeds,
+                iterations=iterations,
+                workers=args.workers,
+                test_shots=shots,
+            )
+            return 0
         if args.command == "plot":
             from rpgpe_learner.plots import plot_run
 

@@ -492,8 +492,11 @@ def run_loop(
         todo = np.arange(params.shape[0])
         if done_trials:
             todo = np.array([i for i in todo if i not in done_trials], dtype=int)
+        begin = getattr(backend, "begin_iteration", None)
+        if begin is not None:  # e.g. the ROS backend: it records its own episodes
+            begin(it, mean, std, todo)
         batch = _run_subset(backend, it, params, explorer, todo, done_trials or {})
-        if record and todo.size:
+        if record and todo.size and not getattr(backend, "records_episodes", False):
             from rpgpe_learner.episodes import record_batch
 
             record_batch(run, it, task_name, backend, params, mean, std, batch, trials=todo)
@@ -514,10 +517,29 @@ def run_loop(
         )
         rows.append(row.__dict__)
         summary["elapsed_s"] = row.elapsed_s
+        save_rho(run, learner)
         write_json(run / "summary.json", summary)
         if progress is not None:
             progress(format_progress(row, iterations))
     return summary
+
+
+def save_rho(run: Path, learner: Learner) -> None:
+    """``run/rho.npz``: the current rho (mean, std) after the last update, atomically."""
+    mean, std = learner.rho()
+    tmp = run / "rho.tmp.npz"
+    np.savez(tmp, mean=mean, std=std, iteration=learner.iteration)
+    tmp.replace(run / "rho.npz")
+
+
+def load_rho(run: str | Path) -> tuple[FloatArray, FloatArray]:
+    """The (mean, std) saved by the last iteration of the run in ``run``."""
+    path = Path(run) / "rho.npz"
+    try:
+        with np.load(path) as f:
+            return np.array(f["mean"]), np.array(f["std"])
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: expected the rho.npz of a run, found none") from None
 
 
 def _run_subset(
