@@ -174,7 +174,7 @@ def summarise(experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]])
     """Per group: final return (mean, std over seeds), iterations/trials to first success."""
     groups: dict[str, dict[str, Any]] = {}
     for g in dict.fromkeys(s.group for s in specs):
-        per_seed = []
+        per_seed: list[dict[str, Any]] = []
         for s in (s for s in specs if s.group == g):
             rs = [r for r in rows if r["run"] == s.name]
             first = _first(rs, lambda r: r["success_rate"] > 0)
@@ -216,12 +216,12 @@ def _success_definition(experiment: str) -> str:
     return "a trial whose pole stays within 0.3 rad of upright over the last 0.5 s"
 
 
-def _mean_std(values: list[float]) -> dict[str, float]:
+def _mean_std(values: list[Any]) -> dict[str, float]:
     a = np.asarray(values, dtype=float)
     return {"mean": float(np.mean(a)), "std": float(np.std(a))}
 
 
-def _median_inf(values: list[int | None]) -> float | None:
+def _median_inf(values: list[Any]) -> float | None:
     a = np.array([math.inf if v is None else float(v) for v in values])
     if a.size == 0:
         return None
