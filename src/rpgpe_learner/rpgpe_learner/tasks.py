@@ -226,7 +226,7 @@ class BasketballTask:
     reuse: int = 10  # L
     recursions: int = 10  # S
     learning_rate: float = 0.05
-    initial_std: float = 0.5  # rad/s of desired joint velocity per basis weight
+    initial_std: float = 2.0  # rad/s of desired joint velocity per basis weight
     max_joint_velocity: float = 12.0  # rad/s
 
     @property

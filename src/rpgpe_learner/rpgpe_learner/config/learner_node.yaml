@@ -37,5 +37,6 @@ learner_node:
       reuse: 10               # L
       recursions: 10          # S
       learning_rate: 0.05
-      initial_std: 0.5
+      initial_std: 2.0        # rad/s per basis weight: wide enough that throws of different
+                              # lengths occur from the start (0.5 barely moves the ball)
       max_joint_velocity: 12.0
