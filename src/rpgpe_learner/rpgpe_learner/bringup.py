@@ -394,6 +394,7 @@ class Bringup:
             env=full_env,
             cwd=str(self.run_dir),
             start_new_session=True,  # Ctrl-C reaches us; we forward it (see module docstring)
+            preexec_fn=_default_signals,
         )
         proc = NodeProcess(name, package, executable, argv, log_path, popen, log_file, may_exit)
         self.nodes[name] = proc
@@ -514,3 +515,14 @@ class Bringup:
         codes = {name: p.returncode for name, p in self.nodes.items()}
         _LOG.info("stopped: %s", codes)
         return codes
+
+
+def _default_signals() -> None:
+    """In the child before exec: default SIGINT/SIGTERM dispositions.
+
+    An ignored signal stays ignored across exec, so a supervisor started with SIGINT ignored
+    (nohup, some CI runners, a process whose rclpy replaced the handler) would otherwise
+    start nodes that cannot be stopped with SIGINT.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
