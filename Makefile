@@ -11,7 +11,7 @@ export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 RUN_DIR ?= runs/demo
 
-.PHONY: venv build run test lint typecheck pytest bench clean
+.PHONY: venv build run test lint typecheck pytest bench reproduce clean
 
 venv: $(VENV)/.installed
 $(VENV)/.installed: requirements.txt
@@ -43,6 +43,12 @@ test: build lint typecheck pytest
 
 bench: build
 	$(BIN)/rpgpe bench all
+
+# The paper's experiments (long: see docs/results.md for the time each takes here).
+reproduce: build
+	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4
+	$(BIN)/rpgpe reproduce fig5 --seeds 5 --iterations 60 --out results/fig5
+	$(BIN)/rpgpe reproduce basketball --seeds 2 --iterations 100 --out results/basketball
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log $(VENV)
