@@ -79,6 +79,8 @@ class BridgeNode(Node):
         av = msg.angular_velocity
         w = (av.x, av.y, av.z)
         t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        if t_ns == 0:  # the state a sim/reset announces: there is no step F_k to take
+            return
         if not all(math.isfinite(x) for x in w):
             return self.drop(f"psmove/imu: expected a finite angular velocity, got {w}")
         if max(abs(x) for x in w) > self.max_rate:

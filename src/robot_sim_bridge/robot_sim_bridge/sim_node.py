@@ -286,8 +286,8 @@ class SimNode(Node):
             msg.header.frame_id = "stereo_left_optical"
             msg.data = img.tobytes()
             info.header.stamp = stamp
+            pinfo.publish(info)  # first: the tracker needs the calibration before a pair
             pub.publish(msg)
-            pinfo.publish(info)
         return t_ns
 
     # ---------------------------------------------------------------- validation

@@ -78,10 +78,17 @@ def bench_sim() -> int:
     return 0
 
 
+def bench_ros() -> int:
+    from rpgpe_learner.bench_ros import bench_ros as run
+
+    return run()
+
+
 BENCHMARKS: dict[str, Callable[[], int]] = {
     "core": bench_core,
     "sim": bench_sim,
     "inprocess": bench_inprocess,
+    "ros": bench_ros,
 }
 
 

@@ -5,6 +5,9 @@ the return. Sampling is seeded per iteration (``default_rng([seed, k])``) and ``
 deterministic, so replaying the recorded iterations in order reproduces rho and the database
 bit for bit (``RIWPGPE.replay`` checks that every recorded w is what ``ask`` draws). Trials of
 an iteration that was cut short are kept; only the missing trials run again.
+
+A run made over ROS (``"transport": "ros"`` in its summary) continues over ROS
+(``ros_transport.resume_over_ros``: the nodes are started again and learner_node resumes).
 """
 
 from __future__ import annotations
@@ -47,6 +50,12 @@ def resume_run(
             "method: resume needs a PGPE-family run (pgpe, iwpgpe, riwpgpe), got 'reinforce' "
             "(its per-step exploration noise is not recorded)"
         )
+    if backend is None and summary.get("transport") == "ros":
+        # a ROS run continues over ROS: learner_node (resume:=true) calls back into this
+        # function with its ROS backend
+        from rpgpe_learner.ros_transport import resume_over_ros
+
+        return resume_over_ros(run, iterations=iterations, record=record, progress=progress)
     scan = scan_run(run)
     for skipped in scan.skipped:
         if progress is not None:

@@ -1,0 +1,51 @@
+# Hardware profile: `rpgpe learn --transport ros` with profile "hardware"
+# (ros_transport.learn_over_ros(..., profile="hardware")).
+#
+# sim_node is NOT started. ros_transport starts only bridge_node (cart-pole) or tracker_node
+# (basketball) and learner_node, with the parameters below, on the run's ROS_DOMAIN_ID; the
+# drivers of the real robot, the PS Move and the stereo camera must already run on that
+# domain and speak exactly the topics listed under `drivers` (standard interfaces only).
+#
+# Time: every node uses the wall clock (use_sim_time false, nobody publishes /clock); all
+# stamps are wall-clock stamps of the drivers. Real-time mode: no lockstep; the drivers run
+# at their own rates, the learner takes one policy step per cartpole/joint_states message
+# (one 2 ms cart-pole step, driven by each PS Move Imu) with the newest joint_states, and
+# stamps its one-point commands with the wall clock. A basketball shot is one trajectory
+# (time_from_start i * 2 ms) that the robot driver executes by its own clock.
+#
+# Watchdog: a trial with no awaited message for learner_node's ros.step_timeout seconds
+# (the cart-pole steps at 500 Hz, so 0.5 s is 250 missed steps), or with a change of any
+# drop counter (cartpole/dropped, ball/dropped), is invalid and not used by the learner.
+# Not covered here: bringing the robot back to its home posture between trials (the real
+# robot driver's job; the learner starts every trial from the posture it measures).
+hardware:
+  learner_node:
+    ros.mode: realtime          # lockstep | realtime
+    ros.reset_sim: false        # no sim/reset service: only cartpole/reset, ball/reset
+    ros.step_timeout: 0.5       # s without an awaited message -> trial invalid
+    use_sim_time: false
+  bridge_node:
+    use_sim_time: false
+    ros.qos_depth: 10           # the PS Move driver is not lockstepped: keep a few
+  tracker_node:
+    use_sim_time: false
+  drivers:
+    robot_driver:               # the CB-i's joint-level controller (PD at 500 Hz)
+      publishes:
+        /joint_states: sensor_msgs/msg/JointState   # 500 Hz; 15 joints (docs/CONVENTIONS.md),
+                                                    # position, velocity, effort
+      subscribes:
+        /joint_commands: trajectory_msgs/msg/JointTrajectory  # one point: hold it;
+                                                    # several: execute at time_from_start
+    psmove_driver:              # PS Move controller in the robot's left hand
+      publishes:
+        /psmove/imu: sensor_msgs/msg/Imu            # gyro in angular_velocity (rad/s, frame
+                                                    # psmove), >= 500 Hz, increasing stamps
+    stereo_driver:              # basketball only: the rectified stereo pair
+      publishes:
+        /stereo/left/image_raw: sensor_msgs/msg/Image        # rgb8
+        /stereo/right/image_raw: sensor_msgs/msg/Image
+        /stereo/left/camera_info: sensor_msgs/msg/CameraInfo
+        /stereo/right/camera_info: sensor_msgs/msg/CameraInfo
+        /stereo/left/pose: geometry_msgs/msg/PoseStamped     # latched, left optical frame
+                                                             # in the world (calibration)

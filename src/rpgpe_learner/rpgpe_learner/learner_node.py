@@ -1,0 +1,143 @@
+"""ROS node of the learner: the R-IW-PGPE loop of ``runner.run_loop`` over topics.
+
+The trials run through :mod:`rpgpe_learner.ros_backend` (docs/ros_protocol.md); the loop,
+``summary.json`` and the progress lines are the in-process runner's (``"transport": "ros"``).
+The node exits with code 0 when the requested iterations are done. Parameters (one block):
+
+    task, method, iterations, seed, run_dir, record   as ``rpgpe learn``
+    overrides            JSON object of task parameters (``--set KEY=VALUE``)
+    resume               continue the run in run_dir from its episode bags (resume.resume_run)
+    ros.mode             lockstep (simulation) | realtime (hardware drivers)
+    ros.reset_sim        call sim/reset before each trial (false: no simulator)
+    ros.step_timeout     s without an awaited message before a trial is invalid (watchdog)
+
+Progress lines are logged as ``progress: <line>`` (ros_transport shows them).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from rpgpe_learner import runner
+from rpgpe_learner.ros_backend import BasketballOverRos, CartPoleOverRos
+
+PARAMETERS: tuple[tuple[str, Any], ...] = (
+    ("task", "cartpole"),
+    ("method", "riwpgpe"),
+    ("iterations", 1),
+    ("seed", 0),
+    ("run_dir", ""),
+    ("record", True),
+    ("overrides", "{}"),
+    ("resume", False),
+    ("ros.mode", "lockstep"),
+    ("ros.reset_sim", True),
+    ("ros.step_timeout", 5.0),
+)
+
+
+class LearnerNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("learner_node", **kwargs)
+        for key, value in PARAMETERS:
+            self.declare_parameter(key, value)
+        p = {key: self.get_parameter(key).value for key, _ in PARAMETERS}
+        if not p["run_dir"]:
+            raise ValueError("run_dir: expected a directory, got an empty string")
+        try:
+            overrides = json.loads(p["overrides"] or "{}")
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"overrides: expected a JSON object, got {p['overrides']!r}") from exc
+        if not isinstance(overrides, dict):
+            raise ValueError(f"overrides: expected a JSON object, got {p['overrides']!r}")
+        self.params = p
+        self.overrides: dict[str, Any] = overrides
+        self.run_dir = Path(p["run_dir"]).resolve()
+        if p["resume"]:  # the run's own task, method and seed
+            summary = json.loads((self.run_dir / "summary.json").read_text())
+            self.task_name = summary["task"]
+            self.overrides = summary.get("overrides") or {}
+        else:
+            self.task_name = p["task"]
+
+    def backend(self, executor: Any) -> CartPoleOverRos | BasketballOverRos:
+        task = runner.make_task(self.task_name, self.overrides)
+        kwargs = dict(
+            record=bool(self.params["record"]),
+            mode=str(self.params["ros.mode"]),
+            reset_sim=bool(self.params["ros.reset_sim"]),
+            step_timeout=float(self.params["ros.step_timeout"]),
+            log=self.get_logger().warning,
+        )
+        if isinstance(task, runner.CartPoleTask):
+            return CartPoleOverRos(task, self, executor, self.run_dir, **kwargs)
+        return BasketballOverRos(task, self, executor, self.run_dir, **kwargs)
+
+    def progress(self, line: str) -> None:
+        self.get_logger().info(f"progress: {line}")
+
+    def run(self, executor: Any) -> dict[str, Any]:
+        backend = self.backend(executor)
+        p = self.params
+        self.get_logger().info(
+            f"learner_node ready: {self.task_name} / {p['method']} / seed {p['seed']}, "
+            f"{p['iterations']} iterations, mode {p['ros.mode']} -> {self.run_dir}"
+        )
+        if p["resume"]:
+            from rpgpe_learner.resume import resume_run
+
+            return resume_run(
+                self.run_dir,
+                iterations=int(p["iterations"]),
+                record=bool(p["record"]),
+                progress=self.progress,
+                backend=backend,
+            )
+        return runner.learn(
+            task_name=self.task_name,
+            method=str(p["method"]),
+            iterations=int(p["iterations"]),
+            seed=int(p["seed"]),
+            run_dir=self.run_dir,
+            record=bool(p["record"]),
+            overrides=self.overrides,
+            backend=backend,
+            progress=self.progress,
+            transport="ros",
+        )
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
+
+    node = None
+    code = 0
+    try:
+        node = LearnerNode()
+        executor = EventsExecutor()
+        executor.add_node(node)
+        summary = node.run(executor)
+        last = summary["iterations"][-1] if summary["iterations"] else {}
+        node.get_logger().info(
+            f"learner_node done: {last.get('trials_so_far', 0)} trials -> "
+            f"{node.run_dir / 'summary.json'}"
+        )
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

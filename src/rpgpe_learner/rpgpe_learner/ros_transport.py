@@ -1,0 +1,193 @@
+"""``rpgpe learn --transport ros``: the learning run as separate ROS 2 processes.
+
+:func:`learn_over_ros` starts, from the colcon install space (``make build``) through
+:class:`~rpgpe_learner.bringup.Bringup`, on one ROS domain of its own:
+
+* profile ``sim`` (default): ``sim_node`` (lockstep), ``bridge_node`` (cart-pole) or
+  ``tracker_node`` (basketball), and ``learner_node``;
+* profile ``hardware`` (``config/hardware.yaml``): no simulator; ``bridge_node`` or
+  ``tracker_node`` and ``learner_node`` in real-time mode, against the robot, PS Move and
+  stereo camera drivers, which must already run (the file lists their topics).
+
+Parameters go to the learner with ``-p`` (task, method, seed, iterations, run_dir,
+overrides as JSON); logs are ``run_dir/logs/<node>.log``. The learner's progress lines are
+shown through ``progress`` as it logs them. Every process is stopped (SIGINT, then SIGTERM,
+then SIGKILL) on completion, on Ctrl-C, and when any of them dies (:class:`NodeDied` names
+it). The summary is the learner's ``run_dir/summary.json`` (``"transport": "ros"``).
+
+Resume (``rpgpe learn --resume DIR`` of a ROS run, :func:`resume_over_ros`) continues over
+ROS: learner_node with ``resume:=true`` rebuilds rho and the database from the episode bags
+(``resume.resume_run``) and runs only the missing trials.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup, NodeDied
+
+PROFILES = ("sim", "hardware")
+HARDWARE_FILE = Path(__file__).resolve().parent / "config" / "hardware.yaml"
+_DEVICE_NODES = {
+    "cartpole": ("psmove_bridge", "bridge_node"),
+    "basketball": ("ball_tracker", "tracker_node"),
+}
+
+
+class RosTransportError(RuntimeError):
+    """The ROS run could not be completed (a node died, nothing progressed, bad profile)."""
+
+
+def hardware_profile(path: str | Path = HARDWARE_FILE) -> dict[str, Any]:
+    """The ``hardware`` mapping of config/hardware.yaml (nodes, parameters, driver topics)."""
+    doc = yaml.safe_load(Path(path).read_text())
+    if not isinstance(doc, dict) or not isinstance(doc.get("hardware"), dict):
+        raise ValueError(f"{path}: expected a top-level 'hardware:' mapping, got {doc!r}")
+    return dict(doc["hardware"])
+
+
+def default_domain_id() -> int:
+    """A ROS_DOMAIN_ID of this run: from the pid (1..200), so parallel runs do not meet."""
+    return 1 + os.getpid() % 200
+
+
+def learn_over_ros(
+    *,
+    task_name: str,
+    method: str,
+    iterations: int,
+    seed: int,
+    run_dir: str | Path,
+    record: bool = True,
+    overrides: dict[str, Any] | None = None,
+    progress: Callable[[str], None] | None = print,
+    profile: str = "sim",
+    domain_id: int | None = None,
+    install_dir: str | Path = DEFAULT_INSTALL_DIR,
+    resume: bool = False,
+    ready_timeout: float = 60.0,
+    on_started: Callable[[Bringup], None] | None = None,
+) -> dict[str, Any]:
+    """Run the learning loop over ROS; returns the summary document (as ``runner.learn``).
+
+    ``on_started`` (tests) is called with the Bringup once every node is ready.
+
+    Raises:
+        ValueError: unknown task or profile.
+        NodeDied: a node exited unexpectedly (its name, exit code and log tail).
+        RosTransportError: the learner finished without a summary.
+    """
+    if task_name not in _DEVICE_NODES:
+        raise ValueError(f"task: expected one of {sorted(_DEVICE_NODES)}, got {task_name!r}")
+    if profile not in PROFILES:
+        raise ValueError(f"profile: expected one of {PROFILES}, got {profile!r}")
+    run = Path(run_dir).resolve()
+    run.mkdir(parents=True, exist_ok=True)
+    domain = default_domain_id() if domain_id is None else int(domain_id)
+    learner_params: dict[str, Any] = {
+        "task": task_name,
+        "method": method,
+        "iterations": int(iterations),
+        "seed": int(seed),
+        "run_dir": str(run),
+        "record": bool(record),
+        "overrides": json.dumps(overrides or {}),
+        "resume": bool(resume),
+    }
+    device_params: dict[str, Any] = {}
+    sim_params: dict[str, Any] = {"scene": task_name}
+    if task_name == "basketball":  # the throw runs free: keep every joint_states
+        sim_params["ros.qos_depth"] = 2000
+    if profile == "hardware":
+        hw = hardware_profile()
+        learner_params.update(hw.get("learner_node", {}))
+        device_params.update(hw.get(_DEVICE_NODES[task_name][1], {}))
+    if progress is not None:
+        where = "simulation, lockstep" if profile == "sim" else "hardware drivers, real time"
+        progress(
+            f"rpgpe: {task_name} / {method} / seed {seed}: {iterations} iterations over ROS "
+            f"({where}, ROS_DOMAIN_ID {domain}) -> {run}"
+        )
+    env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # headless rendering (cameras)
+    with Bringup(run, domain, install_dir=install_dir, env=env) as b:
+        if profile == "sim":
+            b.start("robot_sim_bridge", "sim_node", params=sim_params)
+        pkg, exe = _DEVICE_NODES[task_name]
+        b.start(pkg, exe, params=device_params)
+        b.wait_ready(timeout=ready_timeout)
+        learner = b.start("rpgpe_learner", "learner_node", params=learner_params, may_exit=True)
+        b.wait_ready("learner_node", timeout=ready_timeout)
+        if on_started is not None:
+            on_started(b)
+        follower = _LogFollower(learner.log_path, progress)
+        try:
+            while not b.wait(exits="learner_node", timeout=0.2, poll=0.05):
+                follower.poll()
+        except NodeDied as exc:
+            follower.poll()
+            if progress is not None:
+                progress(f"rpgpe: node {exc.name!r} died ({exc.returncode}); stopping the others")
+            raise
+        follower.poll()
+    summary_path = run / "summary.json"
+    if not summary_path.is_file():
+        raise RosTransportError(f"{summary_path}: expected the learner's summary, found none")
+    return dict(json.loads(summary_path.read_text()))
+
+
+def resume_over_ros(
+    run_dir: str | Path,
+    *,
+    iterations: int | None = None,
+    record: bool = True,
+    progress: Callable[[str], None] | None = print,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """Continue a ROS run from its episode bags, over ROS (learner_node ``resume:=true``)."""
+    run = Path(run_dir)
+    summary = json.loads((run / "summary.json").read_text())
+    total = iterations or int(summary.get("requested_iterations", len(summary["iterations"])))
+    return learn_over_ros(
+        task_name=summary["task"],
+        method=summary["method"],
+        iterations=total,
+        seed=int(summary["seed"]),
+        run_dir=run,
+        record=record,
+        overrides=summary.get("overrides") or {},
+        progress=progress,
+        resume=True,
+        **kwargs,
+    )
+
+
+class _LogFollower:
+    """Shows the ``progress: ...`` lines of a node's log as they are written."""
+
+    MARK = "progress: "
+
+    def __init__(self, path: Path, progress: Callable[[str], None] | None) -> None:
+        self.path, self.progress, self.offset, self.rest = path, progress, 0, ""
+
+    def poll(self) -> None:
+        try:
+            with open(self.path, encoding="utf-8", errors="replace") as f:
+                f.seek(self.offset)
+                text = f.read()
+                self.offset = f.tell()
+        except OSError:
+            return
+        lines = (self.rest + text).split("\n")
+        self.rest = lines.pop()
+        for line in lines:
+            at = line.find(self.MARK)
+            if at >= 0 and self.progress is not None:
+                self.progress(line[at + len(self.MARK) :])
+            elif "invalid:" in line and self.progress is not None:
+                self.progress(line.split("]: ", 1)[-1])

@@ -1,0 +1,134 @@
+"""The hardware profile: learner_node and bridge_node in real time against stand-in drivers.
+
+``tools/standin_driver.py`` speaks only the robot and PS Move drivers' topics of
+config/hardware.yaml (joint_states and Imu at 500 Hz by the wall clock, joint_commands in)
+with a trivial model of its own; no sim_node runs.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, workspace_environment
+
+from rpgpe_learner import recording as R
+
+pytestmark = pytest.mark.ros
+
+rclpy = pytest.importorskip("rclpy")
+if not (DEFAULT_INSTALL_DIR / "rpgpe_learner" / "lib" / "rpgpe_learner" / "learner_node").exists():
+    pytest.skip("the workspace is not built (make build)", allow_module_level=True)
+
+from rpgpe_learner.ros_transport import hardware_profile, learn_over_ros  # noqa: E402
+
+STANDIN = Path(__file__).resolve().parents[1] / "tools" / "standin_driver.py"
+IGNORED = {"/rosout", "/parameter_events"}
+
+
+def test_profile_documents_the_drivers_and_real_time_mode() -> None:
+    hw = hardware_profile()
+    learner = hw["learner_node"]
+    assert learner["ros.mode"] == "realtime" and learner["ros.reset_sim"] is False
+    assert learner["use_sim_time"] is False and learner["ros.step_timeout"] > 0
+    drivers = hw["drivers"]
+    assert drivers["robot_driver"]["publishes"] == {"/joint_states": "sensor_msgs/msg/JointState"}
+    assert drivers["robot_driver"]["subscribes"] == {
+        "/joint_commands": "trajectory_msgs/msg/JointTrajectory"
+    }
+    assert drivers["psmove_driver"]["publishes"] == {"/psmove/imu": "sensor_msgs/msg/Imu"}
+    assert "/stereo/left/image_raw" in drivers["stereo_driver"]["publishes"]
+
+
+def test_learner_runs_against_standin_drivers(tmp_path: Path) -> None:
+    domain = 231 - os.getpid() % 10
+    env = workspace_environment(DEFAULT_INSTALL_DIR)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    log = open(tmp_path / "standin.log", "wb")
+    driver = subprocess.Popen(
+        [sys.executable, str(STANDIN)], env=env, stdout=log, stderr=subprocess.STDOUT
+    )
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from std_msgs.msg import Float64MultiArray
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("hardware_test", context=ctx)
+    records: list[Float64MultiArray] = []
+    node.create_subscription(
+        Float64MultiArray, "/rpgpe/trials", records.append,
+        QoSProfile(depth=50, durability=DurabilityPolicy.VOLATILE),
+    )  # fmt: skip
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        # the stand-in speaks exactly the drivers' topics of the profile
+        drivers = hardware_profile()["drivers"]
+        deadline = time.monotonic() + 20
+        pubs: dict[str, list[str]] = {}
+        while time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.1)
+            try:
+                found = node.get_publisher_names_and_types_by_node("standin_driver", "/")
+                subs = node.get_subscriber_names_and_types_by_node("standin_driver", "/")
+            except Exception:  # not discovered yet
+                continue
+            pubs = {t: types for t, types in found if t not in IGNORED}
+            if len(pubs) == 2 and subs:
+                break
+        expected_pubs = {
+            **drivers["robot_driver"]["publishes"], **drivers["psmove_driver"]["publishes"]
+        }  # fmt: skip
+        assert {t: v[0] for t, v in pubs.items()} == expected_pubs
+        assert {t: v[0] for t, v in subs if t not in IGNORED} == drivers["robot_driver"][
+            "subscribes"
+        ]
+        spin = {"stop": False}
+
+        import threading
+
+        def spinner() -> None:
+            while not spin["stop"]:
+                ex.spin_once(timeout_sec=0.05)
+
+        th = threading.Thread(target=spinner, daemon=True)
+        th.start()
+        try:
+            summary = learn_over_ros(
+                task_name="cartpole", method="riwpgpe", iterations=1, seed=0,
+                run_dir=tmp_path / "run", overrides={"trials": 2, "duration": 0.2},
+                progress=None, profile="hardware", domain_id=domain,
+            )  # fmt: skip
+            time.sleep(0.5)
+        finally:
+            spin["stop"] = True
+            th.join(timeout=5)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        driver.terminate()
+        driver.wait(timeout=10)
+        log.close()
+    run = tmp_path / "run"
+    assert not (run / "logs" / "sim_node.log").exists()  # no simulator was started
+    assert sorted(p.name for p in (run / "logs").iterdir()) == [
+        "bridge_node.log", "learner_node.log"
+    ]  # fmt: skip
+    row = summary["iterations"][0]
+    assert row["valid"] == 2 and np.isfinite(row["mean_return"])
+    assert len(records) == 2  # published on /rpgpe/trials
+    paths = R.list_episodes(run)
+    assert [p.name for p in paths] == ["iter0000_trial00", "iter0000_trial01"]
+    ep = R.read_episode(paths[1])
+    assert "/clock" not in ep.topics
+    assert ep.count("/joint_commands") == 100  # 0.2 s of 2 ms steps
+    assert ep.count("/cartpole/joint_states") >= 100
+    assert ep.count("/joint_states") >= 50 and ep.count("/psmove/imu") >= 50
+    assert ep.trial_record.valid
+    stamps = [t for t, _ in ep.messages["/joint_states"]]
+    assert stamps[0] > 1_000_000_000 * 1_000_000  # wall-clock stamps (after 2001)
