@@ -8,6 +8,7 @@ bit for bit; the others are shortened with overrides to keep the file fast.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -288,3 +289,13 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     assert record.valid and np.isfinite(record.ret)
     crossing = ep.messages["/ball/crossing"][0][1].point
     assert np.array_equal(record.extras["crossing"], [crossing.x, crossing.y])
+    # the in-process runner mirrors the nodes (frames, stamps, end of flight): same returns
+    ref = tmp_path / "inprocess"
+    runner.learn(
+        task_name="basketball", method="riwpgpe", iterations=2, seed=0, run_dir=ref,
+        record=False, overrides={"trials": 2}, progress=None,
+    )  # fmt: skip
+    ros_rows = [(r["mean_return"], r["max_return"]) for r in rows]
+    ref_rows = [(r["mean_return"], r["max_return"]) for r in json.loads(
+        (ref / "summary.json").read_text())["iterations"]]  # fmt: skip
+    assert ros_rows == ref_rows

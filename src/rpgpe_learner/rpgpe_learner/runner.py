@@ -242,13 +242,38 @@ class BasketballInProcess:
         q_target = np.empty_like(q_meas)
         theta_des = np.broadcast_to(q0, (b, n_j)).copy()
         done = np.zeros(b, dtype=bool)
-        end_time = np.full(b, task.flight_timeout)
-        period = 1.0 / rig.rate_hz
-        next_frame = 0
+        sent = np.zeros(b, dtype=bool)
+        crossings = np.full((b, 3), np.nan)
+        end_time = np.zeros(b)
         frames: list[list[Any]] = [[] for _ in range(b)]
-        max_steps = round(task.flight_timeout / task.dt)
+        flight_steps = int(round(task.flight_timeout / task.dt))
+        rate = rig.rate_hz
+        next_frame = 0
+        dt_ns = round(task.dt * 1e9)
+
+        def frame(k: int) -> None:
+            # what sim_node publishes and tracker_node sees: a pair whenever a frame is due,
+            # stamped k * dt in integer nanoseconds, converted back as tracker_node does
+            nonlocal next_frame
+            t_sim = k * task.dt
+            if t_sim < next_frame / rate - 1e-9:
+                return
+            next_frame = int(np.floor(t_sim * rate + 1e-9)) + 1
+            ns = k * dt_ns
+            t = ns // 1_000_000_000 + 1e-9 * (ns % 1_000_000_000)
+            for i in np.flatnonzero(~done):
+                left, right = rig.render(sim.data(i))
+                xyz = trackers[i].add(t, left, right)
+                if self.log:
+                    frames[i].append((t, left, right, xyz))
+                if trackers[i].complete and not sent[i]:
+                    c = trackers[i].crossing(extrapolate=False)
+                    if c is not None:
+                        crossings[i], sent[i] = c, True
+
+        frame(0)  # the pair published at reset
         k = 0
-        while k < max_steps and not done.all():
+        while not done.all():
             if k < k_steps:
                 q_meas[:, k] = sim.qpos()[:, idx]
                 q_target[:, k] = theta_des
@@ -256,24 +281,21 @@ class BasketballInProcess:
                 theta_des = plan.positions[:, k]
             elif k == k_steps:  # hold the final posture while the ball flies
                 sim.command(theta_des, np.zeros_like(theta_des), task.joints)
-            t = k * task.dt
-            if t >= next_frame * period - 1e-9:
-                next_frame = int(np.floor(t / period + 1e-9)) + 1
-                for i in np.flatnonzero(~done):
-                    left, right = rig.render(sim.data(i))
-                    xyz = trackers[i].add(t, left, right)
-                    if self.log:
-                        frames[i].append((t, left, right, xyz))
-                    if trackers[i].complete:
-                        done[i] = True
-                        end_time[i] = t
             sim.step()
             k += 1
-        crossings = np.full((b, 3), np.nan)
-        for j, tr in enumerate(trackers):
-            c = tr.crossing()
-            if c is not None:
-                crossings[j] = c
+            frame(k)
+            if k > k_steps:  # the flight ends when the ball falls below the plane (or timeout)
+                pos, vel = sim.ball_position(), sim.ball_velocity()
+                over = (pos[:, 2] < task.plane_height) & (vel[:, 2] < 0)
+                if k - k_steps >= flight_steps:
+                    over[:] = True
+                for i in np.flatnonzero(over & ~done):
+                    done[i] = True
+                    end_time[i] = k * task.dt
+                    if not sent[i]:
+                        c = trackers[i].crossing(extrapolate=True)
+                        if c is not None:
+                            crossings[i] = c
         self.last_log = {"frames": frames, "crossings": crossings, "plan": plan}
         cost = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)
         px, py = crossings[:, 0], crossings[:, 1]

@@ -221,7 +221,7 @@ class BasketballTask:
     goal_y: float = 2.0  # m, "The position of the goal was 2 m from the robot"
     plane_height: float = 1.0  # m (text: 1 m; Fig. 9 caption: 0.5 m)
     ring_radius: float = 0.23  # m, success when the ball centre crosses inside it
-    flight_timeout: float = 2.5  # s after the start of the trial
+    flight_timeout: float = 2.5  # s after the end of the arm motion
     trials: int = 10  # N
     reuse: int = 10  # L
     recursions: int = 10  # S
