@@ -246,7 +246,7 @@ class BasketballInProcess:
         crossings = np.full((b, 3), np.nan)
         end_time = np.zeros(b)
         frames: list[list[Any]] = [[] for _ in range(b)]
-        flight_steps = int(round(task.flight_timeout / task.dt))
+        flight_steps = round(task.flight_timeout / task.dt)
         rate = rig.rate_hz
         next_frame = 0
         dt_ns = round(task.dt * 1e9)
