@@ -9,7 +9,9 @@ PKGS := rpgpe_learner robot_sim_bridge psmove_bridge ball_tracker
 PKG_SRC := $(shell find src -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name 'setup.cfg' | sort)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
-RUN_DIR ?= runs/demo
+RUN_DIR ?= runs/demo_$(shell date +%Y%m%d_%H%M%S)
+ITERATIONS ?= 30
+TRANSPORT ?= ros
 
 .PHONY: venv build run test lint typecheck pytest bench reproduce clean
 
@@ -26,8 +28,11 @@ ros2_ws/install/.built: $(VENV)/.installed $(PKG_SRC)
 	cd ros2_ws && PATH="$(abspath $(BIN)):$$PATH" ../$(BIN)/colcon --log-base log build --symlink-install --event-handlers console_cohesion- summary+
 	touch $@
 
+# The whole system over ROS on the simulator: sim_node, bridge_node and learner_node as
+# separate processes, R-IW-PGPE on the cart-pole swing-up, every episode recorded.
 run: build
-	$(BIN)/rpgpe learn --run-dir $(RUN_DIR)
+	$(BIN)/rpgpe learn --task cartpole --method riwpgpe --transport $(TRANSPORT) \
+	    --iterations $(ITERATIONS) --seed 0 --run-dir $(RUN_DIR)
 
 lint: venv
 	$(BIN)/ruff check src tests
