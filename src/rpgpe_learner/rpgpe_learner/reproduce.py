@@ -136,6 +136,8 @@ def run_experiment(
     write_csv(out / f"{experiment}.csv", rows)
     metrics = summarise(experiment, specs, rows)
     metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
+    # sum of the run times over all invocations (each run's own wall time, as measured)
+    metrics["run_wall_seconds"] = _run_times(out, specs)
     metrics["workers"] = n_workers
     if experiment == "basketball":
         metrics["test_shots"] = basketball_test_shots(out, specs, test_shots)
@@ -143,6 +145,16 @@ def run_experiment(
     png = plot_experiment(experiment, specs, rows, out / f"{experiment}.png")
     print(f"rpgpe reproduce: {out / f'{experiment}.csv'}, {png}, {out / 'metrics.json'}")
     return metrics
+
+
+def _run_times(out: Path, specs: list[RunSpec]) -> dict[str, float]:
+    """Total and per-run wall seconds, from each run's summary (its elapsed time)."""
+    per = {}
+    for s in specs:
+        doc = json.loads((out / "runs" / s.name / "summary.json").read_text())
+        per[s.name] = round(float(doc.get("elapsed_s") or 0.0), 1)
+    return {"sum_over_runs": round(sum(per.values()), 1), "median_run": float(
+        np.median(list(per.values())))}  # fmt: skip
 
 
 def collect(out: Path, specs: list[RunSpec]) -> list[dict[str, Any]]:
@@ -196,6 +208,15 @@ def summarise(experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]])
             "seeds_with_a_success": len(reached),
             # runs that never succeeded count as "more than the budget" (infinity) in the median
             "median_trials_to_first_success": _median_inf(trials),
+            "median_trials_to_mean_return": {
+                str(thr): _median_inf(
+                    [_trials_to(rows, s.name, thr) for s in specs if s.group == g]
+                )
+                for thr in RETURN_THRESHOLDS.get(experiment, ())
+            },
+            "successful_trials_total": round(
+                sum(10 * r["success_rate"] for r in rows if r["group"] == g)
+            ),
         }
     metrics: dict[str, Any] = {
         "experiment": experiment,
@@ -204,10 +225,31 @@ def summarise(experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]])
     }
     if experiment == "fig4":
         p, r = (groups[m]["median_trials_to_first_success"] for m in ("pgpe", "riwpgpe"))
-        metrics["trials_ratio_pgpe_over_riwpgpe"] = (
-            p / r if (p is not None and r is not None and math.isfinite(r) and r > 0) else None
-        )
+        metrics["trials_ratio_pgpe_over_riwpgpe"] = _ratio(p, r)
+        budget = max(int(row["trials"]) for row in rows)
+        if p is not None and not math.isfinite(p) and r is not None and math.isfinite(r):
+            metrics["trials_ratio_pgpe_over_riwpgpe_lower_bound"] = budget / r
+        metrics["trials_ratio_to_mean_return"] = {
+            thr: _ratio(groups["pgpe"]["median_trials_to_mean_return"][thr],
+                        groups["riwpgpe"]["median_trials_to_mean_return"][thr])
+            for thr in groups["riwpgpe"]["median_trials_to_mean_return"]
+        }  # fmt: skip
     return metrics
+
+
+#: Returns whose first reach (the iteration's mean return) is counted, in trials.
+RETURN_THRESHOLDS = {"fig4": (150, 200, 250), "fig5": (150, 200, 250)}
+
+
+def _trials_to(rows: list[dict[str, Any]], run: str, threshold: float) -> int | None:
+    hit = _first([r for r in rows if r["run"] == run], lambda r: r["mean_return"] >= threshold)
+    return int(hit["trials"]) if hit else None
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
+        return None
+    return a / b
 
 
 def _success_definition(experiment: str) -> str:
