@@ -68,6 +68,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     learn.add_argument("--seed", type=_nonneg_int, default=None, help="default: 0")
     learn.add_argument("--transport", choices=("inprocess", "ros"), default="inprocess")
+    learn.add_argument(
+        "--profile",
+        choices=("sim", "hardware"),
+        default="sim",
+        help="with --transport ros: 'hardware' leaves sim_node out and uses the drivers' "
+        "topics (config/hardware.yaml)",
+    )
+    learn.add_argument(
+        "--domain-id",
+        type=_nonneg_int,
+        default=None,
+        help="ROS_DOMAIN_ID of the run (default: derived from the pid)",
+    )
     learn.add_argument("--run-dir", type=Path, default=None, help="output directory")
     learn.add_argument(
         "--resume",
@@ -164,6 +177,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
                 record=not args.no_record,
                 overrides=overrides,
                 progress=None if args.quiet else print,
+                profile=args.profile,
+                domain_id=args.domain_id,
             )
         else:
             print(
