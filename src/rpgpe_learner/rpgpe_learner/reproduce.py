@@ -15,6 +15,7 @@ budget of trials; the only differences are the method's own L and S.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import multiprocessing as mp
@@ -166,7 +167,7 @@ def collect(out: Path, specs: list[RunSpec]) -> list[dict[str, Any]]:
                 "run": s.name, "group": s.group, "method": s.method, "seed": s.seed,
                 "iteration": r["iteration"] + 1, "trials": r["trials_so_far"],
                 "mean_return": r["mean_return"], "max_return": r["max_return"],
-                "success_rate": r["success_rate"],
+                "success_rate": r["success_rate"], "successes": r.get("successes") or [],
             })  # fmt: skip
     return rows
 
@@ -223,6 +224,10 @@ def summarise(experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]])
         "groups": groups,
         "success_definition": _success_definition(experiment),
     }
+    if experiment == "basketball":
+        for grp in groups.values():
+            for p_ in grp["seeds"]:
+                p_["ten_in_a_row"] = _ten_in_a_row([r for r in rows if r["seed"] == p_["seed"]])
     if experiment == "fig4":
         p, r = (groups[m]["median_trials_to_first_success"] for m in ("pgpe", "riwpgpe"))
         metrics["trials_ratio_pgpe_over_riwpgpe"] = _ratio(p, r)
@@ -235,6 +240,26 @@ def summarise(experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]])
             for thr in groups["riwpgpe"]["median_trials_to_mean_return"]
         }  # fmt: skip
     return metrics
+
+
+def _ten_in_a_row(rs: list[dict[str, Any]]) -> dict[str, Any]:
+    """First time 10 consecutive trials succeeded (from per-trial successes when the summary
+    has them; else whether the per-iteration counts even allow it)."""
+    if all(r.get("successes") for r in rs):
+        streak = 0
+        for r in rs:
+            for k, ok in enumerate(r["successes"]):
+                streak = streak + 1 if ok else 0
+                if streak >= 10:
+                    trials = int(r["trials"]) - len(r["successes"]) + k + 1
+                    return {"iteration": r["iteration"], "trials": trials}
+        return {"iteration": None, "trials": None}
+    counts = [round(10 * r["success_rate"]) for r in rs]
+    possible = any(a + b >= 10 for a, b in itertools.pairwise(counts)) or any(
+        c >= 10 for c in counts
+    )
+    return {"iteration": None if not possible else "unknown", "possible": possible,
+            "max_successes_in_an_iteration": max(counts, default=0)}  # fmt: skip
 
 
 #: Returns whose first reach (the iteration's mean return) is counted, in trials.

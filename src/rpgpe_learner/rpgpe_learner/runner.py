@@ -445,6 +445,9 @@ class IterationSummary:
     elapsed_s: float
     robot_time_s: float
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    #: per trial, in order: return (None if invalid) and success
+    returns: list[float | None] = field(default_factory=list)
+    successes: list[bool] = field(default_factory=list)
 
 
 def learn(
@@ -536,6 +539,8 @@ def run_loop(
             elapsed_s=time.perf_counter() - t_start,
             robot_time_s=batch.robot_time,
             diagnostics=diag,
+            returns=[float(r) if v else None for r, v in zip(batch.returns, ok, strict=True)],
+            successes=[bool(x) for x in batch.success],
         )
         rows.append(row.__dict__)
         summary["elapsed_s"] = row.elapsed_s
