@@ -210,3 +210,61 @@ def test_bad_input_is_dropped_logged_and_posture_held(
     assert "dropped message #1: joint_commands: expected distinct names" in log
     blog = (tmp_path / "logs" / "bridge_node.log").read_text()
     assert "dropped message #1: psmove/imu: expected a finite angular velocity" in blog
+
+
+def test_tracker_drops_images_of_the_wrong_encoding_or_size(tmp_path: Path) -> None:
+    """tracker_node: a pair with a bgr8/mono8 image or a size other than camera_info's is
+    dropped with a log line, counted on ball/dropped, and still acknowledged (lockstep)."""
+    from sensor_msgs.msg import CameraInfo, Image
+    from std_msgs.msg import Header
+
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("ball_tracker", "tracker_node")
+        b.wait_ready(timeout=40)
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=dom)
+        try:
+            node = Node("test_camera", context=ctx)
+            ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            q = QoSProfile(depth=50)
+            latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            dropped: list[int] = []
+            acks: list[int] = []
+            node.create_subscription(UInt32, "/ball/dropped", lambda m: dropped.append(m.data),
+                                     latched)  # fmt: skip
+            node.create_subscription(Header, "/ball/frame_ack", lambda m: acks.append(ns(m.stamp)),
+                                     q)  # fmt: skip
+            pubs = {
+                side: (node.create_publisher(CameraInfo, f"/stereo/{side}/camera_info", q),
+                       node.create_publisher(Image, f"/stereo/{side}/image_raw", q))
+                for side in ("left", "right")
+            }  # fmt: skip
+
+            def spin(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
+                end = time.monotonic() + timeout
+                while time.monotonic() < end and not cond():
+                    ex.spin_once(timeout_sec=0.05)
+                return cond()
+
+            assert spin(lambda: node.count_subscribers("/stereo/right/image_raw") > 0)
+            info = CameraInfo(width=320, height=240)
+            info.p = [200.0, 0.0, 159.5, 0.0, 0.0, 200.0, 119.5, 0.0, 0.0, 0.0, 1.0, 0.0]
+            bad = [("bgr8", 320, 240), ("rgb8", 160, 120), ("mono8", 320, 240)]
+            for k, (enc, w, h) in enumerate(bad, start=1):
+                for pub_info, pub_img in pubs.values():
+                    info.header.stamp.nanosec = k * 1000
+                    pub_info.publish(info)
+                    img = Image(width=w, height=h, encoding=enc,
+                                step=w * (1 if enc == "mono8" else 3))  # fmt: skip
+                    img.header.stamp.nanosec = k * 1000
+                    img.data = bytes(img.step * h)
+                    pub_img.publish(img)
+            assert spin(lambda: len(acks) >= len(bad) and dropped and dropped[-1] >= len(bad))
+            assert dropped[-1] == len(bad)
+            log = (tmp_path / "logs" / "tracker_node.log").read_text()
+            assert "expected encoding rgb8, got 'bgr8'" in log
+            node.destroy_node()
+        finally:
+            rclpy.shutdown(context=ctx)
