@@ -316,7 +316,7 @@ def plot_experiment(
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True,
                                   gridspec_kw={"height_ratios": [3, 1]})  # fmt: skip
     group_names = list(dict.fromkeys(s.group for s in specs))
-    cmap = plt.get_cmap("coolwarm")
+    cmap = plt.get_cmap("turbo")  # S = 0 blue ... S = 100 red, as the paper
     for k, g in enumerate(group_names):
         runs = [s.name for s in specs if s.group == g]
         curves = [[r["mean_return"] for r in rows if r["run"] == n] for n in runs]
