@@ -395,9 +395,13 @@ def _plot_trajectories(png: Path, task: Any, plan_: Any) -> None:
         m, sd = pos[:, :, j].mean(0), pos[:, :, j].std(0)
         ax.plot(plan_.times, m, color="tab:red")
         ax.fill_between(plan_.times, m - sd, m + sd, color="tab:red", alpha=0.2)
-        ax.set_ylabel(task.joints[j].replace("r_", ""), fontsize=7)
+        ax.set_ylabel(task.joints[j].removeprefix("r_") + " (rad)", fontsize=7)
     axes[-1].set_xlabel("time (s)")
-    fig.suptitle("desired right-arm joint trajectories of the test shots (cf. Fig. 11)")
+    fig.suptitle(
+        f"desired right-arm joint trajectories, {pos.shape[0]} shots sampled from the final\n"
+        "p(w | rho): mean and std (cf. Fig. 11; with the mean parameters the std is 0)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
