@@ -64,7 +64,30 @@ class TrialBackend(Protocol):
 # ------------------------------------------------------------------------ cart-pole
 
 
-class CartPoleInProcess:
+class _InProcessBackend:
+    """What both in-process backends share: the scene's simulator, one per batch size."""
+
+    def __init__(
+        self, task: CartPoleTask | BasketballTask, scene: str, sim_params: dict[str, Any] | None,
+        log: bool,
+    ) -> None:  # fmt: skip
+        from robot_sim_bridge import sim
+
+        self._sim_mod = sim
+        self.sim_params = dict(sim_params if sim_params is not None else default_sim_params())
+        self.sim_params["scene"] = scene
+        self.log = log
+        self.last_log: dict[str, Any] = {}
+        self._sims: dict[int, Any] = {}
+        self.joint_idx = sim.joint_indices(task.joints)
+
+    def _sim(self, b: int) -> Any:
+        if b not in self._sims:
+            self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
+        return self._sims[b]
+
+
+class CartPoleInProcess(_InProcessBackend):
     """Batched cart-pole trials: N MuJoCo CB-i robots, N virtual cart-poles, one loop."""
 
     def __init__(
@@ -77,23 +100,10 @@ class CartPoleInProcess:
     ) -> None:
         from psmove_bridge.cartpole import CartPoleParams
 
-        from robot_sim_bridge import sim
-
+        super().__init__(task, "cartpole", sim_params, log)
         self.task = task
-        self._sim_mod = sim
-        self.sim_params = dict(sim_params if sim_params is not None else default_sim_params())
-        self.sim_params["scene"] = "cartpole"
         cp = dict(cartpole_params if cartpole_params is not None else default_cartpole_params())
         self.cartpole = CartPoleParams.from_dict(cp)
-        self.log = log
-        self.last_log: dict[str, FloatArray] = {}
-        self._sims: dict[int, Any] = {}
-        self.joint_idx = sim.joint_indices(task.joints)
-
-    def _sim(self, b: int) -> Any:
-        if b not in self._sims:
-            self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
-        return self._sims[b]
 
     def run(
         self, iteration: int, params: FloatArray, explorer: Explorer | None = None
@@ -169,7 +179,7 @@ class _Log:
 # ------------------------------------------------------------------------ basketball
 
 
-class BasketballInProcess:
+class BasketballInProcess(_InProcessBackend):
     """Batched basketball shots: the whole desired trajectory is planned, then executed;
     the crossing point comes from the stereo ball tracker on rendered images.
 
@@ -187,27 +197,16 @@ class BasketballInProcess:
     ) -> None:
         from robot_sim_bridge import sim
 
+        super().__init__(task, "basketball", sim_params, log)
         self.task = task
-        self._sim_mod = sim
-        self.sim_params = dict(sim_params if sim_params is not None else default_sim_params())
-        self.sim_params["scene"] = "basketball"
         self.tracker_params = dict(
             tracker_params if tracker_params is not None else default_tracker_params()
         )
         self.tracker_params["plane_height"] = task.plane_height
-        self.log = log
-        self.last_log: dict[str, Any] = {}
-        self._sims: dict[int, Any] = {}
         self._rig: Any = None
-        self.joint_idx = sim.joint_indices(task.joints)
         k = task.steps
         nominal = [sim.nominal_basketball_trajectory(i * task.dt) for i in range(k)]
         self.nominal_velocity = np.array([qd for _, qd in nominal])
-
-    def _sim(self, b: int) -> Any:
-        if b not in self._sims:
-            self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
-        return self._sims[b]
 
     def rig(self, sim: Any) -> Any:
         if self._rig is None:
