@@ -295,6 +295,8 @@ class CBiSimBatch:
         self._ctrl = np.zeros((self.n, NJ))
         self._ctrl_rows = list(self._ctrl)  # row views, reused by step()
         self._ok_reports = tuple(CommandReport(True, (), "ok") for _ in range(self.n))
+        self._noise_std: FloatArray | None = None
+        self._noise_rngs: list[np.random.Generator] = []
         self._selector_cache: dict[
             tuple[str, ...] | None,
             tuple[slice | NDArray[np.intp], FloatArray, FloatArray, FloatArray],
@@ -410,10 +412,43 @@ class CBiSimBatch:
         np.multiply(self.kp, self._q_des, out=self._ctrl)
         self._ctrl += self.kd * self._qd_des
 
+    def set_torque_noise(self, fraction: float, seeds: Sequence[int] | None = None) -> None:
+        """Execution noise, off by default: from the next :meth:`step` on, every joint gets
+        a torque disturbance ``N(0, (fraction * torque limit)^2)``, drawn afresh each control
+        step and held over its physics substeps, from one generator per robot
+        (``default_rng(seeds[i])``), so runs stay reproducible.  ``fraction = 0`` turns it off.
+
+        The simulated robot is otherwise exact; this stands in for the "uncertainty of the
+        real system" behind the spread of the paper's Fig. 11.
+        """
+        if not (math.isfinite(fraction) and fraction >= 0.0):
+            raise ValueError(f"fraction: expected a finite number >= 0, got {fraction!r}")
+        if fraction == 0.0:
+            self._noise_std, self._noise_rngs = None, []
+            for d in self._datas:
+                d.qfrc_applied[:NJ] = 0.0
+            return
+        ids = list(range(self.n)) if seeds is None else [int(x) for x in seeds]
+        if len(ids) != self.n:
+            raise ValueError(f"seeds: expected {self.n} seeds (one per robot), got {len(ids)}")
+        self._noise_std = fraction * self.torque_limits
+        self._noise_rngs = [np.random.default_rng(x) for x in ids]
+
     def step(self, nsteps: int = 1) -> None:
         """Advance all robots by ``nsteps`` control steps of 2 ms with the current targets."""
         m, k = self.model, nsteps * self.substeps
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        if self._noise_std is not None:
+            for _ in range(nsteps):
+                for d, cv, row, rng in zip(
+                    self._datas, self._ctrl_v, self._ctrl_rows, self._noise_rngs, strict=True
+                ):
+                    cv[:] = row
+                    d.qfrc_applied[:NJ] = rng.normal(0.0, self._noise_std)
+                    for _ in range(self.substeps):
+                        step2(m, d)
+                        step1(m, d)
+            return
         if k == 1:  # the common case, kept free of Python overhead
             for cv, row, d in zip(self._ctrl_v, self._ctrl_rows, self._datas, strict=True):
                 cv[:] = row

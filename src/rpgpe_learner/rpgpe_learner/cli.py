@@ -5,6 +5,7 @@ Examples::
     rpgpe learn --task cartpole --method riwpgpe --iterations 50 --seed 0 --run-dir runs/cp
     rpgpe learn --task cartpole --transport ros --iterations 2 --run-dir runs/cp_ros
     rpgpe learn --resume runs/cp --iterations 80
+    rpgpe evaluate runs/cp
     rpgpe plot runs/cp
     rpgpe bench all
 """
@@ -36,6 +37,16 @@ def _int_at_least(minimum: int, what: str) -> Any:
 
 _positive_int = _int_at_least(1, "a positive integer")
 _nonneg_int = _int_at_least(0, "an integer >= 0")
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
+    return value
 
 
 def _override(text: str) -> tuple[str, Any]:
@@ -100,7 +111,19 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
     rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
-    rep.add_argument("experiment", choices=("fig4", "fig5", "basketball"))
+    rep.add_argument("experiment", choices=("fig4", "fig5", "basketball", "ablation"))
+    rep.add_argument(
+        "--variant",
+        choices=("mis", "paper"),
+        default="mis",
+        help="estimator of the PGPE family: mis (default) or paper (eq. 4-7 as written)",
+    )
+    rep.add_argument(
+        "--task",
+        choices=TASKS,
+        default=None,
+        help="ablation only: the task (default cartpole)",
+    )
     rep.add_argument("--seeds", type=_positive_int, default=5, help="seeds per curve (5)")
     rep.add_argument(
         "--iterations",
@@ -120,10 +143,37 @@ def build_parser() -> argparse.ArgumentParser:
         default=50,
         help="basketball: shots with the final parameters (50)",
     )
+    rep.add_argument(
+        "--test-noise",
+        type=_fraction,
+        default=0.02,
+        help="basketball test shots: torque noise, a fraction of each joint's torque limit "
+        "(0.02; 0 = the exact simulated robot)",
+    )
     rep.add_argument("--out", type=Path, default=None, help="default: results/<experiment>")
     rep.add_argument(
         "--smoke", action="store_true", help="a few iterations of one seed, to check the pipeline"
     )
+
+    ev = sub.add_parser(
+        "evaluate", help="run a run's current mean policy without exploration (in-process)"
+    )
+    ev.add_argument("run_dir", type=Path)
+    ev.add_argument(
+        "--trials",
+        type=_positive_int,
+        default=None,
+        help="trials of the mean policy (default: 50 shots for the basketball, 1 cart-pole "
+        "trial: the simulation is deterministic)",
+    )
+    ev.add_argument(
+        "--torque-noise",
+        type=_fraction,
+        default=0.0,
+        help="execution noise: Gaussian torque disturbance per joint and 2 ms step, this "
+        "fraction of the joint's torque limit (default 0: the exact simulated robot)",
+    )
+    ev.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the noise (0)")
 
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
     plot.add_argument("run_dir", type=Path)
@@ -223,7 +273,11 @@ def main(argv: list[str] | None = None) -> int:
             seeds, iterations, shots = args.seeds, args.iterations or 100, args.test_shots
             if args.smoke:
                 seeds, iterations, shots = 1, args.iterations or 2, min(shots, 2)
-            out = args.out or Path("results") / (args.experiment + ("_smoke" if args.smoke else ""))
+            stem = args.experiment + (f"_{args.task}" if args.task else "")
+            stem += "_paper" if args.variant == "paper" else ""
+            out = args.out or Path("results") / (stem + ("_smoke" if args.smoke else ""))
+            if args.task is not None and args.experiment != "ablation":
+                raise ValueError(f"--task: expected only with 'ablation', got {args.experiment}")
             run_experiment(
                 args.experiment,
                 out,
@@ -231,7 +285,19 @@ def main(argv: list[str] | None = None) -> int:
                 iterations=iterations,
                 workers=args.workers,
                 test_shots=shots,
+                test_noise=args.test_noise,
+                variant=args.variant,
+                task=args.task,
             )
+            return 0
+        if args.command == "evaluate":
+            from rpgpe_learner import evaluate
+
+            res = evaluate.evaluate_run(
+                args.run_dir, trials=args.trials, torque_noise=args.torque_noise, seed=args.seed
+            )
+            print(evaluate.format_result(res))
+            print(f"rpgpe evaluate: saved {Path(args.run_dir) / 'evaluation.json'}")
             return 0
         if args.command == "plot":
             from rpgpe_learner.plots import plot_run
@@ -250,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rpgpe: interrupted; completed iterations are in the run directory", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, ImportError) as exc:
         print(f"rpgpe: error: {exc}", file=sys.stderr)
         return 2
     return 2

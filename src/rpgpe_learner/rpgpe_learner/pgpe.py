@@ -1,4 +1,4 @@
-"""Recursive importance-weighted PGPE (R-IW-PGPE), Sugimoto et al. 2016.
+"""Recursive importance-weighted PGPE (R-IW-PGPE), Sugimoto et al. 2016, with two estimators.
 
 The search distribution over the policy parameters ``w`` (dimension ``dim``) is a diagonal
 Gaussian ``p(w | rho)`` with hyperparameter ``rho = (mean, std)``.  One iteration:
@@ -8,21 +8,41 @@ Gaussian ``p(w | rho)`` with hyperparameter ``rho = (mean, std)``.  One iteratio
 * Phase 2 -- ``tell(returns)`` stores ``D_i = (rho_i, {w_n}, {R_n})`` in a database that keeps
   the latest ``L + 1`` data sets (``L`` = ``reuse``).
 * Phase 3 -- ``rho`` is updated ``S + 1`` times (``S`` = ``recursions``) with the operator
-  ``H`` (eq. 5-7), each time recomputing the importance weights (eq. 4) of all stored
-  samples under the current ``rho_s``.
+  ``H`` (eq. 5-7), each time recomputing the importance weights of all stored samples under
+  the current ``rho_s``.
+
+Both estimators write ``H`` as a weighted sum over every stored sample ``n``::
+
+    H(rho_s) = sum_n c_n(rho_s) r_n grad log p(w_n | rho_s),    r_n = (R_n - b) / scale
+
+and differ only in the coefficients ``c_n`` and in how a step is taken:
+
+=================  ==========================================  ==================================
+                   ``variant="paper"`` (eq. 4-7 as written)     ``variant="mis"`` (default)
+=================  ==========================================  ==================================
+``c_n``            ``v_n / ((number of sets) N_i)`` with eq. 4  balance heuristic over the stored
+                   ``v_n = p(w_n|rho_s) / p(w_n|rho_i)`` of     sets, ``p(w_n|rho_s) / sum_j N_j
+                   the sample's own set, untruncated            p(w_n|rho_j)``, truncated at
+                                                                ``max_weight / N``
+gradient           Table 1: ``grad_mu = (w-mu)/s^2``,           sigma-scaled (Sehnke et al.
+                   ``grad_s = ((w-mu)^2 - s^2)/s^3``            2010): ``s^2`` times Table 1's
+step control       none (sigma floored at ``std_min``)          per tell, every sigma_d within a
+                                                                factor ``max_std_shift`` of its
+                                                                value at the start of the tell
+=================  ==========================================  ==================================
 
 Data layout of the stacked database used inside ``tell`` (``T = sum_i N_i`` rows)::
 
-    rows  0 .. N_0-1        D_{i-L}   (oldest)     E  = (W - mean_0) / std_0      (T, dim)
-    ...                                            P2 = [E | E**2]  (float32)     (T, 2 dim)
+    rows  0 .. N_0-1        D_{i-L}   (oldest)     E = (W - mu_0) / sigma_0       (T, dim)
+    ...                                            P = [E | E**2]  (float32)      (T, 2 dim)
     rows  T-N_i .. T-1      D_i       (newest)
 
-where ``(mean_0, std_0)`` is ``rho`` at the start of the tell.  Expanding the Gaussian
-exponent, ``sum_d (w_d - mu_d)^2 / s_d^2 = P2 @ [-2 m / t^2, 1 / t^2] + sum_d m^2 / t^2`` with
-``m = (mu - mean_0) / std_0`` and ``t = std / std_0``, and the gradient sums are
-``c^T P2`` for the per-sample coefficients ``c``; so each application of ``H`` costs two
-matrix-vector products over a contiguous array instead of elementwise work over
-``T x dim`` values.
+where ``(mu_0, sigma_0)`` is ``rho`` at the start of the tell.  With ``m = (mu - mu_0) /
+sigma_0`` and ``t = sigma / sigma_0``, ``sum_d ((w_d - mu_d) / sigma_d)^2 = P @ [-2 m / t^2,
+1 / t^2] + sum_d m^2 / t^2``, and the sums of ``H`` are ``c^T P``: each application of ``H``
+costs two matrix-vector products over one contiguous array.  The behaviour densities
+``log p(w_n | rho_j)`` of the balance heuristic (all samples under all stored ``rho_j``) are
+one matrix product of the same ``P`` per tell.
 """
 
 from __future__ import annotations
@@ -38,31 +58,37 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "RIWPGPE",
+    "VARIANTS",
     "BaselineKind",
     "Dataset",
     "UpdateInfo",
+    "Variant",
+    "balance_heuristic_weights",
     "gaussian_log_density",
     "importance_weights",
+    "kl_divergence",
+    "optimal_baseline",
     "pgpe_gradient",
 ]
 
 BaselineKind = Literal["optimal", "mean", "none"]
 _BASELINES: tuple[str, ...] = ("optimal", "mean", "none")
+Variant = Literal["paper", "mis"]
+VARIANTS: tuple[str, ...] = ("paper", "mis")
 
-#: Importance weights are exponentiated from ``min(log v, _MAX_LOG_WEIGHT)``; a purely
-#: numerical guard (e^50 ~ 5e21, safe in the float32 products) for ``max_weight=inf``.
+#: Coefficients are exponentiated from ``min(log c, _MAX_LOG_WEIGHT)``: a numerical guard
+#: (e^50 ~ 5e21, safe in the float32 products) for the untruncated weights of ``"paper"``.
 _MAX_LOG_WEIGHT = 50.0
 
-
-#: dtype of the stacked powers ``[E | E^2]`` that the matrix-vector products of ``H`` read
-#: (halves memory traffic; E is standardised by ``rho`` at the start of the tell, so the
-#: samples that carry weight have ``|E| = O(1)`` and single precision loses nothing that
-#: matters); every other quantity is float64.
+#: dtype of the stacked powers ``[E | E^2]`` read by the per-application matrix-vector
+#: products (halves memory traffic; the samples that carry weight have ``|E| = O(1)``).  The
+#: behaviour densities, computed once per tell, use float64.
 _STACK_DTYPE = np.float32
 
 
 # ---------------------------------------------------------------------------------------------
-# Reference (elementwise) estimators: Table 1 and eq. 4, for tests and analysis.
+# Reference (elementwise) estimators: eq. 4, the balance heuristic, Table 1, for tests and
+# analysis.  The learner's fast path computes the same quantities on the stacked database.
 # ---------------------------------------------------------------------------------------------
 
 
@@ -114,6 +140,49 @@ def importance_weights(
     return np.exp(log_v)
 
 
+def balance_heuristic_weights(
+    samples: ArrayLike,
+    mean: ArrayLike,
+    std: ArrayLike,
+    set_means: ArrayLike,
+    set_stds: ArrayLike,
+    counts: ArrayLike,
+) -> NDArray:
+    """Multiple-importance-sampling weights with the balance heuristic (Veach and Guibas 1995).
+
+    ``v(w) = p(w | rho) / q(w)`` with the mixture ``q(w) = sum_j (N_j / T) p(w | rho_j)`` of
+    the ``J`` behaviour distributions that drew the ``T = sum_j N_j`` samples (in any order:
+    each sample is weighted against the whole mixture, not its own set).  ``(1/T) sum_n v(w_n)
+    f(w_n)`` is then an unbiased estimate of ``E_rho[f]`` (Jie and Abbeel 2010; Metelli et al.
+    2020, JMLR, Sec. 4).
+
+    Parameters
+    ----------
+    samples : array (T, dim)
+    mean, std : arrays (dim,)
+        The target ``rho``.
+    set_means, set_stds : arrays (J, dim)
+        ``rho_j`` of the behaviour distributions.
+    counts : array (J,)
+        ``N_j``, the number of samples each contributed.
+
+    Returns
+    -------
+    array (T,)
+    """
+    w = np.asarray(samples, dtype=float)
+    mus = np.asarray(set_means, dtype=float)
+    sds = np.asarray(set_stds, dtype=float)
+    n = np.asarray(counts, dtype=float)
+    log_mix = np.stack(
+        [np.log(n[j] / n.sum()) + gaussian_log_density(w, mus[j], sds[j]) for j in range(len(n))],
+        axis=1,
+    )
+    top = np.max(log_mix, axis=1)
+    log_q = top + np.log(np.sum(np.exp(log_mix - top[:, None]), axis=1))
+    return np.exp(gaussian_log_density(w, mean, std) - log_q)
+
+
 def pgpe_gradient(
     samples: ArrayLike,
     returns: ArrayLike,
@@ -150,6 +219,28 @@ def pgpe_gradient(
     grad_mean = np.mean(coef * d / s**2, axis=0)
     grad_std = np.mean(coef * (d * d - s * s) / s**3, axis=0)
     return grad_mean, grad_std
+
+
+def optimal_baseline(
+    returns: ArrayLike, coefficients: ArrayLike, grad_sq_norms: ArrayLike
+) -> float:
+    """The variance-minimising baseline of (IW-)PGPE (Zhao et al. 2011, 2013).
+
+    For an estimator ``sum_n c_n (R_n - b) g_n``: ``b* = sum_n c_n^2 ||g_n||^2 R_n /
+    sum_n c_n^2 ||g_n||^2``.
+    """
+    R = np.asarray(returns, dtype=float)
+    k = np.asarray(coefficients, dtype=float) ** 2 * np.asarray(grad_sq_norms, dtype=float)
+    return float(np.sum(k * R) / np.sum(k))
+
+
+def kl_divergence(mean: ArrayLike, std: ArrayLike, mean0: ArrayLike, std0: ArrayLike) -> float:
+    """``KL(p(w | mean, std) || p(w | mean0, std0))`` of two diagonal Gaussians, in nats."""
+    mu, s = np.asarray(mean, dtype=float), np.asarray(std, dtype=float)
+    mu0, s0 = np.asarray(mean0, dtype=float), np.asarray(std0, dtype=float)
+    ratio = s / s0
+    dm = (mu - mu0) / s0
+    return float(np.sum(-np.log(ratio) + 0.5 * (ratio * ratio + dm * dm) - 0.5))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -203,11 +294,18 @@ class UpdateInfo:
     mean_step_norms, std_step_norms : arrays (applications,)
         ``||Delta mu||`` and ``||Delta sigma||`` of each application.
     ess_first, ess_last : arrays (n_datasets,)
-        Effective sample size ``(sum v)^2 / sum v^2`` of each data set's importance weights at
-        the first and at the last application (oldest data set first).
+        Effective sample size ``(sum c)^2 / sum c^2`` of each data set's coefficients at the
+        first and at the last application (oldest data set first).
     mean_weight_first, mean_weight_last : arrays (n_datasets,)
-        Mean importance weight of each data set (1 for on-policy data, -> 0 when ``rho``
-        moved away from it).
+        Mean importance weight of each data set, relative to an on-policy sample: eq. 4's
+        ``v`` for ``"paper"`` (1 for the current data set at the first application),
+        ``N c_n`` for ``"mis"``; -> 0 when ``rho`` moved away from the data set.
+    weight_share_first, weight_share_last : arrays (n_datasets,)
+        Share of the estimator's total weight ``sum_n c_n`` carried by each data set.
+    ess_total_first, ess_total_last : float
+        ``(sum c)^2 / sum c^2`` over the whole database.
+    kl : float
+        ``KL(rho_new || rho_0)`` in nats: how far the tell moved the search distribution.
     """
 
     iteration: int
@@ -223,6 +321,11 @@ class UpdateInfo:
     ess_last: NDArray
     mean_weight_first: NDArray
     mean_weight_last: NDArray
+    weight_share_first: NDArray
+    weight_share_last: NDArray
+    ess_total_first: float
+    ess_total_last: float
+    kl: float
 
 
 # ---------------------------------------------------------------------------------------------
@@ -269,6 +372,79 @@ def _vector(name: str, value: ArrayLike, dim: int | None = None) -> NDArray:
 
 
 # ---------------------------------------------------------------------------------------------
+# The stacked database of one tell
+# ---------------------------------------------------------------------------------------------
+
+
+class _Stack:
+    """The stored data sets stacked for one tell, standardised by ``rho_0`` (module docstring).
+
+    ``log_coefficients(mu, s)`` gives ``log c_n(rho)`` of every sample for the learner's
+    variant, ``sums(c)`` the two sums of the operator H, ``sum_n c_n [E_n | E_n^2]``.
+    """
+
+    def __init__(self, sets: Sequence[Dataset], mu0: NDArray, s0: NDArray, variant: str):
+        self.counts = np.array([d.returns.size for d in sets])
+        self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]])
+        self.R = np.concatenate([d.returns for d in sets])
+        self.dim = mu0.size
+        self.mu0, self.s0 = mu0, s0
+        self.inv_s0 = 1.0 / s0
+        W = np.concatenate([d.samples for d in sets])
+        E = (W - mu0) * self.inv_s0
+        self.E2 = E * E
+        P = np.concatenate([E, self.E2], axis=1)
+        self.P = P.astype(_STACK_DTYPE)
+        self.set_means = np.stack([d.mean for d in sets])
+        self.set_stds = np.stack([d.std for d in sets])
+        if variant == "paper":
+            # eq. 4: each sample against its own rho_i; eq. 6: average over sets, each set
+            # over its own samples
+            self.log_q = np.concatenate([d.log_density for d in sets])
+            self.log_a = np.repeat(-np.log(len(sets) * self.counts.astype(float)), self.counts)
+        else:
+            self.log_q = self._log_balance_denominator(P)
+            self.log_a = np.zeros(self.R.size)
+
+    def _log_balance_denominator(self, P: NDArray) -> NDArray:
+        """``log sum_j N_j p(w_n | rho_j)`` for every stored sample (one matrix product)."""
+        m = (self.set_means - self.mu0) * self.inv_s0  # (J, dim)
+        t = self.set_stds * self.inv_s0
+        inv_t2 = 1.0 / (t * t)
+        coef = np.concatenate([-2.0 * m * inv_t2, inv_t2], axis=1).T  # (2 dim, J)
+        const = (
+            np.log(self.counts.astype(float))
+            - np.sum(np.log(self.set_stds), axis=1)
+            - 0.5 * np.sum(m * m * inv_t2, axis=1)
+        )
+        log_mix = const[None, :] - 0.5 * (P @ coef)  # (T, J)
+        top = np.max(log_mix, axis=1)
+        return top + np.log(np.sum(np.exp(log_mix - top[:, None]), axis=1))
+
+    def log_density(self, mu: NDArray, s: NDArray) -> NDArray:
+        """``log p(w_n | rho)`` of every stored sample."""
+        m = (mu - self.mu0) * self.inv_s0
+        t = s * self.inv_s0
+        inv_t2 = 1.0 / (t * t)
+        coef = np.concatenate([-2.0 * m * inv_t2, inv_t2]).astype(_STACK_DTYPE)
+        q = (self.P @ coef).astype(float)
+        return (-np.sum(np.log(s)) - 0.5 * np.dot(m, m * inv_t2)) - 0.5 * q
+
+    def sums(self, c: NDArray) -> tuple[NDArray, NDArray, float]:
+        """``(sum_n c_n E_n, sum_n c_n E_n^2, sum_n c_n)``."""
+        cP = (c.astype(_STACK_DTYPE) @ self.P).astype(float)
+        return cP[: self.dim], cP[self.dim :], float(np.sum(c))
+
+    def per_set(self, c: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Per data set: ESS ``(sum c)^2 / sum c^2``, mean ``c``, and ``sum c``."""
+        s1 = np.add.reduceat(c, self.starts)
+        s2 = np.add.reduceat(c * c, self.starts)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ess = np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1.0), 0.0)
+        return ess, s1 / self.counts, s1
+
+
+# ---------------------------------------------------------------------------------------------
 # The learner
 # ---------------------------------------------------------------------------------------------
 
@@ -278,12 +454,16 @@ class RIWPGPE:
 
     ``reuse=0, recursions=0`` is standard PGPE (Sehnke et al. 2010), ``recursions=0`` is
     IW-PGPE (Zhao et al. 2013) and ``reuse=L, recursions=S`` the proposed R-IW-PGPE; all three
-    run the same code.
+    run the same code, with either estimator (``variant``; see the module docstring).
 
     Parameters
     ----------
     mean, std : array_like (dim,)
         Initial ``rho = (mu, sigma)``; ``std > 0``.
+    variant : {"mis", "paper"}
+        ``"paper"``: eq. 4-7 as written, for the reproduction.  ``"mis"`` (default): the
+        balance-heuristic estimator with truncated weights and a per-tell bound on sigma, what
+        the ablation of ``docs/results.md`` measured to work best (*Notes*).
     trials : int
         ``N``, samples per iteration (>= 1; even with ``symmetric``).
     reuse : int
@@ -292,82 +472,71 @@ class RIWPGPE:
         ``S``: recursive updates after the first, as in the paper's Fig. 5 (``S = 0`` is one
         update per iteration, IW-PGPE); ``H`` is applied ``S + 1`` times per ``tell``.
     learning_rate : float
-        ``epsilon`` in ``rho <- rho + epsilon Delta rho``.
+        ``epsilon`` in ``rho_{s+1} = rho_s + epsilon H(rho_s)``.
     seed : int or None
         Root of the sampling generators: iteration ``k`` uses ``default_rng([seed, k])``.
         ``None`` draws one from the OS; it is kept in ``seed`` so that runs can be resumed.
     baseline : {"optimal", "mean", "none"}
-        ``"optimal"`` (default): the variance-minimising baseline of IW-PGPE (Zhao et al. 2011,
-        2013), ``b* = sum_n a_n^2 v_n^2 ||g_n||^2 R_n / sum_n a_n^2 v_n^2 ||g_n||^2``, over all
-        stored samples, with ``a_n = 1 / (n_datasets N_i)`` the sample's coefficient in ``H``
-        and ``||g_n||^2 = sum_d eps^2 + (eps^2 - 1)^2`` the squared norm of the direction
-        actually used (see *Gradient form*).  ``"mean"``: the importance-weighted mean return
-        ``sum a v R / sum a v`` (the batch mean for PGPE).  ``"none"``: ``b = 0``.
+        ``"optimal"`` (default): :func:`optimal_baseline` over all stored samples with their
+        coefficients ``c_n`` and the squared norms of the gradient directions actually used,
+        at ``rho_0``.  ``"mean"``: the weighted mean return ``sum c R / sum c``.  ``"none"``:
+        ``b = 0``.
     symmetric : bool
         Symmetric sampling (Sehnke et al. 2010): ``ask`` returns ``mean + sigma eps_k`` in its
         first ``N/2`` rows and ``mean - sigma eps_k`` in the last ``N/2``.  Each sample is still
         marginally ``~ p(w | rho)``, so the same (importance-weighted) estimator is used.
     std_min : float, array_like (dim,) or None
-        Lower bound on ``sigma`` after every update; ``None``: ``1e-3`` times the initial std.
-    max_mean_step : float
-        Per application of ``H``: ``|Delta mu_d| <= max_mean_step * sigma_d``.
-    max_std_factor : float
-        Per application of ``H``: ``sigma_d`` changes by at most this factor either way.
+        Lower bound on ``sigma`` after every application; ``None``: ``1e-3`` times the
+        initial std.  (Both variants: sigma must stay positive for ``p(w | rho)`` to exist.)
     max_weight : float
-        Truncation of the importance weights, ``v <- min(v, max_weight)``; ``inf`` gives the
-        raw eq. 4 weights.
-    max_mean_shift, max_std_shift : float
-        Trust region of one ``tell`` (all ``S + 1`` applications together) around ``rho_0``,
-        the value at the start of the tell: ``|mu_d - mu_0d| <= max_mean_shift sigma_0d`` and
-        ``sigma_0d / max_std_shift <= sigma_d <= max_std_shift sigma_0d``.
+        ``"mis"`` only: ``c_n <= max_weight / N``, i.e. no sample weighs more than
+        ``max_weight`` on-policy samples; ``inf``: the raw balance heuristic.
+    max_std_shift : float
+        ``"mis"`` only: per tell, ``sigma_0d / max_std_shift <= sigma_d <= max_std_shift
+        sigma_0d`` around ``rho_0``, the value at the start of the tell; ``inf``: no bound.
+    max_mean_kl : float
+        ``"mis"`` only: per tell, the mean part of ``KL(rho || rho_0)``, ``||(mu - mu_0) /
+        sigma_0||^2 / 2``, is kept below this many nats (radial projection of every
+        application); ``inf`` (default): no bound.
 
     Notes
     -----
-    Decisions on what the paper leaves open:
-
-    *Gradient form.*  The sigma-scaled ("PGPE-natural") form of Sehnke et al. 2010:
-    ``Delta mu = sigma^2 grad_mu J`` and ``Delta sigma = sigma^2 grad_sigma J``, i.e. in units
-    of ``sigma``, ``Delta mu / sigma = H_mu = sum_n a_n v_n r_n eps_n`` and ``Delta sigma /
-    sigma = H_sigma = sum_n a_n v_n r_n (eps_n^2 - 1)`` with ``eps = (w - mu) / sigma``; the
-    update is ``rho <- rho + epsilon Delta rho``.  Invariant to the scale of each parameter,
-    so one learning rate fits every dimension.
+    *Why two variants.*  The paper's equations leave the step size to ``epsilon`` alone.
+    Measured on this project's tasks (``rpgpe reproduce ablation``, docs/results.md): eq. 6
+    divides the current batch's gradient by the number of stored sets although the older
+    sets' weights vanish, so IW-PGPE takes up to ``L + 1`` times smaller steps than PGPE;
+    the untruncated weights of eq. 4 let single samples dominate ``H`` after a few
+    recursions; Table 1's gradient scales the steps by ``1 / sigma``.  ``"mis"`` replaces
+    the per-set weights with the balance heuristic over all ``L + 1`` behaviour
+    distributions (no dilution: on-policy samples keep the weight they have in PGPE, older
+    samples add what their density under ``rho_s`` earns them), truncates each coefficient
+    at the on-policy value (Ionides 2008), takes sigma-scaled steps (one learning rate for
+    every parameter scale) and bounds sigma per tell.  The ablation keeps each of these only
+    where removing it hurt; per-application step clips and a bound on the mean were never
+    active and were removed.
 
     *Return normalisation and baseline.*  ``r_n = (R_n - b) / scale``, computed once per tell
-    at ``rho_0`` (first application of ``H``) and fixed for the recursions: ``scale`` is the
-    importance-weighted standard deviation of the stored returns (on-policy data have weight
-    1), floored at ``1e-12 max|R|``; ``b`` as chosen by ``baseline``.  Both are weighted
-    averages of the returns, so the learner is invariant to ``R -> a R + c`` (``a > 0``): the
-    same defaults learn with returns in the hundreds, all negative, or tiny.  (Recomputing
-    ``b`` and ``scale`` at every recursion was tried first: the scale collapses when one
-    weight dominates and the recursion then takes maximal steps in random directions.)
+    at ``rho_0`` and fixed for the recursions: ``scale`` is the coefficient-weighted standard
+    deviation of the stored returns, floored at ``1e-12 max|R|``; ``b`` as chosen by
+    ``baseline``.  Both are weighted averages of the returns, so the learner is invariant to
+    ``R -> a R + c`` (``a > 0``).  The paper does not say how its ``epsilon = 0.05`` relates
+    to returns in the hundreds; without a scale, eq. 7 with Table 1's gradient moves the mean
+    by many sigma in the first step, so ``"paper"`` normalises too.
 
-    *Averaging in H.*  eq. 6 divides by ``L + 1``; while the database is not yet full (and
-    for data sets left empty by invalid trials) we divide by the number of non-empty stored
-    data sets, and each data set's estimate by its own number of valid samples ``N_i``.
+    *Averaging in H* (``"paper"``).  Eq. 6 divides by ``L + 1``; while the database is not
+    yet full (and for data sets left empty by invalid trials) we divide by the number of
+    non-empty stored data sets, and each data set's estimate by its own number of valid
+    samples ``N_i`` (Table 1's ``1/N'``).  Weights of samples whose ``rho_i`` equals
+    ``rho_s`` bitwise are exactly 1, as the paper states for the current iteration.
 
-    *Weights.*  Eq. 4 per data set, ``v = p(w | rho_s) / p(w | rho_i)``, not self-normalised,
-    recomputed (in log space) at each application: when ``rho_s`` moves away from all data,
-    the weights and with them the step vanish and the recursion (eq. 7) stops moving.
-    Weights of samples whose ``rho_i`` equals ``rho_s`` bitwise are exactly 1.  By default
-    they are truncated at 1 (``max_weight``; truncated importance sampling, Ionides 2008, as
-    in Retrace/V-trace): in 240 dimensions the raw weights of a few samples grow by orders
-    of magnitude as ``rho`` moves toward them and the recursion then collapses onto single
-    samples (measured: on ``R = -||w - a||^2`` with dim 240 the raw weights make learning
-    diverge, truncated ones converge within 10 iterations).
+    *Recursions.*  Weights are recomputed (in log space) at each application; when
+    ``rho_s`` moves away from all data, the coefficients and with them the step vanish and
+    eq. 7 stops moving.  A recursion whose step is exactly zero ends the tell.
 
-    *Limits.*  ``max_mean_step`` and ``max_std_factor`` bound each application,
-    ``max_mean_shift`` and ``max_std_shift`` a whole tell, ``std_min`` sigma from below.  The
-    per-tell trust region keeps ``S = 100`` recursions on ``N = 10`` samples from shrinking
-    sigma to ``std_min`` before the mean has converged (overfitting one batch); with
-    ``S = 0`` it is simply a second per-update limit.
-
-    *Known bias.*  Many recursions on the same few samples favour concentrating ``rho`` on
-    the best of them: the surrogate ``sum v R`` grows as ``sigma`` shrinks around a sample
-    with a high return, and that sample's weight does not vanish (with raw weights it grows
-    without bound).  Measured on a linear reward in 20 dimensions (true ``dJ/dsigma = 0``),
-    30 iterations: mean ``log sigma`` -0.63 with L=30, S=20 (defaults otherwise), -2.6 with
-    ``max_weight=inf``, 0.00 for PGPE.  The trust region limits this to a factor
-    ``max_std_shift`` per iteration.
+    *Known bias.*  Many recursions on the same samples favour concentrating ``rho`` on the
+    best of them (the surrogate ``sum c R`` grows as sigma shrinks around a sample with a
+    high return): with the per-tell bound, sigma shrinks by at most ``max_std_shift`` per
+    iteration; without it (``"paper"``) it can collapse within one tell.
 
     *Numerics.*  The stacked ``[E | E^2]`` is float32 (``_STACK_DTYPE``); everything else
     is float64.  ``tell`` uses no random numbers, so replaying recorded iterations
@@ -379,6 +548,7 @@ class RIWPGPE:
         mean: ArrayLike,
         std: ArrayLike,
         *,
+        variant: Variant = "mis",
         trials: int = 10,
         reuse: int = 100,
         recursions: int = 100,
@@ -387,17 +557,18 @@ class RIWPGPE:
         baseline: BaselineKind = "optimal",
         symmetric: bool = False,
         std_min: float | ArrayLike | None = None,
-        max_mean_step: float = 0.2,
-        max_std_factor: float = 1.2,
         max_weight: float = 1.0,
-        max_mean_shift: float = 1.0,
         max_std_shift: float = 1.1,
+        max_mean_kl: float = math.inf,
     ) -> None:
         self._mean = _vector("mean", mean)
         dim = self._mean.size
         self._std = _vector("std", std, dim)
         if np.any(self._std <= 0):
             raise ValueError(f"std: expected values > 0, got {self._std.tolist()}")
+        if variant not in VARIANTS:
+            raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+        self.variant: Variant = variant
         self.trials = _int_param("trials", trials, 1)
         self.reuse = _int_param("reuse", reuse, 0)
         self.recursions = _int_param("recursions", recursions, 0)
@@ -424,12 +595,10 @@ class RIWPGPE:
             if sm.ndim != 1 or np.any(~np.isfinite(sm)) or np.any(sm <= 0):
                 raise ValueError(f"std_min: expected finite values > 0, got {std_min!r}")
             self.std_min = sm
-        self.max_mean_step = _float_param("max_mean_step", max_mean_step, lower=0.0)
-        self.max_std_factor = _float_param("max_std_factor", max_std_factor, lower=1.0)
         self._std = np.maximum(self._std, self.std_min)
         self.max_weight = _float_param("max_weight", max_weight, lower=0.0)
-        self.max_mean_shift = _float_param("max_mean_shift", max_mean_shift, lower=0.0)
         self.max_std_shift = _float_param("max_std_shift", max_std_shift, lower=1.0)
+        self.max_mean_kl = _float_param("max_mean_kl", max_mean_kl, lower=0.0)
         self.iteration = 0
         self._database: deque[Dataset] = deque(maxlen=self.reuse + 1)
         self._pending: NDArray | None = None
@@ -594,122 +763,145 @@ class RIWPGPE:
             learner.replay(rec[0], rec[1], valid=valid)  # type: ignore[arg-type]
         return learner
 
-    # -- Phase 3 internals -------------------------------------------------------------------
+    # -- Phase 3: the named steps ------------------------------------------------------------
+
+    def _log_coefficients(self, st: _Stack, mu: NDArray, s: NDArray) -> NDArray:
+        """``log c_n(rho_s)``: eq. 4 over eq. 6's averages, or the truncated balance heuristic."""
+        log_c = st.log_density(mu, s) - st.log_q + st.log_a
+        if self.variant == "paper":
+            for j in np.flatnonzero(st.set_means[:, 0] == mu[0]):  # eq. 4 is exactly 1 there
+                if np.array_equal(st.set_means[j], mu) and np.array_equal(st.set_stds[j], s):
+                    sl = slice(st.starts[j], st.starts[j] + st.counts[j])
+                    log_c[sl] = st.log_a[sl]
+            np.minimum(log_c, _MAX_LOG_WEIGHT, out=log_c)
+        else:
+            np.minimum(log_c, math.log(self.max_weight / self.trials), out=log_c)
+        return log_c
+
+    def _normalised_returns(self, st: _Stack, log_c0: NDArray) -> tuple[NDArray, float, float]:
+        """``r_n = (R_n - b) / scale`` with ``b`` and ``scale`` from the coefficients at rho_0."""
+        R = st.R
+        scale = _weighted_std(R, log_c0)
+        if self.baseline == "optimal":
+            # squared norm of the direction used, at rho_0 (eps = E): in units of sigma for
+            # "mis"; Table 1's gradient for "paper" (the same up to 1 / sigma_d^2)
+            g2_terms = st.E2 + (st.E2 - 1.0) ** 2
+            if self.variant == "paper":
+                g2 = g2_terms @ (st.inv_s0 * st.inv_s0)
+            else:
+                g2 = np.sum(g2_terms, axis=1)
+            baseline = _log_weighted_mean(R, 2.0 * log_c0 + np.log(np.maximum(g2, 1e-300)))
+        elif self.baseline == "mean":
+            baseline = _log_weighted_mean(R, log_c0)
+        else:
+            baseline = 0.0
+        return (R - baseline) / scale, float(baseline), float(scale)
+
+    def _operator_h(
+        self, st: _Stack, mu: NDArray, s: NDArray, cr: NDArray
+    ) -> tuple[NDArray, NDArray]:
+        """eq. 6 in units of sigma: ``(sum_n c r eps_n, sum_n c r (eps_n^2 - 1))`` at ``rho_s``."""
+        m = (mu - st.mu0) * st.inv_s0
+        t = s * st.inv_s0
+        sE, sE2, csum = st.sums(cr)
+        # eps = (E - m) / t:  sum c r eps = (sE - csum m) / t,
+        # sum c r (eps^2 - 1) = (sE2 - 2 m sE + m^2 csum) / t^2 - csum
+        h_mu = (sE - csum * m) / t
+        h_s = (sE2 - 2.0 * m * sE + m * m * csum) / (t * t) - csum
+        return h_mu, h_s
+
+    def _step(
+        self, mu: NDArray, s: NDArray, h_mu: NDArray, h_s: NDArray, mu0: NDArray, s0: NDArray
+    ) -> tuple[NDArray, NDArray]:
+        """``rho_{s+1} = rho_s + epsilon H(rho_s)`` (eq. 7) with the variant's gradient form and
+        step control."""
+        lr = self.learning_rate
+        if self.variant == "paper":
+            # Table 1: grad_mu log p = eps / sigma, grad_sigma log p = (eps^2 - 1) / sigma
+            new_mu = mu + lr * h_mu / s
+            new_s = np.maximum(s + lr * h_s / s, self.std_min)
+            return new_mu, new_s
+        # sigma-scaled: Delta mu = epsilon sigma H_mu, Delta sigma = epsilon sigma H_sigma
+        new_mu = mu + lr * h_mu * s
+        new_s = s * (1.0 + lr * h_s)
+        k = self.max_std_shift
+        new_s = np.maximum(np.minimum(np.maximum(new_s, s0 / k), s0 * k), self.std_min)
+        if self.max_mean_kl < math.inf:
+            dm = (new_mu - mu0) / s0
+            kl_mean = 0.5 * float(np.dot(dm, dm))
+            if kl_mean > self.max_mean_kl:
+                new_mu = mu0 + (new_mu - mu0) * math.sqrt(self.max_mean_kl / kl_mean)
+        return new_mu, new_s
 
     def _update(self) -> UpdateInfo:
-        """Apply ``H`` up to ``S + 1`` times to the stacked database (eq. 5-7)."""
+        """Phase 3: apply H up to ``S + 1`` times to the stacked database (eq. 5-7)."""
         sets = [d for d in self._database if d.returns.size > 0]
-        n_sets = len(sets)
-        dim = self.dim
-        S = self.recursions
-        if n_sets == 0:
+        if not sets:
             e = np.zeros(0)
-            return UpdateInfo(self.iteration, 0, 0, 0, 0, 0.0, 1.0, e, e, e, e, e, e)
-
-        counts = np.array([d.returns.size for d in sets])
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        W = np.concatenate([d.samples for d in sets])
-        R = np.concatenate([d.returns for d in sets])
-        log_q = np.concatenate([d.log_density for d in sets])
-        log_a = np.repeat(-np.log(n_sets * counts.astype(float)), counts)
-        a = np.exp(log_a)
-        set_means = np.stack([d.mean for d in sets])
-        set_stds = np.stack([d.std for d in sets])
-        T = W.shape[0]
-
-        # P2 = [E | E^2] (T, 2 dim) and its transpose, E = (W - mu_0) / sigma_0.  The products
-        # use einsum (single-threaded, no BLAS): multi-threaded BLAS on a shared machine is
-        # both slower for these sizes and subject to large stalls.
+            return UpdateInfo(
+                self.iteration, 0, 0, 0, 0, 0.0, 1.0, e, e, e, e, e, e, e, e, 0.0, 0.0, 0.0
+            )
         mu0, s0 = self._mean, self._std
-        inv_s0 = 1.0 / s0
-        E = (W - mu0) * inv_s0
-        E2 = E * E
-        P2 = np.empty((T, 2 * dim), dtype=_STACK_DTYPE)
-        P2[:, :dim] = E
-        P2[:, dim:] = E2
-        P2T = np.ascontiguousarray(P2.T)
-
-        log_v_max = min(_MAX_LOG_WEIGHT, math.log(self.max_weight))
-        mu, s = mu0, s0
-        lr = self.learning_rate
-        lo_mu, hi_mu = -self.max_mean_step, self.max_mean_step
-        lo_s, hi_s = 1.0 / self.max_std_factor, self.max_std_factor
-        std_min = self.std_min
-        s_lo, s_hi = s0 / self.max_std_shift, s0 * self.max_std_shift
-        mu_lo, mu_hi = mu0 - self.max_mean_shift * s0, mu0 + self.max_mean_shift * s0
+        st = _Stack(sets, mu0, s0, self.variant)
+        S = self.recursions
         mean_norms = np.zeros(S + 1)
         std_norms = np.zeros(S + 1)
-        coef = np.empty(2 * dim, dtype=_STACK_DTYPE)
-        r = np.zeros(T)
+        mu, s = mu0, s0
+        r = np.zeros(0)
         baseline = scale = 0.0
-        ess_first = mw_first = log_v = v = np.zeros(0)
+        first: tuple[NDArray, NDArray, NDArray] | None = None
+        c = c0 = np.zeros(0)
         n_app = 0
         for app in range(S + 1):
-            m = (mu - mu0) * inv_s0
-            t = s * inv_s0
-            inv_t2 = 1.0 / (t * t)
-            # log v_n (eq. 4): q_n = sum_d eps_nd^2, eps = (w - mu) / sigma = (E - m) / t
-            m_t2 = m * inv_t2
-            coef[:dim] = -2.0 * m_t2
-            coef[dim:] = inv_t2
-            q = np.einsum("ji,j->i", P2T, coef).astype(float)
-            log_v = (-np.sum(np.log(s)) - 0.5 * np.dot(m, m_t2)) - 0.5 * q - log_q
-            for j in np.flatnonzero(set_means[:, 0] == mu[0]):
-                if np.array_equal(set_means[j], mu) and np.array_equal(set_stds[j], s):
-                    log_v[starts[j] : starts[j] + counts[j]] = 0.0
-            np.minimum(log_v, log_v_max, out=log_v)
-            v = np.exp(log_v)
-
+            log_c = self._log_coefficients(st, mu, s)
+            c = np.exp(log_c)
             if app == 0:
-                # Normalised returns r_n = (R_n - b) / scale, fixed for this tell.
-                scale = _weighted_std(R, log_v + log_a)
-                if self.baseline == "optimal":
-                    # ||g_n||^2 = sum_d eps^2 + (eps^2 - 1)^2 in units of sigma (m=0, t=1)
-                    g2 = np.sum(E2 * E2, axis=1) - np.sum(E2, axis=1) + dim
-                    g2 = np.maximum(g2, 0.75 * dim)
-                    baseline = _log_weighted_mean(R, 2.0 * (log_v + log_a) + np.log(g2))
-                elif self.baseline == "mean":
-                    baseline = _log_weighted_mean(R, log_v + log_a)
-                r = a * ((R - baseline) / scale)
-                ess_first, mw_first = _ess(log_v, v, starts, counts)
-
-            c = r * v
-            csum = float(np.sum(c))
-            cP = np.einsum("i,ij->j", c.astype(_STACK_DTYPE), P2).astype(float)
-            cE, cE2 = cP[:dim], cP[dim:]
-            # H in units of sigma: sum_n a_n v_n r_n eps_n, sum_n a_n v_n r_n (eps_n^2 - 1)
-            g_mu = (cE - csum * m) / t
-            g_s = (cE2 - 2.0 * m * cE + m * m * csum) * inv_t2 - csum
-            step_mu = np.minimum(np.maximum(lr * g_mu, lo_mu), hi_mu) * s
-            factor = np.minimum(np.maximum(1.0 + lr * g_s, lo_s), hi_s)
-            new_s = np.maximum(np.minimum(np.maximum(s * factor, s_lo), s_hi), std_min)
-            new_mu = np.minimum(np.maximum(mu + step_mu, mu_lo), mu_hi)
-
-            d_mu = new_mu - mu
-            d_s = new_s - s
-            mean_norms[app] = math.sqrt(np.dot(d_mu, d_mu))
-            std_norms[app] = math.sqrt(np.dot(d_s, d_s))
+                r, baseline, scale = self._normalised_returns(st, log_c)
+                first, c0 = st.per_set(c), c
+            h_mu, h_s = self._operator_h(st, mu, s, c * r)
+            new_mu, new_s = self._step(mu, s, h_mu, h_s, mu0, s0)
+            d_mu, d_s = new_mu - mu, new_s - s
+            mean_norms[app] = math.sqrt(float(np.dot(d_mu, d_mu)))
+            std_norms[app] = math.sqrt(float(np.dot(d_s, d_s)))
             n_app = app + 1
             mu, s = new_mu, new_s
             if mean_norms[app] == 0.0 and std_norms[app] == 0.0:
                 break  # rho did not move: every further recursion would be identical
-        ess_last, mw_last = _ess(log_v, v, starts, counts)
+        assert first is not None
+        last = st.per_set(c)
         self._mean, self._std = mu, s
+        # mean coefficient -> mean weight relative to an on-policy sample
+        if self.variant == "paper":
+            to_v = len(sets) * st.counts.astype(float)
+        else:
+            to_v = np.full(len(sets), float(self.trials))
+        ess_f, mw_f, sum_f = first
+        ess_l, mw_l, sum_l = last
         return UpdateInfo(
             iteration=self.iteration,
-            n_datasets=n_sets,
-            n_samples=T,
+            n_datasets=len(sets),
+            n_samples=int(st.R.size),
             applications=n_app,
             recursions=n_app - 1,
-            baseline=float(baseline),
-            return_scale=float(scale),
+            baseline=baseline,
+            return_scale=scale,
             mean_step_norms=mean_norms[:n_app],
             std_step_norms=std_norms[:n_app],
-            ess_first=ess_first,
-            ess_last=ess_last,
-            mean_weight_first=mw_first,
-            mean_weight_last=mw_last,
+            ess_first=ess_f,
+            ess_last=ess_l,
+            mean_weight_first=mw_f * to_v,
+            mean_weight_last=mw_l * to_v,
+            weight_share_first=sum_f / max(float(np.sum(sum_f)), np.finfo(float).tiny),
+            weight_share_last=sum_l / max(float(np.sum(sum_l)), np.finfo(float).tiny),
+            ess_total_first=_ess(c0),
+            ess_total_last=_ess(c),
+            kl=kl_divergence(mu, s, mu0, s0),
         )
+
+
+def _ess(c: NDArray) -> float:
+    s2 = float(np.sum(c * c))
+    return float(np.sum(c)) ** 2 / s2 if s2 > 0 else 0.0
 
 
 def _weighted_std(R: NDArray, log_weight: NDArray) -> float:
@@ -726,14 +918,3 @@ def _log_weighted_mean(values: NDArray, log_weight: NDArray) -> float:
     """``sum exp(l) x / sum exp(l)`` computed without under- or overflow."""
     p = np.exp(log_weight - np.max(log_weight))
     return float(np.sum(p * values) / np.sum(p))
-
-
-def _ess(log_v: NDArray, v: NDArray, starts: NDArray, counts: NDArray) -> tuple[NDArray, NDArray]:
-    """Per data set: effective sample size ``(sum v)^2 / sum v^2`` and mean weight."""
-    mx = np.maximum.reduceat(log_v, starts)
-    u = np.exp(log_v - np.repeat(mx, counts))
-    s1 = np.add.reduceat(u, starts)
-    s2 = np.add.reduceat(u * u, starts)
-    ess = s1 * s1 / s2
-    mean_w = np.add.reduceat(v, starts) / counts
-    return ess, mean_w

@@ -38,9 +38,18 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     )
     ax1.plot(it, mean, color="tab:red", label="mean return of the N trials")
     ax1.plot(it, best, color="tab:red", alpha=0.3, lw=1, label="best trial")
+    ev = [r for r in rows if r.get("mean_policy_return") is not None]
+    if ev:
+        x_ev = [r["iteration"] + 1 for r in ev]
+        ax1.plot(x_ev, [r["mean_policy_return"] for r in ev], color="k", lw=1.2,
+                 label="mean policy (no exploration), before the iteration's update")  # fmt: skip
+        hit = [r for r in ev if r.get("mean_policy_success")]
+        if hit:
+            ax1.plot([r["iteration"] + 1 for r in hit], [r["mean_policy_return"] for r in hit],
+                     "o", color="k", ms=3, label="mean policy succeeds")  # fmt: skip
     ax1.set_ylabel("return R")
     ax1.grid(alpha=0.3)
-    ax1.legend(loc="lower right")
+    ax1.legend(loc="lower right", fontsize=8)
     ax1.set_title(f"{doc['task']} / {doc['method']} / seed {doc['seed']} ({doc['transport']})")
     ax2.plot(it, succ, color="tab:blue")
     ax2.set_ylabel("success %")

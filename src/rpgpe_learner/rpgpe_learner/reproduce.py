@@ -1,44 +1,63 @@
-"""``rpgpe reproduce fig4|fig5|basketball``: the paper's experiments with the in-process runner.
+"""``rpgpe reproduce fig4|fig5|basketball|ablation``: the paper's experiments, in-process.
 
 Each experiment is a list of independent runs (task, method, seed, overrides), executed in
 parallel worker processes (one per core by default). A run writes its own
 ``OUT/runs/<name>/summary.json``; a run whose summary already holds all its iterations is
 skipped, so an interrupted experiment resumes by running the same command again (a run cut
 short is run again from its start). Outputs per experiment in ``OUT``: ``<exp>.csv`` (raw
-per-iteration data), ``<exp>.png`` (mean and std over seeds per method, as the paper's
-figures) and ``metrics.json``.
+per-iteration data), ``<exp>.png`` (per seed and median over seeds per group),
+``metrics.json``.
 
-Fairness: every method of a comparison uses the same task constants, learning rate, seeds and
-budget of trials; the only differences are the method's own L and S.
+Every run evaluates its mean policy (rho's mean, no exploration) once per iteration
+(``evaluate_every``), so the metrics count trials both to a return threshold of the
+iteration's trials and to the first mean policy that succeeds.  Thresholds are fixed here,
+before any run (:data:`RETURN_THRESHOLDS`).
+
+Fairness: every method of a comparison uses the same task constants, seeds and budget of
+trials; the PGPE family also shares the learning rate, except in the ablation, where PGPE's
+learning rate is tuned on its own grid (:data:`PGPE_LEARNING_RATES`) on seeds that are never
+used for evaluation (:data:`TUNING_SEEDS`).
 """
 
 from __future__ import annotations
 
 import csv
-import itertools
 import json
 import math
 import multiprocessing as mp
 import os
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-EXPERIMENTS = ("fig4", "fig5", "basketball")
+EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation")
 FIG4_METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
 FIG5_S = (0, 1, 2, 3, 4, 5, 10, 15, 20, 30, 40, 60, 80, 100)
+#: the ablation's grid of reuse windows L and recursions S, per task
+ABLATION_GRID = {
+    "cartpole": ((0, 10, 100), (0, 10, 100)),
+    "basketball": ((0, 10), (0, 10)),
+}
+#: PGPE's learning-rate grid and the seeds it is tuned on (never evaluation seeds: those are
+#: 0 .. seeds-1)
+PGPE_LEARNING_RATES = (0.05, 0.2, 0.5, 1.0, 2.0)
+TUNING_SEEDS = (100, 101, 102)
+#: mean return of an iteration's trials whose first reach is counted (in trials)
+RETURN_THRESHOLDS = {"cartpole": (250.0, 300.0), "basketball": (50.0, 80.0)}
 METHOD_LABEL = {
     "reinforce": "REINFORCE",
     "pgpe": "PGPE",
     "iwpgpe": "IW-PGPE",
     "riwpgpe": "R-IW-PGPE (proposed)",
+    "cmaes": "CMA-ES",
 }
 METHOD_COLOUR = {"reinforce": "0.5", "pgpe": "tab:green", "iwpgpe": "tab:blue",
-                 "riwpgpe": "tab:red"}  # fmt: skip
+                 "riwpgpe": "tab:red", "cmaes": "tab:purple"}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -52,27 +71,78 @@ class RunSpec:
     group: str = ""  # the curve this run belongs to (method, or S value)
 
 
-def plan(experiment: str, *, seeds: int, iterations: int) -> list[RunSpec]:
-    """The runs of an experiment."""
+def experiment_task(experiment: str, task: str | None) -> str:
+    """The task an experiment runs on (fig4/fig5: cart-pole; basketball; ablation: either)."""
+    if experiment == "basketball":
+        return "basketball"
+    if experiment in ("fig4", "fig5"):
+        return "cartpole"
+    if experiment == "ablation":
+        return task or "cartpole"
+    raise ValueError(f"experiment: expected one of {EXPERIMENTS}, got {experiment!r}")
+
+
+def plan(
+    experiment: str,
+    *,
+    seeds: int,
+    iterations: int,
+    variant: str = "mis",
+    task: str | None = None,
+    pgpe_learning_rate: float | None = None,
+) -> list[RunSpec]:
+    """The runs of an experiment.
+
+    For the ablation without ``pgpe_learning_rate`` these are the tuning runs of PGPE only;
+    with it, the evaluation runs (the grid, tuned PGPE, CMA-ES).
+    """
+    name = experiment_task(experiment, task)
+    v = {"variant": variant}
     if experiment == "fig4":
         return [
-            RunSpec(f"{m}_seed{s}", "cartpole", m, s, iterations, group=m)
+            RunSpec(f"{m}_seed{s}", name, m, s, iterations, dict(v), group=m)
             for m in FIG4_METHODS
             for s in range(seeds)
         ]
     if experiment == "fig5":
         return [
-            RunSpec(f"S{S:03d}_seed{s}", "cartpole", "riwpgpe", s, iterations,
-                    {"recursions": S}, group=f"S={S}")
+            RunSpec(f"S{S:03d}_seed{s}", name, "riwpgpe", s, iterations,
+                    {**v, "recursions": S}, group=f"S={S}")
             for S in FIG5_S
             for s in range(seeds)
         ]  # fmt: skip
     if experiment == "basketball":
         return [
-            RunSpec(f"riwpgpe_seed{s}", "basketball", "riwpgpe", s, iterations, group="riwpgpe")
+            RunSpec(f"riwpgpe_seed{s}", name, "riwpgpe", s, iterations, dict(v), group="riwpgpe")
             for s in range(seeds)
         ]
-    raise ValueError(f"experiment: expected one of {EXPERIMENTS}, got {experiment!r}")
+    # ablation
+    if pgpe_learning_rate is None:
+        return [
+            RunSpec(f"tune_pgpe_lr{lr:g}_seed{s}", name, "pgpe", s, iterations,
+                    {**v, "learning_rate": lr}, group=f"PGPE lr={lr:g} (tuning)")
+            for lr in PGPE_LEARNING_RATES
+            for s in TUNING_SEEDS
+        ]  # fmt: skip
+    reuse, recursions = ABLATION_GRID[name]
+    specs = [
+        RunSpec(f"L{L:03d}_S{S:03d}_seed{s}", name, "riwpgpe", s, iterations,
+                {**v, "reuse": L, "recursions": S}, group=f"L={L} S={S}")
+        for L in reuse
+        for S in recursions
+        for s in range(seeds)
+    ]  # fmt: skip
+    specs += [
+        RunSpec(f"pgpe_tuned_seed{s}", name, "pgpe", s, iterations,
+                {**v, "learning_rate": pgpe_learning_rate},
+                group=f"PGPE tuned (lr={pgpe_learning_rate:g})")
+        for s in range(seeds)
+    ]  # fmt: skip
+    specs += [
+        RunSpec(f"cmaes_seed{s}", name, "cmaes", s, iterations, {}, group="CMA-ES")
+        for s in range(seeds)
+    ]
+    return specs
 
 
 def _complete(run_dir: Path, iterations: int) -> bool:
@@ -80,7 +150,7 @@ def _complete(run_dir: Path, iterations: int) -> bool:
         doc = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         return False
-    return len(doc.get("iterations", [])) >= iterations
+    return len(doc.get("iterations", [])) >= iterations and "final_mean_policy" in doc
 
 
 def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
@@ -106,6 +176,26 @@ def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
     return spec.name, time.perf_counter() - t0
 
 
+def _run_all(specs: list[RunSpec], out: Path, workers: int | None, t0: float) -> int:
+    """Run the specs whose runs are not complete yet; returns the number of workers used."""
+    todo = [s for s in specs if not _complete(out / "runs" / s.name, s.iterations)]
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    print(f"rpgpe reproduce: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
+          f"{len(todo)} to run on {n_workers} worker(s) -> {out}", flush=True)  # fmt: skip
+    if todo:
+        # one BLAS thread per worker: the workers already fill the cores
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        ctx = mp.get_context("spawn")  # fresh interpreters: no inherited GL/DDS state
+        with ctx.Pool(n_workers, maxtasksperchild=1) as pool:
+            for k, (name, wall) in enumerate(
+                pool.imap_unordered(_execute, [(s, str(out)) for s in todo]), 1
+            ):
+                print(f"rpgpe reproduce: run {name} done in {wall:.0f} s ({k}/{len(todo)}, "
+                      f"elapsed {time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
+    return n_workers
+
+
 def run_experiment(
     experiment: str,
     out: str | Path,
@@ -114,38 +204,74 @@ def run_experiment(
     iterations: int = 100,
     workers: int | None = None,
     test_shots: int = 50,
+    test_noise: float = 0.02,
+    variant: str = "mis",
+    task: str | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) an experiment and write its CSV, plot and metrics into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    specs = plan(experiment, seeds=seeds, iterations=iterations)
-    todo = [s for s in specs if not _complete(out / "runs" / s.name, s.iterations)]
-    n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
-    print(f"rpgpe reproduce {experiment}: {len(specs)} runs x {iterations} iterations, "
-          f"{len(specs) - len(todo)} already complete, {len(todo)} to run on {n_workers} "
-          f"worker(s) -> {out}", flush=True)  # fmt: skip
+    name = experiment_task(experiment, task)
     t0 = time.perf_counter()
-    if todo:
-        ctx = mp.get_context("spawn")  # fresh interpreters: no inherited GL/DDS state
-        with ctx.Pool(n_workers, maxtasksperchild=1) as pool:
-            for k, (name, wall) in enumerate(
-                pool.imap_unordered(_execute, [(s, str(out)) for s in todo]), 1
-            ):
-                print(f"rpgpe reproduce: run {name} done in {wall:.0f} s ({k}/{len(todo)}, "
-                      f"elapsed {time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
+    print(f"rpgpe reproduce {experiment}: task {name}, variant {variant}, {seeds} seed(s), "
+          f"{iterations} iterations per run -> {out}", flush=True)  # fmt: skip
+    tuning: dict[str, Any] | None = None
+    pgpe_lr = None
+    if experiment == "ablation":
+        tune = plan(experiment, seeds=seeds, iterations=iterations, variant=variant, task=name)
+        _run_all(tune, out, workers, t0)
+        tuning = tune_pgpe(out, tune, name)
+        pgpe_lr = tuning["chosen_learning_rate"]
+        print(f"rpgpe reproduce: PGPE learning rate {pgpe_lr:g} chosen on seeds "
+              f"{list(TUNING_SEEDS)} ({tuning['criterion']})", flush=True)  # fmt: skip
+    specs = plan(
+        experiment, seeds=seeds, iterations=iterations, variant=variant, task=name,
+        pgpe_learning_rate=pgpe_lr,
+    )  # fmt: skip
+    n_workers = _run_all(specs, out, workers, t0)
     rows = collect(out, specs)
     write_csv(out / f"{experiment}.csv", rows)
-    metrics = summarise(experiment, specs, rows)
+    metrics = summarise(experiment, name, specs, rows, out)
+    metrics["variant"] = variant
+    if tuning is not None:
+        metrics["pgpe_tuning"] = tuning
     metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
     # sum of the run times over all invocations (each run's own wall time, as measured)
     metrics["run_wall_seconds"] = _run_times(out, specs)
     metrics["workers"] = n_workers
     if experiment == "basketball":
-        metrics["test_shots"] = basketball_test_shots(out, specs, test_shots)
+        metrics["test_shots"] = basketball_test_shots(out, specs, test_shots, test_noise)
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1))
-    png = plot_experiment(experiment, specs, rows, out / f"{experiment}.png")
+    png = plot_experiment(experiment, name, specs, rows, out / f"{experiment}.png")
     print(f"rpgpe reproduce: {out / f'{experiment}.csv'}, {png}, {out / 'metrics.json'}")
     return metrics
+
+
+def tune_pgpe(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
+    """Pick PGPE's learning rate: the smallest median (over the tuning seeds) of trials to the
+    first successful mean policy, ties and all-never broken by trials to the higher return
+    threshold, then the lower (never-reached counts as infinity)."""
+    rows = collect(out, specs)
+    per: dict[str, Any] = {}
+    keys = []
+    for lr in PGPE_LEARNING_RATES:
+        runs = [s for s in specs if s.overrides["learning_rate"] == lr]
+        m = [_run_metrics([r for r in rows if r["run"] == s.name], task) for s in runs]
+        score = tuple(
+            _median_inf([x[k] for x in m])
+            for k in ("trials_to_mean_policy_success", *_threshold_keys(task)[::-1])
+        )
+        per[f"{lr:g}"] = {"median_trials": dict(zip(
+            ("mean_policy_success", *[f"return_{t:g}" for t in RETURN_THRESHOLDS[task][::-1]]),
+            score, strict=True)), "per_seed": m}  # fmt: skip
+        keys.append((score, lr))
+    best = min(keys, key=lambda k: (tuple(math.inf if v is None else v for v in k[0]), k[1]))
+    return {
+        "chosen_learning_rate": best[1],
+        "seeds": list(TUNING_SEEDS),
+        "criterion": "median trials to mean-policy success, then to the return thresholds",
+        "grid": per,
+    }
 
 
 def _run_times(out: Path, specs: list[RunSpec]) -> dict[str, float]:
@@ -158,16 +284,33 @@ def _run_times(out: Path, specs: list[RunSpec]) -> dict[str, float]:
         np.median(list(per.values())))}  # fmt: skip
 
 
-def collect(out: Path, specs: list[RunSpec]) -> list[dict[str, Any]]:
+def collect(out: Path, specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
+    """One row per iteration and run; a last row per run (``iteration`` = iterations + 1,
+    no trials) carries the evaluation of the policy the run ended with."""
     rows = []
     for s in specs:
         doc = json.loads((out / "runs" / s.name / "summary.json").read_text())
-        for r in doc["iterations"][: s.iterations]:
+        its = doc["iterations"][: s.iterations]
+        for r in its:
             rows.append({
                 "run": s.name, "group": s.group, "method": s.method, "seed": s.seed,
                 "iteration": r["iteration"] + 1, "trials": r["trials_so_far"],
+                "trials_before": r["trials_so_far"] - r["valid"],
                 "mean_return": r["mean_return"], "max_return": r["max_return"],
-                "success_rate": r["success_rate"], "successes": r.get("successes") or [],
+                "success_rate": r["success_rate"],
+                "mean_policy_return": r.get("mean_policy_return"),
+                "mean_policy_success": r.get("mean_policy_success"),
+                "successes": r.get("successes") or [],
+            })  # fmt: skip
+        final = doc.get("final_mean_policy")
+        if final is not None and its:
+            last = its[-1]["trials_so_far"]
+            rows.append({
+                "run": s.name, "group": s.group, "method": s.method, "seed": s.seed,
+                "iteration": len(its) + 1, "trials": last, "trials_before": last,
+                "mean_return": None, "max_return": None, "success_rate": None,
+                "mean_policy_return": final["return"], "mean_policy_success": final["success"],
+                "successes": [],
             })  # fmt: skip
     return rows
 
@@ -179,106 +322,105 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         w.writerows(rows)
 
 
-def _first(rows: list[dict[str, Any]], pred: Any) -> dict[str, Any] | None:
-    return next((r for r in rows if pred(r)), None)
+def _threshold_keys(task: str) -> tuple[str, ...]:
+    return tuple(f"trials_to_return_{t:g}" for t in RETURN_THRESHOLDS[task])
 
 
-def summarise(experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per group: final return (mean, std over seeds), iterations/trials to first success."""
+def _run_metrics(rs: list[dict[str, Any]], task: str) -> dict[str, Any]:
+    """What one run reached and when (trials; None: not within the run)."""
+    learn = [r for r in rs if r["mean_return"] is not None]
+    evals = [r for r in rs if r["mean_policy_success"] is not None]
+    out: dict[str, Any] = {}
+    for thr, key in zip(RETURN_THRESHOLDS[task], _threshold_keys(task), strict=True):
+        hit = next((r for r in learn if r["mean_return"] >= thr), None)
+        out[key] = int(hit["trials"]) if hit else None
+    first = next((r for r in evals if r["mean_policy_success"]), None)
+    out["trials_to_mean_policy_success"] = int(first["trials_before"]) if first else None
+    trial_success = next((r for r in learn if r["success_rate"] > 0), None)
+    out["trials_to_first_successful_trial"] = (
+        int(trial_success["trials"]) if trial_success else None
+    )
+    last = evals[-1] if evals else None
+    out["final_mean_policy_success"] = bool(last["mean_policy_success"]) if last else None
+    out["final_mean_policy_return"] = last["mean_policy_return"] if last else None
+    recent = [bool(r["mean_policy_success"]) for r in evals[-10:]]
+    out["mean_policy_success_last10"] = float(np.mean(recent)) if recent else None
+    out["final_mean_return_last10"] = float(np.mean([r["mean_return"] for r in learn[-10:]]))
+    out["successful_trials"] = int(sum(sum(bool(x) for x in r["successes"]) for r in learn))
+    return out
+
+
+def summarise(
+    experiment: str, task: str, specs: list[RunSpec], rows: list[dict[str, Any]], out: Path
+) -> dict[str, Any]:
+    """Per group: per-seed metrics (:func:`_run_metrics`) and their medians over seeds
+    (a run that never got there counts as "more than the budget", infinity)."""
     groups: dict[str, dict[str, Any]] = {}
     for g in dict.fromkeys(s.group for s in specs):
-        per_seed: list[dict[str, Any]] = []
-        for s in (s for s in specs if s.group == g):
-            rs = [r for r in rows if r["run"] == s.name]
-            first = _first(rs, lambda r: r["success_rate"] > 0)
-            last10 = [r["mean_return"] for r in rs[-10:]]
-            per_seed.append({
-                "seed": s.seed,
-                "final_mean_return_last10": float(np.mean(last10)),
-                "first_success_iteration": first["iteration"] if first else None,
-                "first_success_trials": first["trials"] if first else None,
-                "final_success_rate_last10": float(np.mean([r["success_rate"] for r in rs[-10:]])),
-            })  # fmt: skip
-        trials = [p["first_success_trials"] for p in per_seed]
-        reached = [t for t in trials if t is not None]
+        runs = [s for s in specs if s.group == g]
+        per_seed = []
+        for s in runs:
+            m = _run_metrics([r for r in rows if r["run"] == s.name], task)
+            per_seed.append({"seed": s.seed, **m})
+        med = {
+            k: _median_inf([p[k] for p in per_seed])
+            for k in (*_threshold_keys(task), "trials_to_mean_policy_success")
+        }
         groups[g] = {
             "seeds": per_seed,
+            "median_trials": med,
+            "seeds_with_mean_policy_success": sum(
+                p["trials_to_mean_policy_success"] is not None for p in per_seed
+            ),
+            "seeds_ending_with_successful_mean_policy": sum(
+                bool(p["final_mean_policy_success"]) for p in per_seed
+            ),
             "final_mean_return_last10": _mean_std(
                 [p["final_mean_return_last10"] for p in per_seed]
-            ),
-            "seeds_with_a_success": len(reached),
-            # runs that never succeeded count as "more than the budget" (infinity) in the median
-            "median_trials_to_first_success": _median_inf(trials),
-            "median_trials_to_mean_return": {
-                str(thr): _median_inf(
-                    [_trials_to(rows, s.name, thr) for s in specs if s.group == g]
-                )
-                for thr in RETURN_THRESHOLDS.get(experiment, ())
-            },
-            "successful_trials_total": round(
-                sum(10 * r["success_rate"] for r in rows if r["group"] == g)
             ),
         }
     metrics: dict[str, Any] = {
         "experiment": experiment,
+        "task": task,
         "groups": groups,
-        "success_definition": _success_definition(experiment),
+        "success_definition": _success_definition(task),
+        "return_thresholds": list(RETURN_THRESHOLDS[task]),
+        "budget_trials": max(int(r["trials"]) for r in rows),
     }
-    if experiment == "basketball":
-        for grp in groups.values():
-            for p_ in grp["seeds"]:
-                p_["ten_in_a_row"] = _ten_in_a_row([r for r in rows if r["seed"] == p_["seed"]])
     if experiment == "fig4":
-        p, r = (groups[m]["median_trials_to_first_success"] for m in ("pgpe", "riwpgpe"))
-        metrics["trials_ratio_pgpe_over_riwpgpe"] = _ratio(p, r)
-        budget = max(int(row["trials"]) for row in rows)
-        if p is not None and not math.isfinite(p) and r is not None and math.isfinite(r):
-            metrics["trials_ratio_pgpe_over_riwpgpe_lower_bound"] = budget / r
-        metrics["trials_ratio_to_mean_return"] = {
-            thr: _ratio(groups["pgpe"]["median_trials_to_mean_return"][thr],
-                        groups["riwpgpe"]["median_trials_to_mean_return"][thr])
-            for thr in groups["riwpgpe"]["median_trials_to_mean_return"]
-        }  # fmt: skip
+        metrics["ratios_pgpe_over_riwpgpe"] = _ratios(groups, "pgpe", "riwpgpe")
+    if experiment == "ablation":
+        reuse, recursions = ABLATION_GRID[task]
+        lo, hi = min(reuse), max(reuse)
+        metrics["reuse_ratio_L0_over_Lmax"] = {
+            f"S={S}": _ratios(groups, f"L={lo} S={S}", f"L={hi} S={S}") for S in recursions
+        }
+        best = f"L={hi} S={max(recursions)}"
+        metrics["default_group"] = best
+        for g in groups:
+            if g.startswith("PGPE tuned"):
+                metrics["ratio_pgpe_tuned_over_default"] = _ratios(groups, g, best)
+        metrics["ratio_cmaes_over_default"] = _ratios(groups, "CMA-ES", best)
     return metrics
 
 
-def _ten_in_a_row(rs: list[dict[str, Any]]) -> dict[str, Any]:
-    """First time 10 consecutive trials succeeded (from per-trial successes when the summary
-    has them; else whether the per-iteration counts even allow it)."""
-    if all(r.get("successes") for r in rs):
-        streak = 0
-        for r in rs:
-            for k, ok in enumerate(r["successes"]):
-                streak = streak + 1 if ok else 0
-                if streak >= 10:
-                    trials = int(r["trials"]) - len(r["successes"]) + k + 1
-                    return {"iteration": r["iteration"], "trials": trials}
-        return {"iteration": None, "trials": None}
-    counts = [round(10 * r["success_rate"]) for r in rs]
-    possible = any(a + b >= 10 for a, b in itertools.pairwise(counts)) or any(
-        c >= 10 for c in counts
-    )
-    return {"iteration": None if not possible else "unknown", "possible": possible,
-            "max_successes_in_an_iteration": max(counts, default=0)}  # fmt: skip
+def _ratios(groups: dict[str, Any], a: str, b: str) -> dict[str, Any]:
+    """Median trials of group ``a`` over those of group ``b``, per criterion (a lower bound
+    ``>x`` when ``a`` never got there within the budget)."""
+    out: dict[str, Any] = {}
+    for k, va in groups[a]["median_trials"].items():
+        vb = groups[b]["median_trials"][k]
+        if va is None or vb is None or not math.isfinite(vb) or vb <= 0:
+            out[k] = None
+        elif not math.isfinite(va):
+            out[k] = "inf"
+        else:
+            out[k] = round(va / vb, 3)
+    return out
 
 
-#: Returns whose first reach (the iteration's mean return) is counted, in trials.
-RETURN_THRESHOLDS = {"fig4": (150, 200, 250), "fig5": (150, 200, 250)}
-
-
-def _trials_to(rows: list[dict[str, Any]], run: str, threshold: float) -> int | None:
-    hit = _first([r for r in rows if r["run"] == run], lambda r: r["mean_return"] >= threshold)
-    return int(hit["trials"]) if hit else None
-
-
-def _ratio(a: float | None, b: float | None) -> float | None:
-    if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
-        return None
-    return a / b
-
-
-def _success_definition(experiment: str) -> str:
-    if experiment == "basketball":
+def _success_definition(task: str) -> str:
+    if task == "basketball":
         return "a shot whose tracked crossing of the goal plane is inside the ring radius"
     return "a trial whose pole stays within 0.3 rad of upright over the last 0.5 s"
 
@@ -306,47 +448,70 @@ def _clean(x: Any) -> Any:
 
 
 def plot_experiment(
-    experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]], png: Path
+    experiment: str, task: str, specs: list[RunSpec], rows: list[dict[str, Any]], png: Path
 ) -> Path:
+    """Per group: the median over seeds of the iteration's mean return (thick) and each seed
+    (thin) against trials; below, the mean policy's return per seed with its successes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True,
-                                  gridspec_kw={"height_ratios": [3, 1]})  # fmt: skip
     group_names = list(dict.fromkeys(s.group for s in specs))
-    cmap = plt.get_cmap("turbo")  # S = 0 blue ... S = 100 red, as the paper
+    many = len(group_names) > 6
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 7.5), sharex=True,
+                                  gridspec_kw={"height_ratios": [1, 1]})  # fmt: skip
+    cmap = plt.get_cmap("turbo" if experiment == "fig5" else "tab10")
     for k, g in enumerate(group_names):
         runs = [s.name for s in specs if s.group == g]
-        curves = [[r["mean_return"] for r in rows if r["run"] == n] for n in runs]
-        succ = [[r["success_rate"] for r in rows if r["run"] == n] for n in runs]
-        n = min(len(c) for c in curves)
-        y = np.array([c[:n] for c in curves], dtype=float)
-        sr = 100 * np.array([c[:n] for c in succ], dtype=float)
-        x = np.arange(1, n + 1)
-        if experiment == "fig5":
-            colour: Any = cmap(k / max(1, len(group_names) - 1))
+        method = next(s.method for s in specs if s.group == g)
+        if experiment == "fig5" or experiment == "ablation":
+            colour: Any = cmap(k / max(1, len(group_names) - 1) if experiment == "fig5" else k)
             label = g
         else:
-            colour = METHOD_COLOUR.get(g, None)
-            label = METHOD_LABEL.get(g, g)
-        ax.plot(x, y.mean(0), color=colour, label=label, lw=1.6)
-        ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), color=colour, alpha=0.15)
-        ax2.plot(x, sr.mean(0), color=colour, lw=1.2)
+            colour = METHOD_COLOUR.get(method)
+            label = METHOD_LABEL.get(method, g)
+        curves, pol = [], []
+        for n in runs:
+            rs = [r for r in rows if r["run"] == n and r["mean_return"] is not None]
+            curves.append(([r["trials"] for r in rs], [r["mean_return"] for r in rs]))
+            ev = [r for r in rows if r["run"] == n and r["mean_policy_return"] is not None]
+            pol.append((
+                [r["trials_before"] for r in ev], [r["mean_policy_return"] for r in ev],
+                [bool(r["mean_policy_success"]) for r in ev],
+            ))  # fmt: skip
+        n_pts = min(len(c[0]) for c in curves)
+        x = np.asarray(curves[0][0][:n_pts], dtype=float)
+        y = np.array([c[1][:n_pts] for c in curves], dtype=float)
+        ax.plot(x, np.median(y, axis=0), color=colour, label=label, lw=1.8)
+        if not many:
+            for c in curves:
+                ax.plot(c[0], c[1], color=colour, lw=0.5, alpha=0.35)
+            for xs, ys, ok in pol:
+                ax2.plot(xs, ys, color=colour, lw=0.7, alpha=0.6)
+                xs_a, ys_a = np.asarray(xs), np.asarray(ys, dtype=float)
+                hit = np.asarray(ok, dtype=bool)
+                ax2.plot(xs_a[hit], ys_a[hit], "o", color=colour, ms=2.5)
+        else:
+            n_ev = min(len(p[0]) for p in pol)
+            if n_ev:
+                yp = np.array([p[1][:n_ev] for p in pol], dtype=float)
+                ax2.plot(pol[0][0][:n_ev], np.median(yp, axis=0), color=colour, lw=1.4)
     title = {
         "fig4": "Cart-pole swing-up: methods compared (cf. paper Fig. 4)",
         "fig5": "Cart-pole swing-up: number of recursions S (cf. paper Fig. 5)",
         "basketball": "Basketball shot, R-IW-PGPE N=10 L=10 S=10 (cf. paper Fig. 10)",
+        "ablation": f"Ablation on the {task}: reuse window L x recursions S, and peers",
     }[experiment]
-    ax.set_title(title + f"\nmean and std over {len(specs) // len(group_names)} seeds")
-    ax.set_ylabel("mean return of the iteration")
+    n_seeds = len(specs) // len(group_names)
+    ax.set_title(title + f"\nthick: median over {n_seeds} seeds" + ("" if many else
+                 "; thin: each seed"), fontsize=10)  # fmt: skip
+    ax.set_ylabel("mean return of the iteration's trials")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7 if experiment == "fig5" else 9, ncol=2 if experiment == "fig5" else 1,
-              loc="lower right")  # fmt: skip
-    ax2.set_ylabel("success %")
-    ax2.set_xlabel("iteration (10 trials each)")
-    ax2.set_ylim(-5, 105)
+    ax.legend(fontsize=7, ncol=2 if many else 1, loc="lower right")
+    ax2.set_ylabel("return of the mean policy\n(dots: it succeeds)" if not many else
+                   "return of the mean policy\n(median over seeds)")  # fmt: skip
+    ax2.set_xlabel("trials")
     ax2.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
@@ -354,54 +519,25 @@ def plot_experiment(
     return png
 
 
-def basketball_test_shots(out: Path, specs: list[RunSpec], shots: int) -> dict[str, Any]:
-    """Shots with each run's final mean parameters (and samples of its final p(w|rho)).
-
-    The simulation has no noise, so the shots with the mean parameters are identical: the
-    std of their joint trajectories is zero. Shots sampled from the final distribution show
-    the spread the learner still explores with.
-    """
+def basketball_test_shots(
+    out: Path, specs: list[RunSpec], shots: int, noise: float
+) -> dict[str, Any]:
+    """``shots`` test shots with each run's final mean parameters, on the exact simulated
+    robot and with torque noise, and a plot of the measured right-arm joint angles over the
+    noisy ones (cf. Fig. 11)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from rpgpe_learner import runner
+    from rpgpe_learner import evaluate
 
+    keys = ("trials", "successes", "success_rate", "mean_return", "distance_m", "torque_noise")
     results: dict[str, Any] = {}
     for s in specs:
-        mean, std = runner.load_rho(out / "runs" / s.name)
-        task = runner.make_task("basketball", dict(s.overrides))
-        backend = runner.BasketballInProcess(task, log=True)
-        batch = backend.run(0, np.repeat(mean[None], shots, axis=0))
-        rng = np.random.default_rng([s.seed, 12345])
-        sampled = backend.run(0, mean + std * rng.standard_normal((shots, mean.size)))
-        plan_ = backend.last_log["plan"]
+        exact = evaluate.evaluate_run(out / "runs" / s.name, trials=1, save=False)
+        noisy = evaluate.evaluate_run(
+            out / "runs" / s.name, trials=shots, torque_noise=noise, seed=s.seed, save=True
+        )
         results[s.name] = {
-            "mean_parameters": {"successes": int(batch.success.sum()), "shots": shots,
-                                "distance_m": _mean_std(list(batch.extras["distance"]))},
-            "sampled_from_final_rho": {"successes": int(sampled.success.sum()), "shots": shots,
-                                       "distance_m": _mean_std(list(sampled.extras["distance"]))},
-        }  # fmt: skip
-        _plot_trajectories(out / f"trajectories_{s.name}.png", task, plan_)
+            "exact": {k: exact[k] for k in keys},
+            "with_noise": {k: noisy[k] for k in keys},
+        }
+        evaluate.plot_joint_spread(noisy, out / f"trajectories_{s.name}.png")
     return results
-
-
-def _plot_trajectories(png: Path, task: Any, plan_: Any) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pos = plan_.positions  # (B, K, 7)
-    fig, axes = plt.subplots(7, 1, figsize=(6, 9), sharex=True)
-    for j, ax in enumerate(axes):
-        m, sd = pos[:, :, j].mean(0), pos[:, :, j].std(0)
-        ax.plot(plan_.times, m, color="tab:red")
-        ax.fill_between(plan_.times, m - sd, m + sd, color="tab:red", alpha=0.2)
-        ax.set_ylabel(task.joints[j].removeprefix("r_") + " (rad)", fontsize=7)
-    axes[-1].set_xlabel("time (s)")
-    fig.suptitle(
-        f"desired right-arm joint trajectories, {pos.shape[0]} shots sampled from the final\n"
-        "p(w | rho): mean and std (cf. Fig. 11; with the mean parameters the std is 0)",
-        fontsize=9,
-    )
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)

@@ -33,7 +33,7 @@ from rpgpe_learner.tasks import (
 )
 
 FloatArray = NDArray[np.float64]
-METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
+METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe", "cmaes")
 TASKS = ("cartpole", "basketball")
 
 
@@ -67,6 +67,10 @@ class TrialBackend(Protocol):
 class _InProcessBackend:
     """What both in-process backends share: the scene's simulator, one per batch size."""
 
+    #: rows of a batch are independent trials: ``run_loop`` may append the mean policy's
+    #: evaluation as one more row of the learning batch
+    extra_rows = True
+
     def __init__(
         self, task: CartPoleTask | BasketballTask, scene: str, sim_params: dict[str, Any] | None,
         log: bool,
@@ -84,7 +88,15 @@ class _InProcessBackend:
     def _sim(self, b: int) -> Any:
         if b not in self._sims:
             self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
-        return self._sims[b]
+        sim = self._sims[b]
+        if self.torque_noise > 0.0:  # fresh, seeded generators for every batch
+            sim.set_torque_noise(self.torque_noise, [self.noise_seed * 100_003 + i for i in
+                                                     range(b)])  # fmt: skip
+        return sim
+
+    #: execution noise for evaluations (``CBiSimBatch.set_torque_noise``); 0: exact robot
+    torque_noise = 0.0
+    noise_seed = 0
 
 
 class CartPoleInProcess(_InProcessBackend):
@@ -295,7 +307,7 @@ class BasketballInProcess(_InProcessBackend):
                         c = trackers[i].crossing(extrapolate=True)
                         if c is not None:
                             crossings[i] = c
-        self.last_log = {"frames": frames, "crossings": crossings, "plan": plan}
+        self.last_log = {"frames": frames, "crossings": crossings, "plan": plan, "q": q_meas}
         cost = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)
         px, py = crossings[:, 0], crossings[:, 1]
         found = np.isfinite(px)
@@ -311,7 +323,7 @@ class BasketballInProcess(_InProcessBackend):
             valid=np.ones(b, dtype=bool),
             success=dist < task.ring_radius,
             components={"terminal": terminal, "control_cost": cost},
-            extras={"crossing_x": px, "crossing_y": py, "distance": dist},
+            extras={"crossing_x": px, "crossing_y": py, "distance": dist, "trial_time": end_time},
             robot_time=float(np.sum(end_time)),
         )
 
@@ -346,11 +358,15 @@ class PGPELearner:
         self.opt = RIWPGPE(
             np.zeros(dim),
             np.full(dim, task.initial_std),
+            variant=task.variant,  # type: ignore[arg-type]
             trials=task.trials,
             reuse=reuse,
             recursions=recursions,
             learning_rate=task.learning_rate,
             seed=seed,
+            max_weight=task.max_weight,
+            max_std_shift=task.max_std_shift,
+            max_mean_kl=task.max_mean_kl,
         )
 
     @property
@@ -362,10 +378,16 @@ class PGPELearner:
 
     def tell(self, batch: TrialBatch) -> dict[str, Any]:
         info = self.opt.tell(batch.returns, valid=batch.valid)
-        ess = np.asarray(info.ess_last)
+        if info.applications == 0:  # nothing valid to learn from
+            return {"applications": 0}
+        share = np.asarray(info.weight_share_first)
         return {
-            "ess_min": float(np.min(ess)),
-            "ess_current": float(ess[-1]),
+            "ess_total": float(info.ess_total_first),
+            "ess_current": float(info.ess_first[-1]),
+            # share of the estimator's weight carried by data of earlier iterations (reuse)
+            "old_data_weight": float(np.sum(share[:-1])),
+            "kl": float(info.kl),
+            "recursions": int(info.recursions),
             "mean_step": float(np.sum(info.mean_step_norms)),
             "std_mean": float(np.mean(self.opt.std)),
         }
@@ -410,15 +432,65 @@ class ReinforceLearner:
         return self.opt.params.reshape(-1), np.zeros(self.dim)
 
 
+class CMAESLearner:
+    """CMA-ES (Hansen 2016, the ``cma`` package) as an outside peer: population ``N``,
+    initial step size ``initial_std``, the same policy, start and budget as the PGPE family.
+
+    ``cma`` minimises, so it is told ``-R``; its own random generator is seeded with
+    ``seed + 1`` (``cma`` treats seed 0 as "draw one").  Not resumable from episode bags (its
+    evolution paths and covariance are not recorded).
+    """
+
+    def __init__(self, task: CartPoleTask | BasketballTask, dim: int, seed: int) -> None:
+        import cma
+
+        self.dim = dim
+        self.trials = task.trials
+        self.es = cma.CMAEvolutionStrategy(
+            np.zeros(dim),
+            float(task.initial_std),
+            {"popsize": task.trials, "seed": seed + 1, "verbose": -9},
+        )
+        self._iteration = 0
+        self._pending: list[Any] | None = None
+
+    @property
+    def iteration(self) -> int:
+        return self._iteration
+
+    def ask(self) -> tuple[FloatArray, Explorer | None]:
+        if self._pending is None:
+            self._pending = self.es.ask()
+        return np.array(self._pending, dtype=float), None
+
+    def tell(self, batch: TrialBatch) -> dict[str, Any]:
+        assert self._pending is not None
+        ok = np.asarray(batch.valid, dtype=bool)
+        # an invalid trial ranks last (cma needs a value for every member of the population)
+        worst = float(np.min(batch.returns[ok])) if ok.any() else 0.0
+        fitness = [-float(r) if v else -worst + 1.0 for r, v in zip(batch.returns, ok, strict=True)]
+        self.es.tell(self._pending, fitness)
+        self._pending = None
+        self._iteration += 1
+        return {"sigma": float(self.es.sigma)}
+
+    def rho(self) -> tuple[FloatArray, FloatArray]:
+        mean = np.array(self.es.mean, dtype=float)
+        std = float(self.es.sigma) * np.sqrt(np.array(self.es.C.diagonal(), dtype=float))
+        return mean, std
+
+
 def make_learner(
     method: str, task: CartPoleTask | BasketballTask, seed: int
-) -> PGPELearner | ReinforceLearner:
+) -> PGPELearner | ReinforceLearner | CMAESLearner:
     """The learner of ``method`` for ``task`` (all methods share the task's learning rate)."""
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     policy = task.policy()
     if method == "reinforce":
         return ReinforceLearner(task, len(task.joints), policy.dim, seed)
+    if method == "cmaes":
+        return CMAESLearner(task, policy.dim, seed)
     return PGPELearner(method, task, policy.dim, seed)
 
 
@@ -447,6 +519,12 @@ class IterationSummary:
     #: per trial, in order: return (None if invalid) and success
     returns: list[float | None] = field(default_factory=list)
     successes: list[bool] = field(default_factory=list)
+    #: the mean policy (rho's mean, no exploration) after this iteration's update, when it
+    #: was evaluated (``evaluate_every``): its return, success, and what the trial cost
+    mean_policy_return: float | None = None
+    mean_policy_success: bool | None = None
+    evaluation_robot_time_s: float = 0.0
+    evaluation_wall_s: float = 0.0
 
 
 def learn(
@@ -509,6 +587,7 @@ def run_loop(
     t_start = time.perf_counter() - float(summary.get("elapsed_s", 0.0))
     rows = summary["iterations"]
     trials_so_far = int(rows[-1]["trials_so_far"]) if rows else 0
+    every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
     while learner.iteration < iterations:
         it = learner.iteration
         params, explorer = learner.ask()
@@ -519,7 +598,29 @@ def run_loop(
         begin = getattr(backend, "begin_iteration", None)
         if begin is not None:  # e.g. the ROS backend: it records its own episodes
             begin(it, mean, std, todo)
-        batch = _run_subset(backend, it, params, explorer, todo, done_trials or {})
+        # the mean policy of the rho that samples this iteration, learned from the trials
+        # of the iterations before it
+        evaluation: tuple[float | None, bool | None, float, float] | None = None
+        due = every > 0 and it % every == 0
+        t_eval = time.perf_counter()
+        if (
+            due
+            and explorer is None
+            and getattr(backend, "extra_rows", False)
+            and (todo.size == params.shape[0])
+        ):  # in-process: one more row of the same batch (rows are independent)
+            both = backend.run(it, np.concatenate([params, mean[None]]))
+            batch, ev = _split_rows(both, params.shape[0])
+            # its wall time: its share of the batch (the rows cost about the same)
+            t_eval = time.perf_counter() - (time.perf_counter() - t_eval) / (params.shape[0] + 1)
+            evaluation = (*_evaluation(ev), float("nan"))
+        else:
+            batch = _run_subset(backend, it, params, explorer, todo, done_trials or {})
+            if due:
+                t_eval = time.perf_counter()
+                evaluation = (*evaluate_mean_policy(backend, it, mean), float("nan"))
+        if evaluation is not None:
+            evaluation = (*evaluation[:3], time.perf_counter() - t_eval)
         if record and todo.size and not getattr(backend, "records_episodes", False):
             from rpgpe_learner.episodes import record_batch
 
@@ -541,13 +642,75 @@ def run_loop(
             returns=[float(r) if v else None for r, v in zip(batch.returns, ok, strict=True)],
             successes=[bool(x) for x in batch.success],
         )
+        if evaluation is not None:
+            ret, succ, robot_s, wall_s = evaluation
+            row.mean_policy_return, row.mean_policy_success = ret, succ
+            row.evaluation_robot_time_s, row.evaluation_wall_s = robot_s, wall_s
         rows.append(row.__dict__)
         summary["elapsed_s"] = row.elapsed_s
+        if every > 0 and learner.iteration == iterations:  # the policy the run ends with
+            t_eval = time.perf_counter()
+            ret, succ, robot_s = evaluate_mean_policy(backend, learner.iteration, learner.rho()[0])
+            summary["final_mean_policy"] = {
+                "after_iterations": learner.iteration, "after_trials": trials_so_far,
+                "return": ret, "success": succ, "robot_time_s": robot_s,
+                "wall_s": time.perf_counter() - t_eval,
+            }  # fmt: skip
         save_rho(run, learner)
         write_json(run / "summary.json", summary)
         if progress is not None:
             progress(format_progress(row, iterations))
     return summary
+
+
+def _split_rows(batch: TrialBatch, n: int) -> tuple[TrialBatch, TrialBatch]:
+    """The first ``n`` rows of a batch and the rest, as two batches (robot time split per
+    row: every row of a batch has the same duration)."""
+
+    def part(sl: slice, k: int) -> TrialBatch:
+        return TrialBatch(
+            returns=batch.returns[sl],
+            valid=batch.valid[sl],
+            success=batch.success[sl],
+            components={c: v[sl] for c, v in batch.components.items()},
+            extras={c: v[sl] for c, v in batch.extras.items()},
+            robot_time=float(np.sum(batch.extras["trial_time"][sl]))
+            if "trial_time" in batch.extras
+            else batch.robot_time * k / batch.returns.size,
+        )
+
+    total = batch.returns.size
+    return part(slice(0, n), n), part(slice(n, total), total - n)
+
+
+def _evaluation(batch: TrialBatch) -> tuple[float | None, bool | None, float]:
+    ok = batch.valid
+    if not ok.any():
+        return None, None, float(batch.robot_time)
+    return (
+        float(np.mean(batch.returns[ok])),
+        bool(np.all(batch.success[ok])),
+        float(batch.robot_time),
+    )
+
+
+def evaluate_mean_policy(
+    backend: TrialBackend, iteration: int, mean: FloatArray, trials: int = 1
+) -> tuple[float | None, bool | None, float]:
+    """Run the mean policy (no exploration) ``trials`` times: (mean return, all succeeded,
+    robot seconds).  Not recorded and not told to the learner.  The simulation has no noise,
+    so repeated trials of the same policy are identical; a backend that drops trials (ROS)
+    may return fewer valid ones, and (None, None, t) when none was valid."""
+    params = np.repeat(np.asarray(mean, dtype=float)[None], trials, axis=0)
+    evaluating = getattr(backend, "evaluating", None)
+    if evaluating is not None:  # the ROS backends: no trial record, no episode bag
+        backend.evaluating = True  # type: ignore[attr-defined]
+    try:
+        batch = backend.run(iteration, params)
+    finally:
+        if evaluating is not None:
+            backend.evaluating = False  # type: ignore[attr-defined]
+    return _evaluation(batch)
 
 
 def save_rho(run: Path, learner: Learner) -> None:
@@ -611,8 +774,12 @@ def _run_subset(
 def format_progress(row: IterationSummary, iterations: int) -> str:
     d = row.diagnostics
     extra = ""
-    if "ess_min" in d:
-        extra = f"  ESS min {d['ess_min']:5.2f}  std {d['std_mean']:.3f}"
+    if row.mean_policy_return is not None:
+        extra += f"  mean policy {row.mean_policy_return:8.2f}" + (
+            " (success)" if row.mean_policy_success else ""
+        )
+    if "ess_total" in d:
+        extra += f"  ESS {d['ess_total']:6.2f}  std {d['std_mean']:.3f}"
     return (
         f"iter {row.iteration + 1:4d}/{iterations}  trials {row.trials_so_far:5d}  "
         f"mean return {row.mean_return:9.3f}  best {row.max_return:9.3f}  "

@@ -22,6 +22,7 @@ Per-step semantics of a cart-pole trial (``docs/ros_protocol.md`` gives the same
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -111,6 +112,11 @@ class CartPoleTask:
     recursions: int = 100  # S
     learning_rate: float = 0.05  # epsilon
     initial_std: float = 0.5  # std of every parameter of p(w | rho) at the start
+    variant: str = "mis"  # estimator of RIWPGPE: "mis" (default) | "paper" (eq. 4-7)
+    max_weight: float = 1.0  # "mis": truncation of the weights (on-policy samples)
+    max_std_shift: float = 1.1  # "mis": per tell, sigma within this factor
+    max_mean_kl: float = math.inf  # "mis": per tell, bound on the mean's KL (nats)
+    evaluate_every: int = 1  # run the mean policy every k iterations (0: never)
     max_joint_velocity: float = 4.0  # rad/s, desired velocities are clipped to this
     success_angle: float = 0.3  # rad: success = |psi| < this over the last success_window
     success_window: float = 0.5  # s
@@ -227,6 +233,11 @@ class BasketballTask:
     recursions: int = 10  # S
     learning_rate: float = 0.05
     initial_std: float = 2.0  # rad/s of desired joint velocity per basis weight
+    variant: str = "mis"
+    max_weight: float = 1.0
+    max_std_shift: float = 1.1
+    max_mean_kl: float = math.inf
+    evaluate_every: int = 1
     max_joint_velocity: float = 12.0  # rad/s
 
     @property
