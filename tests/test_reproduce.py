@@ -19,13 +19,21 @@ def _rows(path: Path) -> list[dict[str, str]]:
 def test_fig4_smoke_is_fair_and_complete(tmp_path: Path) -> None:
     m = reproduce.run_experiment("fig4", tmp_path, seeds=1, iterations=2, workers=2)
     rows = _rows(tmp_path / "fig4.csv")
-    assert len(rows) == 4 * 2
+    assert len(rows) == 4 * (2 + 1)  # two iterations and the final evaluation per run
     assert (tmp_path / "fig4.png").stat().st_size > 10_000
     first = {r["method"]: float(r["mean_return"]) for r in rows if r["iteration"] == "1"}
+    assert reproduce.RETURN_THRESHOLDS["cartpole"] == (250.0, 300.0)
     # same seed, same initial rho: the PGPE family samples the same first trials
     assert first["pgpe"] == first["iwpgpe"] == first["riwpgpe"]
     assert set(m["groups"]) == set(reproduce.FIG4_METHODS)
-    assert "trials_ratio_pgpe_over_riwpgpe" in m
+    assert set(m["ratios_pgpe_over_riwpgpe"]) == {
+        "trials_to_return_250",
+        "trials_to_return_300",
+        "trials_to_mean_policy_success",
+    }
+    # every iteration evaluated the mean policy, and the run's final policy too
+    evals = [r for r in rows if r["mean_policy_return"] != ""]
+    assert len(evals) == 4 * 3
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved["experiment"] == "fig4"
     # resumable: a second invocation finds every run complete and runs nothing
@@ -46,5 +54,19 @@ def test_basketball_smoke_with_test_shots(tmp_path: Path) -> None:
         "basketball", tmp_path, seeds=1, iterations=1, workers=1, test_shots=2
     )
     shots = m["test_shots"]["riwpgpe_seed0"]
-    assert shots["mean_parameters"]["shots"] == 2
+    assert shots["exact"]["trials"] == 1 and shots["with_noise"]["trials"] == 2
+    assert shots["with_noise"]["torque_noise"] == 0.02
     assert (tmp_path / "trajectories_riwpgpe_seed0.png").exists()
+    assert (tmp_path / "runs" / "riwpgpe_seed0" / "evaluation.json").exists()
+
+
+def test_ablation_smoke_tunes_pgpe_on_its_own_seeds(tmp_path: Path) -> None:
+    m = reproduce.run_experiment("ablation", tmp_path, seeds=1, iterations=1, workers=2)
+    tuning = m["pgpe_tuning"]
+    assert tuning["seeds"] == list(reproduce.TUNING_SEEDS)
+    assert not set(tuning["seeds"]) & {0}  # never an evaluation seed
+    assert tuning["chosen_learning_rate"] in reproduce.PGPE_LEARNING_RATES
+    groups = set(m["groups"])
+    assert {"L=0 S=0", "L=100 S=100", "CMA-ES"} <= groups
+    assert any(g.startswith("PGPE tuned") for g in groups)
+    assert set(m["reuse_ratio_L0_over_Lmax"]) == {"S=0", "S=10", "S=100"}

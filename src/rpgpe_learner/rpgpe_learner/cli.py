@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rpgpe: interrupted; completed iterations are in the run directory", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError, ImportError) as exc:
+    except (ValueError, FileNotFoundError, ImportError, FloatingPointError) as exc:
         print(f"rpgpe: error: {exc}", file=sys.stderr)
         return 2
     return 2

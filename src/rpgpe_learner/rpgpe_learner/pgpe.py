@@ -435,13 +435,14 @@ class _Stack:
         cP = (c.astype(_STACK_DTYPE) @ self.P).astype(float)
         return cP[: self.dim], cP[self.dim :], float(np.sum(c))
 
-    def per_set(self, c: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """Per data set: ESS ``(sum c)^2 / sum c^2``, mean ``c``, and ``sum c``."""
-        s1 = np.add.reduceat(c, self.starts)
-        s2 = np.add.reduceat(c * c, self.starts)
+    def per_set(self, c: NDArray, v: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Per data set: ESS ``(sum v)^2 / sum v^2`` (= that of ``c``: ``c`` is ``v`` times a
+        constant within a set), mean weight ``v``, and ``sum c``."""
+        s1 = np.add.reduceat(v, self.starts)
+        s2 = np.add.reduceat(v * v, self.starts)
         with np.errstate(invalid="ignore", divide="ignore"):
             ess = np.where(s2 > 0, s1 * s1 / np.where(s2 > 0, s2, 1.0), 0.0)
-        return ess, s1 / self.counts, s1
+        return ess, s1 / self.counts, np.add.reduceat(c, self.starts)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -670,6 +671,9 @@ class RIWPGPE:
         ValueError
             Before ``ask()``, on wrong shapes, or on a non-finite return of a valid trial; the
             database is then unchanged.
+        FloatingPointError
+            When the update diverged (``"paper"`` with too large a learning rate); rho and
+            the database are then unchanged.
         """
         if self._pending is None:
             raise ValueError(
@@ -704,7 +708,11 @@ class RIWPGPE:
             log_density=gaussian_log_density(samples, self._mean, self._std),
         )
         self._database.append(data)
-        info = self._update()
+        try:
+            info = self._update()
+        except FloatingPointError:
+            self._database.pop()  # the database and rho stay as they were before this tell
+            raise
         self.last_update = info
         self.iteration += 1
         self._pending = None
@@ -852,12 +860,17 @@ class RIWPGPE:
         first: tuple[NDArray, NDArray, NDArray] | None = None
         c = c0 = np.zeros(0)
         n_app = 0
+        # weight relative to an on-policy sample: eq. 4's v = c / a ("paper"), N c ("mis")
+        log_v_offset = -st.log_a if self.variant == "paper" else math.log(self.trials)
+        log_c = np.zeros(0)
         for app in range(S + 1):
+            if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(s))):
+                break  # diverged: refused below
             log_c = self._log_coefficients(st, mu, s)
             c = np.exp(log_c)
             if app == 0:
                 r, baseline, scale = self._normalised_returns(st, log_c)
-                first, c0 = st.per_set(c), c
+                first, c0 = st.per_set(c, np.exp(log_c + log_v_offset)), c
             h_mu, h_s = self._operator_h(st, mu, s, c * r)
             new_mu, new_s = self._step(mu, s, h_mu, h_s, mu0, s0)
             d_mu, d_s = new_mu - mu, new_s - s
@@ -868,13 +881,14 @@ class RIWPGPE:
             if mean_norms[app] == 0.0 and std_norms[app] == 0.0:
                 break  # rho did not move: every further recursion would be identical
         assert first is not None
-        last = st.per_set(c)
+        if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(s))):
+            raise FloatingPointError(
+                f"tell: expected a finite rho after iteration {self.iteration}'s update, got "
+                f"a diverging one; the learning rate {self.learning_rate} is too large for the "
+                f"{self.variant!r} estimator on this task"
+            )
+        last = st.per_set(c, np.exp(log_c + log_v_offset))
         self._mean, self._std = mu, s
-        # mean coefficient -> mean weight relative to an on-policy sample
-        if self.variant == "paper":
-            to_v = len(sets) * st.counts.astype(float)
-        else:
-            to_v = np.full(len(sets), float(self.trials))
         ess_f, mw_f, sum_f = first
         ess_l, mw_l, sum_l = last
         return UpdateInfo(
@@ -889,8 +903,8 @@ class RIWPGPE:
             std_step_norms=std_norms[:n_app],
             ess_first=ess_f,
             ess_last=ess_l,
-            mean_weight_first=mw_f * to_v,
-            mean_weight_last=mw_l * to_v,
+            mean_weight_first=mw_f,
+            mean_weight_last=mw_l,
             weight_share_first=sum_f / max(float(np.sum(sum_f)), np.finfo(float).tiny),
             weight_share_last=sum_l / max(float(np.sum(sum_l)), np.finfo(float).tiny),
             ess_total_first=_ess(c0),

@@ -271,6 +271,9 @@ class _OverRos:
     """What both tasks share: trial indices, rho of the iteration, records and bags."""
 
     records_episodes = True  # runner.run_loop: this backend writes its own episode bags
+    #: set by ``runner.evaluate_mean_policy``: the trial evaluates the mean policy, so it
+    #: publishes no trial record and writes no episode bag (the database never sees it)
+    evaluating = False
     topics: dict[str, str]
 
     def __init__(self, link: RosLink, run_dir: Path, *, record: bool, mode: str, log: Any):
@@ -312,6 +315,8 @@ class _OverRos:
         extras: dict[str, FloatArray] | None = None,
     ) -> None:
         """Publish the trial record and write the episode bag."""
+        if self.evaluating:
+            return
         trial = self._trial_id(row)
         mean, std = self._rho if self._rho is not None else (np.zeros_like(w), np.zeros_like(w))
         comps = np.array([components[c] for c in sorted(components)], dtype=float)
