@@ -45,7 +45,7 @@ ABLATION_GRID = {
 }
 #: PGPE's learning-rate grid and the seeds it is tuned on (never evaluation seeds: those are
 #: 0 .. seeds-1)
-PGPE_LEARNING_RATES = (0.05, 0.2, 0.5, 1.0, 2.0)
+PGPE_LEARNING_RATES = (0.05, 0.2, 0.5, 1.0, 2.0, 4.0, 8.0)
 TUNING_SEEDS = (100, 101, 102)
 #: mean return of an iteration's trials whose first reach is counted (in trials)
 RETURN_THRESHOLDS = {"cartpole": (250.0, 300.0), "basketball": (50.0, 80.0)}
@@ -133,7 +133,7 @@ def plan(
         for s in range(seeds)
     ]  # fmt: skip
     specs += [
-        RunSpec(f"pgpe_tuned_seed{s}", name, "pgpe", s, iterations,
+        RunSpec(f"pgpe_tuned_lr{pgpe_learning_rate:g}_seed{s}", name, "pgpe", s, iterations,
                 {**v, "learning_rate": pgpe_learning_rate},
                 group=f"PGPE tuned (lr={pgpe_learning_rate:g})")
         for s in range(seeds)
