@@ -22,6 +22,7 @@ Everything is deterministic: a batch gives bit-identical results to a loop of si
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,6 +87,11 @@ _GYRO_SENSOR = "psmove_gyro"
 _BALL_BODY = "ball"
 _CUP_SEAT_SITE = "r_cup_seat"
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+class RenderingUnavailable(RuntimeError):
+    """No OpenGL backend could create an off-screen renderer (what to install is in the
+    message)."""
 
 
 class ModelFileError(ValueError):
@@ -633,7 +639,16 @@ class StereoRig:
         self.left, self.right = left, right
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
-        self._renderer = mujoco.Renderer(model, self.height, self.width)
+        try:
+            self._renderer = mujoco.Renderer(model, self.height, self.width)
+        except Exception as exc:  # mujoco.FatalError, or the GL library's own errors
+            backend = os.environ.get("MUJOCO_GL", "(unset)")
+            raise RenderingUnavailable(
+                f"stereo cameras: expected an OpenGL backend for off-screen rendering, got "
+                f"none with MUJOCO_GL={backend} ({exc}). On a headless Debian machine install "
+                "libegl1 and libgl1-mesa-dri (Mesa's EGL) and use MUJOCO_GL=egl; with a "
+                "display, MUJOCO_GL=glfw"
+            ) from exc
         self._next_frame = 0
 
     def render(self, data: mujoco.MjData) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:

@@ -249,6 +249,14 @@ def cmd_learn(args: argparse.Namespace) -> int:
         f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
         f"{last['mean_return']:.3f}, success {100 * last['success_rate']:.0f}%"
     )
+    final = summary.get("final_mean_policy")
+    if final is not None and final.get("return") is not None:
+        held = {"cartpole": "holds the pole up", "basketball": "scores"}.get(summary["task"], "")
+        verdict = f"it {held}" if final["success"] else f"it does not yet ({held}: no)"
+        print(
+            f"rpgpe: mean policy (no exploration) after {final['after_trials']} trials: return "
+            f"{final['return']:.3f}; {verdict}"
+        )
     try:
         from rpgpe_learner.plots import plot_run
 
@@ -317,6 +325,11 @@ def main(argv: list[str] | None = None) -> int:
         print("rpgpe: interrupted; completed iterations are in the run directory", file=sys.stderr)
         return 130
     except (ValueError, FileNotFoundError, ImportError, FloatingPointError) as exc:
+        print(f"rpgpe: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        if type(exc).__name__ != "RenderingUnavailable":  # an expected failure: one line
+            raise
         print(f"rpgpe: error: {exc}", file=sys.stderr)
         return 2
     return 2

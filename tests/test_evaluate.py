@@ -1,0 +1,122 @@
+"""The mean policy: evaluated during learning, by ``rpgpe evaluate``, and CMA-ES as a peer."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rpgpe_learner import cli, evaluate, runner
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _learn(tmp_path: Path, task: str, iterations: int, **overrides: object) -> Path:
+    run = tmp_path / task
+    runner.learn(
+        task_name=task, method="riwpgpe", iterations=iterations, seed=3, run_dir=run,
+        record=False, overrides=dict(overrides), progress=None,
+    )  # fmt: skip
+    return run
+
+
+def test_every_iteration_evaluates_the_mean_policy_that_sampled_it(tmp_path: Path) -> None:
+    """Row i holds the return of rho_i's mean (the rho that drew iteration i's trials), run in
+    the same batch as the trials; it equals a separate trial of that policy bit for bit."""
+    run = _learn(tmp_path, "cartpole", 3, trials=4, reuse=2, recursions=3)
+    doc = json.loads((run / "summary.json").read_text())
+    rows = doc["iterations"]
+    assert all(r["mean_policy_return"] is not None for r in rows)
+    # replay the learner to get rho_i's mean at every iteration
+    task = runner.make_task("cartpole", doc["overrides"])
+    learner = runner.make_learner("riwpgpe", task, 3)
+    backend = runner.make_backend(task)
+    for r in rows:
+        mean = learner.rho()[0]
+        alone = backend.run(0, mean[None])
+        assert alone.returns[0] == r["mean_policy_return"]
+        assert bool(alone.success[0]) == r["mean_policy_success"]
+        params, _ = learner.ask()
+        batch = backend.run(0, params)
+        assert [float(x) for x in batch.returns] == r["returns"]
+        learner.tell(batch)
+    final = doc["final_mean_policy"]
+    assert final["after_trials"] == 12
+    assert final["return"] == backend.run(0, learner.rho()[0][None]).returns[0]
+    assert all(r["evaluation_robot_time_s"] == 2.0 for r in rows)  # the cost is reported
+
+
+def test_evaluate_every_k_iterations_and_never(tmp_path: Path) -> None:
+    run = _learn(tmp_path, "cartpole", 3, trials=2, recursions=1, evaluate_every=2)
+    rows = json.loads((run / "summary.json").read_text())["iterations"]
+    assert [r["mean_policy_return"] is not None for r in rows] == [True, False, True]
+    run0 = tmp_path / "never"
+    runner.learn(
+        task_name="cartpole", method="pgpe", iterations=1, seed=0, run_dir=run0, record=False,
+        overrides={"trials": 2, "evaluate_every": 0}, progress=None,
+    )  # fmt: skip
+    doc = json.loads((run0 / "summary.json").read_text())
+    assert doc["iterations"][0]["mean_policy_return"] is None
+    assert "final_mean_policy" not in doc
+
+
+def test_rpgpe_evaluate_runs_the_saved_mean_and_saves_the_result(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = _learn(tmp_path, "cartpole", 2, trials=2, recursions=2)
+    assert cli.main(["evaluate", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "mean policy after 4 trials" in out and "evaluation.json" in out
+    res = json.loads((run / "evaluation.json").read_text())
+    final = json.loads((run / "summary.json").read_text())["final_mean_policy"]
+    assert res["trials"] == 1 and res["returns"] == [final["return"]]
+    # deterministic: three trials of one policy are the same trial
+    assert cli.main(["evaluate", str(run), "--trials", "3"]) == 0
+    again = json.loads((run / "evaluation.json").read_text())
+    assert again["returns"] == [final["return"]] * 3
+
+
+def test_rpgpe_evaluate_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert cli.main(["evaluate", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("rpgpe: error: ") and "summary" in err and err.count("\n") == 1
+    run = _learn(tmp_path, "cartpole", 1, trials=2, recursions=0)
+    np.savez(run / "rho.npz", mean=np.zeros(7), std=np.ones(7), iteration=1)
+    assert cli.main(["evaluate", str(run)]) == 2
+    assert "expected a mean of 240 parameters" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["evaluate", str(run), "--torque-noise", "2"])
+    assert "expected a number in [0, 1]" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_basketball_test_shots_with_torque_noise_spread_and_repeat(tmp_path: Path) -> None:
+    run = _learn(tmp_path, "basketball", 1, trials=2, recursions=1)
+    exact = evaluate.evaluate_run(run, trials=2, save=False)
+    assert exact["returns"][0] == exact["returns"][1]
+    noisy = evaluate.evaluate_run(run, trials=3, torque_noise=0.02, seed=5)
+    assert len(set(noisy["returns"])) == 3  # every shot disturbed differently
+    q = noisy["_joints"]["q"]
+    assert q.shape == (3, 250, 7) and np.all(q[:, 50:].std(axis=0).max(axis=0) > 0)
+    again = evaluate.evaluate_run(run, trials=3, torque_noise=0.02, seed=5, save=False)
+    assert again["returns"] == noisy["returns"]  # seeded: reproducible
+    png = evaluate.plot_joint_spread(noisy, tmp_path / "fig11.png")
+    assert png.stat().st_size > 10_000
+    saved = np.load(run / "evaluation_joints.npz")
+    assert saved["q"].shape == (3, 250, 7)
+
+
+def test_cmaes_peer_runs_with_the_same_policy_and_budget(tmp_path: Path) -> None:
+    runner.learn(
+        task_name="cartpole", method="cmaes", iterations=2, seed=1, run_dir=tmp_path / "c",
+        record=False, overrides={"trials": 4}, progress=None,
+    )  # fmt: skip
+    doc = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert [r["trials_so_far"] for r in doc["iterations"]] == [4, 8]
+    assert doc["iterations"][0]["mean_policy_return"] is not None
+    mean, std = runner.load_rho(tmp_path / "c")
+    assert mean.shape == (240,) and np.all(np.isfinite(mean)) and np.all(std > 0)
