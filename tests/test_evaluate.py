@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rpgpe_learner import cli, evaluate, runner
 
 os.environ.setdefault("MUJOCO_GL", "egl")
