@@ -242,7 +242,10 @@ def run_experiment(
     if experiment == "basketball":
         metrics["test_shots"] = basketball_test_shots(out, specs, test_shots, test_noise)
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1))
-    png = plot_experiment(experiment, name, specs, rows, out / f"{experiment}.png")
+    if experiment == "ablation":
+        png = plot_ablation(name, specs, rows, out / f"{experiment}.png")
+    else:
+        png = plot_experiment(experiment, name, specs, rows, out / f"{experiment}.png")
     print(f"rpgpe reproduce: {out / f'{experiment}.csv'}, {png}, {out / 'metrics.json'}")
     return metrics
 
@@ -515,6 +518,71 @@ def plot_experiment(
     ax2.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return png
+
+
+def _curves(rows: list[dict[str, Any]], run: str) -> tuple[list[Any], ...]:
+    """(trials, mean return) of the iterations and (trials before, return, success) of the
+    mean-policy evaluations of one run."""
+    rs = [r for r in rows if r["run"] == run and r["mean_return"] is not None]
+    ev = [r for r in rows if r["run"] == run and r["mean_policy_return"] is not None]
+    return (
+        [r["trials"] for r in rs],
+        [r["mean_return"] for r in rs],
+        [r["trials_before"] for r in ev],
+        [r["mean_policy_return"] for r in ev],
+        [bool(r["mean_policy_success"]) for r in ev],
+    )
+
+
+def plot_ablation(task: str, specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> Path:
+    """One column per number of recursions S (a line per reuse window L) and one for the
+    peers; top: the iteration's mean return, bottom: the mean policy's (dots: success).
+    Thin lines are seeds, thick ones their median."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    reuse, recursions = ABLATION_GRID[task]
+    groups = list(dict.fromkeys(s.group for s in specs))
+    peers = [g for g in groups if not g.startswith("L=")] + [f"L={max(reuse)} S={max(recursions)}"]
+    columns = [[f"L={L} S={S}" for L in reuse] for S in recursions] + [peers]
+    titles = [f"S = {S}" for S in recursions] + ["peers vs. the default"]
+    fig, axes = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 7), sharex=True,
+                             sharey="row", squeeze=False)  # fmt: skip
+    palette = plt.get_cmap("tab10")
+    for c, (names, title) in enumerate(zip(columns, titles, strict=True)):
+        for k, g in enumerate(names):
+            colour = palette(k)
+            runs = [s.name for s in specs if s.group == g]
+            curves = [_curves(rows, n) for n in runs]
+            n_pts = min(len(cv[0]) for cv in curves)
+            for cv in curves:
+                axes[0, c].plot(cv[0], cv[1], color=colour, lw=0.5, alpha=0.35)
+                axes[1, c].plot(cv[2], cv[3], color=colour, lw=0.5, alpha=0.35)
+                hit = np.asarray(cv[4], dtype=bool)
+                axes[1, c].plot(np.asarray(cv[2])[hit], np.asarray(cv[3], dtype=float)[hit],
+                                "o", color=colour, ms=2)  # fmt: skip
+            y = np.array([cv[1][:n_pts] for cv in curves], dtype=float)
+            axes[0, c].plot(curves[0][0][:n_pts], np.median(y, axis=0), color=colour, lw=2,
+                            label=g)  # fmt: skip
+            n_ev = min(len(cv[2]) for cv in curves)
+            yp = np.array([cv[3][:n_ev] for cv in curves], dtype=float)
+            axes[1, c].plot(curves[0][2][:n_ev], np.median(yp, axis=0), color=colour, lw=2)
+        axes[0, c].set_title(title, fontsize=10)
+        axes[0, c].legend(fontsize=7, loc="lower right")
+        axes[1, c].set_xlabel("trials")
+        for ax in axes[:, c]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("mean return of the iteration's trials")
+    axes[1, 0].set_ylabel("return of the mean policy (dots: success)")
+    n_seeds = len([s for s in specs if s.group == groups[0]])
+    fig.suptitle(f"Ablation on the {task}: reuse window L x recursions S, and peers "
+                 f"({n_seeds} seeds each: thin lines; thick: median)", fontsize=11)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
     plt.close(fig)
     return png
 
