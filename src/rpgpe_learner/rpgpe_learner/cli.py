@@ -193,6 +193,24 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.resume is not None:
         from rpgpe_learner.resume import resume_run
 
+        given = [
+            f"--{name.replace('_', '-')}"
+            for name in ("task", "method", "seed", "run_dir")
+            if getattr(args, name) is not None
+        ] + (["--set"] if args.set else [])
+        if given:
+            raise ValueError(
+                f"--resume: expected only --iterations, --no-record and --quiet beside it (a "
+                f"run continues with its own task, method, seed and parameters), got "
+                f"{', '.join(given)}"
+            )
+        done = _iterations_done(args.resume)
+        if args.iterations is not None and args.iterations < done:
+            raise ValueError(
+                f"--iterations: expected at least the {done} iterations {args.resume} has done "
+                f"(the total to reach), got {args.iterations}"
+            )
+
         summary = resume_run(
             args.resume,
             iterations=args.iterations,
@@ -268,6 +286,16 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if not args.no_record:
         print(f"rpgpe: episode bags: {run_dir / 'episodes'}")
     return 0
+
+
+def _iterations_done(run_dir: Path) -> int:
+    import json
+
+    try:
+        doc = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return 0  # resume_run says what is wrong with the directory
+    return len(doc.get("iterations") or [])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,7 +41,7 @@ FIG5_S = (0, 1, 2, 3, 4, 5, 10, 15, 20, 30, 40, 60, 80, 100)
 #: the ablation's grid of reuse windows L and recursions S, per task
 ABLATION_GRID = {
     "cartpole": ((0, 10, 100), (0, 10, 100)),
-    "basketball": ((0, 10), (0, 10)),
+    "basketball": ((0, 10), (0, 10, 100)),
 }
 #: PGPE's learning-rate grid and the seeds it is tuned on (never evaluation seeds: those are
 #: 0 .. seeds-1)

@@ -53,7 +53,8 @@ BASKETBALL_JOINTS: tuple[str, ...] = (
 
 
 def _from_mapping(cls: type, values: Mapping[str, Any], where: str) -> Any:
-    """Build dataclass ``cls`` from ``values``, refusing keys it does not know."""
+    """Build dataclass ``cls`` from ``values``, refusing keys it does not know and values
+    outside their meaning (:data:`_RULES`)."""
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(values) - known)
     if unknown:
@@ -63,7 +64,75 @@ def _from_mapping(cls: type, values: Mapping[str, Any], where: str) -> Any:
         if f.name in values:
             v = values[f.name]
             kwargs[f.name] = tuple(v) if isinstance(v, list) else v
-    return cls(**kwargs)
+    task = cls(**kwargs)
+    _validate(task, where)
+    return task
+
+
+def _number(x: Any) -> float | None:
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return None
+    return float(x)
+
+
+#: what each learner or trial parameter means: (kind, lower, lower inclusive, upper) with
+#: kind "int" or "float"; every value must also be finite
+_RULES: dict[str, tuple[str, float, bool, float]] = {
+    "duration": ("float", 0.0, False, math.inf),
+    "dt": ("float", 0.0, False, math.inf),
+    "gamma": ("float", 0.0, False, 1.0),
+    "trials": ("int", 1, True, math.inf),
+    "reuse": ("int", 0, True, math.inf),
+    "recursions": ("int", 0, True, math.inf),
+    "learning_rate": ("float", 0.0, False, math.inf),
+    "initial_std": ("float", 0.0, False, math.inf),
+    "max_weight": ("float", 0.0, False, math.inf),
+    "max_std_shift": ("float", 1.0, False, math.inf),
+    "max_mean_kl": ("float", 0.0, False, math.inf),
+    "evaluate_every": ("int", 0, True, math.inf),
+    "max_joint_velocity": ("float", 0.0, False, math.inf),
+    "alpha": ("float", 0.0, True, math.inf),
+    "beta": ("float", 0.0, True, math.inf),
+    "success_angle": ("float", 0.0, False, math.inf),
+    "success_window": ("float", 0.0, False, math.inf),
+    "n_basis": ("int", 1, True, math.inf),
+    "basis_width": ("float", 0.0, True, math.inf),
+    "alpha0": ("float", 0.0, False, math.inf),
+    "alpha1": ("float", 0.0, False, math.inf),
+    "ring_radius": ("float", 0.0, False, math.inf),
+    "flight_timeout": ("float", 0.0, False, math.inf),
+}
+_UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl"}  # inf switches them off
+
+
+def _validate(task: Any, where: str) -> None:
+    """ValueError naming the parameter, what was expected and what came."""
+    for name, (kind, lo, inclusive, hi) in _RULES.items():
+        if not hasattr(task, name):
+            continue
+        value = getattr(task, name)
+        x = _number(value)
+        bound = f"{'>=' if inclusive else '>'} {lo:g}" + (
+            f" and <= {hi:g}" if hi < math.inf else ""
+        )
+        what = "an integer" if kind == "int" else "a number"
+        ok = x is not None and not math.isnan(x)
+        ok = ok and (x >= lo if inclusive else x > lo) and x <= hi  # type: ignore[operator]
+        ok = ok and (math.isfinite(x) or name in _UNBOUNDED_OK)  # type: ignore[arg-type]
+        if kind == "int":
+            ok = ok and isinstance(value, int)
+        if not ok:
+            raise ValueError(f"{where}: {name}: expected {what} {bound}, got {value!r}")
+    steps = task.duration / task.dt
+    if abs(steps - round(steps)) > 1e-6:
+        raise ValueError(
+            f"{where}: duration: expected a whole number of control periods dt={task.dt}, "
+            f"got {task.duration}"
+        )
+    from rpgpe_learner.pgpe import VARIANTS
+
+    if task.variant not in VARIANTS:
+        raise ValueError(f"{where}: variant: expected one of {VARIANTS}, got {task.variant!r}")
 
 
 # --------------------------------------------------------------------------- rewards

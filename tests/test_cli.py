@@ -1,0 +1,63 @@
+"""The ``rpgpe`` command line: bad task parameters and bad resumes are one line and exit 2."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from rpgpe_learner import cli
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ("duration=.nan", "duration: expected a number > 0, got nan"),
+        ("duration=-1", "duration: expected a number > 0, got -1"),
+        ("dt=0", "dt: expected a number > 0, got 0"),
+        ("gamma=5", "gamma: expected a number > 0 and <= 1, got 5"),
+        ("trials=2.5", "trials: expected an integer >= 1, got 2.5"),
+        ("variant=bare", "variant: expected one of ('paper', 'mis'), got 'bare'"),
+        ("duration=1.0011", "duration: expected a whole number of control periods"),
+        ("recursion=3", "unknown keys ['recursion']"),
+    ],
+)
+def test_bad_task_parameters_are_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], setting: str, message: str
+) -> None:
+    code = cli.main(
+        ["learn", "--set", setting, "--iterations", "1", "--run-dir", str(tmp_path / "r"),
+         "--no-record", "--quiet"]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("rpgpe: error: cartpole task parameters: ") and err.count("\n") == 1
+    assert message in err
+    assert not (tmp_path / "r" / "summary.json").exists()
+
+
+def test_resume_refuses_conflicting_options_and_fewer_iterations(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "r"
+    args = ["--set", "trials=2", "--set", "recursions=1", "--no-record", "--quiet"]
+    assert cli.main(["learn", "--iterations", "2", "--run-dir", str(run), *args]) == 0
+    capsys.readouterr()
+    before = (run / "summary.json").read_text()
+    for extra, what in (
+        (["--set", "trials=3"], "--set"),
+        (["--task", "basketball"], "--task"),
+        (["--seed", "4"], "--seed"),
+    ):
+        assert cli.main(["learn", "--resume", str(run), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("rpgpe: error: --resume: expected only") and what in err
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "expected at least the 2 iterations" in err and "got 1" in err
+    assert (run / "summary.json").read_text() == before  # nothing completed was discarded
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "3", "--no-record"]) == 0
+    assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3
