@@ -413,10 +413,12 @@ def _ratios(groups: dict[str, Any], a: str, b: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, va in groups[a]["median_trials"].items():
         vb = groups[b]["median_trials"][k]
-        if va is None or vb is None or not math.isfinite(vb) or vb <= 0:
-            out[k] = None
+        if va is None or vb is None or vb <= 0 or not (math.isfinite(va) or math.isfinite(vb)):
+            out[k] = None  # neither got there
         elif not math.isfinite(va):
-            out[k] = "inf"
+            out[k] = "inf"  # only b got there
+        elif not math.isfinite(vb):
+            out[k] = "b_never"  # only a got there
         else:
             out[k] = round(va / vb, 3)
     return out

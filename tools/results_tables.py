@@ -1,0 +1,151 @@
+#!/usr/bin/env python3
+"""Markdown tables of docs/results.md from the committed ``results/*/metrics.json``.
+
+    .venv/bin/python tools/results_tables.py results/ablation_cartpole results/fig4 ...
+
+Every number of the tables in docs/results.md is printed by this script from the metrics
+that ``rpgpe reproduce`` wrote; nothing is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _t(x: Any) -> str:
+    """Trials (or '>budget' for never)."""
+    if x is None:
+        return "never"
+    if isinstance(x, str) and x == "inf":
+        return "never"
+    if isinstance(x, float) and not math.isfinite(x):
+        return "never"
+    return f"{int(x)}" if float(x) == int(x) else f"{x:.0f}"
+
+
+def _med(x: Any, budget: int) -> str:
+    if x is None or x == "inf" or (isinstance(x, float) and not math.isfinite(x)):
+        return f"> {budget}"
+    return f"{x:.0f}"
+
+
+def _ratio(x: Any) -> str:
+    if x is None:
+        return "n/a (neither got there)"
+    if x == "inf":
+        return "inf (the first never got there)"
+    if x == "b_never":
+        return "0 (the second never got there)"
+    return f"{x:.2f}"
+
+
+def group_table(m: dict[str, Any]) -> str:
+    keys = [f"trials_to_return_{t:g}" for t in m["return_thresholds"]]
+    keys.append("trials_to_mean_policy_success")
+    budget = m["budget_trials"]
+    head = (
+        ["group"]
+        + [f"median trials to mean return {t:g} (per seed)" for t in m["return_thresholds"]]
+        + [
+            "median trials to a successful mean policy (per seed)",
+            "seeds whose mean policy succeeded",
+            "seeds ending with a successful mean policy",
+            "mean return, last 10 iterations",
+        ]
+    )
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for g, d in m["groups"].items():
+        cells = [g]
+        for k in keys:
+            per = ", ".join(_t(p[k]) for p in d["seeds"])
+            cells.append(f"**{_med(d['median_trials'][k], budget)}** ({per})")
+        n = len(d["seeds"])
+        cells.append(f"{d['seeds_with_mean_policy_success']} of {n}")
+        cells.append(f"{d['seeds_ending_with_successful_mean_policy']} of {n}")
+        f = d["final_mean_return_last10"]
+        cells.append(f"{f['mean']:.1f} ± {f['std']:.1f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def ratio_table(m: dict[str, Any]) -> str:
+    rows = []
+    if "reuse_ratio_L0_over_Lmax" in m:
+        for S, r in m["reuse_ratio_L0_over_Lmax"].items():
+            rows.append((f"reuse: L = 0 over L = max, {S}", r))
+    for key, label in (
+        ("ratio_pgpe_tuned_over_default", "tuned PGPE over the default"),
+        ("ratio_cmaes_over_default", "CMA-ES over the default"),
+        ("ratios_pgpe_over_riwpgpe", "PGPE over R-IW-PGPE"),
+    ):
+        if key in m:
+            rows.append((label, m[key]))
+    if not rows:
+        return ""
+    keys = list(rows[0][1])
+    head = ["median trials, ratio"] + [k.replace("trials_to_", "").replace("_", " ") for k in keys]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, r in rows:
+        lines.append("| " + " | ".join([label] + [_ratio(r[k]) for k in keys]) + " |")
+    return "\n".join(lines)
+
+
+def tuning_table(m: dict[str, Any]) -> str:
+    t = m.get("pgpe_tuning")
+    if not t:
+        return ""
+    crit = list(next(iter(t["grid"].values()))["median_trials"])
+    head = ["PGPE learning rate"] + [f"median trials to {c.replace('_', ' ')}" for c in crit]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for lr, g in t["grid"].items():
+        mark = " (chosen)" if float(lr) == t["chosen_learning_rate"] else ""
+        lines.append(
+            "| " + " | ".join([lr + mark] + [_t(g["median_trials"][c]) for c in crit]) + " |"
+        )
+    return "\n".join(lines) + f"\n\nTuning seeds {t['seeds']}; criterion: {t['criterion']}."
+
+
+def shots_table(m: dict[str, Any]) -> str:
+    shots = m.get("test_shots")
+    if not shots:
+        return ""
+    lines = [
+        "| run | exact robot: shot scores | with torque noise: shots scored | distance from "
+        "the goal centre (mean ± std, m) |",
+        "|---|---|---|---|",
+    ]
+    for name, r in shots.items():
+        e, n = r["exact"], r["with_noise"]
+        d = n["distance_m"]
+        dist = "no crossing" if d["mean"] is None else f"{d['mean']:.3f} ± {d['std']:.3f}"
+        lines.append(
+            f"| {name} | {'yes' if e['successes'] else 'no'} | {n['successes']} of "
+            f"{n['trials']} | {dist} |"
+        )
+    noise = next(iter(shots.values()))["with_noise"]["torque_noise"]
+    return "\n".join(lines) + f"\n\nTorque noise: {100 * noise:g} % of each joint's limit."
+
+
+def main(argv: list[str]) -> int:
+    for d in argv:
+        path = Path(d) / "metrics.json"
+        m = json.loads(path.read_text())
+        cost = m.get("run_wall_seconds", {})
+        print(f"### {d}: {m['experiment']} on the {m['task']} ({m.get('variant', 'mis')})\n")
+        print(
+            f"Budget {m['budget_trials']} trials per run; {cost.get('sum_over_runs', 0):.0f} s "
+            f"of run time in total, median {cost.get('median_run', 0):.0f} s per run.\n"
+        )
+        print(group_table(m) + "\n")
+        for extra in (ratio_table(m), tuning_table(m), shots_table(m)):
+            if extra:
+                print(extra + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
