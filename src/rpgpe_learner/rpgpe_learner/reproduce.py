@@ -142,6 +142,19 @@ def plan(
         RunSpec(f"cmaes_seed{s}", name, "cmaes", s, iterations, {}, group="CMA-ES")
         for s in range(seeds)
     ]
+    # the default's safeguards, each removed on its own, and the paper's estimator, at the
+    # largest L and S (1e12 stands for "no bound": JSON has no infinity)
+    full = {"reuse": max(reuse), "recursions": max(recursions)}
+    for label, tag, extra in (
+        ("default without truncation", "no_truncation", {"max_weight": 1e12}),
+        ("default without the sigma bound", "no_sigma_bound", {"max_std_shift": 1e12}),
+        ("paper variant (eq. 4-7)", "paper", {"variant": "paper"}),
+    ):
+        specs += [
+            RunSpec(f"{tag}_seed{s}", name, "riwpgpe", s, iterations, {**v, **full, **extra},
+                    group=label)
+            for s in range(seeds)
+        ]  # fmt: skip
     return specs
 
 
