@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import pytest
+
 from rpgpe_learner import cli
 
 os.environ.setdefault("MUJOCO_GL", "egl")

@@ -656,7 +656,10 @@ def test_nan_return_never_enters_database() -> None:
 def test_diverging_update_is_refused_and_leaves_rho_and_database_unchanged() -> None:
     opt = RIWPGPE(np.zeros(3), np.ones(3), variant="paper", seed=1, learning_rate=1e300)
     w = opt.ask()
-    with pytest.raises(FloatingPointError, match=r"^tell: expected a finite rho.*learning rate"):
+    with (
+        np.errstate(all="ignore"),
+        pytest.raises(FloatingPointError, match=r"^tell: expected a finite rho.*learning rate"),
+    ):
         opt.tell(quad_return(w) * 1e10)
     assert len(opt.datasets) == 0 and opt.iteration == 0
     assert np.array_equal(opt.mean, np.zeros(3)) and np.array_equal(opt.std, np.ones(3))

@@ -60,13 +60,27 @@ def test_basketball_smoke_with_test_shots(tmp_path: Path) -> None:
     assert (tmp_path / "runs" / "riwpgpe_seed0" / "evaluation.json").exists()
 
 
-def test_ablation_smoke_tunes_pgpe_on_its_own_seeds(tmp_path: Path) -> None:
-    m = reproduce.run_experiment("ablation", tmp_path, seeds=1, iterations=1, workers=2)
-    tuning = m["pgpe_tuning"]
-    assert tuning["seeds"] == list(reproduce.TUNING_SEEDS)
-    assert not set(tuning["seeds"]) & {0}  # never an evaluation seed
-    assert tuning["chosen_learning_rate"] in reproduce.PGPE_LEARNING_RATES
+def test_ablation_smoke_tunes_both_methods_on_seeds_it_never_evaluates(tmp_path: Path) -> None:
+    m = reproduce.run_experiment(
+        "ablation", tmp_path, seeds=1, iterations=1, workers=2, tuning_seeds=(100,)
+    )
+    tuning = m["tuning"]
+    assert set(tuning) == {"pgpe", "riwpgpe"}
+    for t in tuning.values():
+        assert t["seeds"] == [100]  # never an evaluation seed (0)
+    assert tuning["pgpe"]["chosen"]["learning_rate"] in reproduce.PGPE_LEARNING_RATES["cartpole"]
+    chosen = tuning["riwpgpe"]["chosen"]
+    assert chosen["learning_rate"] in reproduce.RIW_LEARNING_RATES
+    assert chosen["max_std_shift"] in reproduce.RIW_STD_SHIFTS
+    assert len(tuning["riwpgpe"]["grid"]) == 4
     groups = set(m["groups"])
-    assert {"L=0 S=0", "L=100 S=100", "CMA-ES"} <= groups
+    assert {"L=0 S=0", "L=100 S=100", "CMA-ES", "paper variant (eq. 4-7)"} <= groups
+    assert {"default without truncation", "default without the sigma bound"} <= groups
     assert any(g.startswith("PGPE tuned") for g in groups)
     assert set(m["reuse_ratio_L0_over_Lmax"]) == {"S=0", "S=10", "S=100"}
+    # the grid runs use the step control chosen for R-IW-PGPE
+    doc = json.loads((tmp_path / "runs" / next(
+        p.name for p in (tmp_path / "runs").iterdir() if p.name.startswith("L100_S100")
+    ) / "summary.json").read_text())  # fmt: skip
+    assert doc["overrides"]["learning_rate"] == chosen["learning_rate"]
+    assert (tmp_path / "ablation.png").stat().st_size > 10_000

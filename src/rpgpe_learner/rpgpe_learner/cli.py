@@ -269,8 +269,11 @@ def cmd_learn(args: argparse.Namespace) -> int:
     )
     final = summary.get("final_mean_policy")
     if final is not None and final.get("return") is not None:
-        held = {"cartpole": "holds the pole up", "basketball": "scores"}.get(summary["task"], "")
-        verdict = f"it {held}" if final["success"] else f"it does not yet ({held}: no)"
+        yes, no = {
+            "cartpole": ("holds the pole up", "does not hold the pole up yet"),
+            "basketball": ("scores", "does not score yet"),
+        }[summary["task"]]
+        verdict = f"it {yes}" if final["success"] else f"it {no}"
         print(
             f"rpgpe: mean policy (no exploration) after {final['after_trials']} trials: return "
             f"{final['return']:.3f}; {verdict}"
@@ -324,6 +327,7 @@ def main(argv: list[str] | None = None) -> int:
                 test_noise=args.test_noise,
                 variant=args.variant,
                 task=args.task,
+                tuning_seeds=(100,) if args.smoke else None,
             )
             return 0
         if args.command == "evaluate":

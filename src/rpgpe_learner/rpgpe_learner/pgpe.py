@@ -55,6 +55,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from threadpoolctl import threadpool_limits
 
 __all__ = [
     "RIWPGPE",
@@ -84,6 +85,7 @@ _MAX_LOG_WEIGHT = 50.0
 #: products (halves memory traffic; the samples that carry weight have ``|E| = O(1)``).  The
 #: behaviour densities, computed once per tell, use float64.
 _STACK_DTYPE = np.float32
+_FLOAT32_TINY = float(np.finfo(np.float32).tiny)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,7 +385,14 @@ class _Stack:
     variant, ``sums(c)`` the two sums of the operator H, ``sum_n c_n [E_n | E_n^2]``.
     """
 
-    def __init__(self, sets: Sequence[Dataset], mu0: NDArray, s0: NDArray, variant: str):
+    def __init__(
+        self,
+        sets: Sequence[Dataset],
+        mu0: NDArray,
+        s0: NDArray,
+        variant: str,
+        log_behaviour: NDArray | None = None,
+    ):
         self.counts = np.array([d.returns.size for d in sets])
         self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]])
         self.R = np.concatenate([d.returns for d in sets])
@@ -393,8 +402,7 @@ class _Stack:
         W = np.concatenate([d.samples for d in sets])
         E = (W - mu0) * self.inv_s0
         self.E2 = E * E
-        P = np.concatenate([E, self.E2], axis=1)
-        self.P = P.astype(_STACK_DTYPE)
+        self.P = np.concatenate([E, self.E2], axis=1).astype(_STACK_DTYPE)
         self.set_means = np.stack([d.mean for d in sets])
         self.set_stds = np.stack([d.std for d in sets])
         if variant == "paper":
@@ -403,23 +411,13 @@ class _Stack:
             self.log_q = np.concatenate([d.log_density for d in sets])
             self.log_a = np.repeat(-np.log(len(sets) * self.counts.astype(float)), self.counts)
         else:
-            self.log_q = self._log_balance_denominator(P)
+            # balance heuristic: log sum_j N_j p(w_n | rho_j), from the (T, J) behaviour
+            # log densities of every stored sample under every stored rho_j
+            assert log_behaviour is not None
+            log_mix = log_behaviour + np.log(self.counts.astype(float))[None, :]
+            top = np.max(log_mix, axis=1)
+            self.log_q = top + np.log(np.sum(np.exp(log_mix - top[:, None]), axis=1))
             self.log_a = np.zeros(self.R.size)
-
-    def _log_balance_denominator(self, P: NDArray) -> NDArray:
-        """``log sum_j N_j p(w_n | rho_j)`` for every stored sample (one matrix product)."""
-        m = (self.set_means - self.mu0) * self.inv_s0  # (J, dim)
-        t = self.set_stds * self.inv_s0
-        inv_t2 = 1.0 / (t * t)
-        coef = np.concatenate([-2.0 * m * inv_t2, inv_t2], axis=1).T  # (2 dim, J)
-        const = (
-            np.log(self.counts.astype(float))
-            - np.sum(np.log(self.set_stds), axis=1)
-            - 0.5 * np.sum(m * m * inv_t2, axis=1)
-        )
-        log_mix = const[None, :] - 0.5 * (P @ coef)  # (T, J)
-        top = np.max(log_mix, axis=1)
-        return top + np.log(np.sum(np.exp(log_mix - top[:, None]), axis=1))
 
     def log_density(self, mu: NDArray, s: NDArray) -> NDArray:
         """``log p(w_n | rho)`` of every stored sample."""
@@ -432,7 +430,11 @@ class _Stack:
 
     def sums(self, c: NDArray) -> tuple[NDArray, NDArray, float]:
         """``(sum_n c_n E_n, sum_n c_n E_n^2, sum_n c_n)``."""
-        cP = (c.astype(_STACK_DTYPE) @ self.P).astype(float)
+        # coefficients below float32's normal range would enter the product as denormals
+        # (several times slower, and below its precision anyway): they are set to zero
+        cf = c.astype(_STACK_DTYPE)
+        cf[np.abs(cf) < _FLOAT32_TINY] = 0.0
+        cP = (cf @ self.P).astype(float)
         return cP[: self.dim], cP[self.dim :], float(np.sum(c))
 
     def per_set(self, c: NDArray, v: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -602,6 +604,9 @@ class RIWPGPE:
         self.max_mean_kl = _float_param("max_mean_kl", max_mean_kl, lower=0.0)
         self.iteration = 0
         self._database: deque[Dataset] = deque(maxlen=self.reuse + 1)
+        #: the stored sets' iterations and the (T, J) log p(w_n | rho_j) of their samples
+        #: under their rho (the balance heuristic's behaviour densities, kept across tells)
+        self._log_behaviour: tuple[list[int], NDArray | None] = ([], None)
         self._pending: NDArray | None = None
         self.last_update: UpdateInfo | None = None
 
@@ -709,7 +714,10 @@ class RIWPGPE:
         )
         self._database.append(data)
         try:
-            info = self._update()
+            # one BLAS thread: the products are small, and threads on a shared machine are
+            # slower for them and stall
+            with threadpool_limits(limits=1, user_api="blas"):
+                info = self._update()
         except FloatingPointError:
             self._database.pop()  # the database and rho stay as they were before this tell
             raise
@@ -841,6 +849,38 @@ class RIWPGPE:
                 new_mu = mu0 + (new_mu - mu0) * math.sqrt(self.max_mean_kl / kl_mean)
         return new_mu, new_s
 
+    def _behaviour_matrix(self, sets: Sequence[Dataset]) -> NDArray | None:
+        """(T, J) ``log p(w_n | rho_j)`` of every stored sample under every stored rho_j, for
+        the balance heuristic (None for ``"paper"``).  Kept across tells: the database is
+        first-in first-out, so a tell drops the rows and columns of the sets that left and
+        computes only those of the newest set (``J + 1`` sets x ``N`` samples and ``T``
+        samples x 1 set, instead of ``T J``)."""
+        if self.variant == "paper":
+            return None
+        order = [d.iteration for d in sets]
+        cached_order, M = self._log_behaviour
+        k = next((k for k in range(len(cached_order) + 1)
+                  if cached_order[k:] == order[: len(cached_order) - k]), None)  # fmt: skip
+        if k is None or M is None:  # nothing usable: compute the whole matrix
+            k, cached_order, M = 0, [], np.zeros((0, 0))
+        old = sets[: len(cached_order) - k]
+        new = sets[len(cached_order) - k :]
+        rows_dropped = int(M.shape[0] - sum(d.returns.size for d in old))
+        M = M[rows_dropped:, k:]
+        if new:
+            W_old = np.concatenate([d.samples for d in old]) if old else np.zeros((0, self.dim))
+            cols = [gaussian_log_density(W_old, d.mean, d.std) for d in new]  # (T_old,) each
+            M = np.concatenate([M, np.stack(cols, axis=1)], axis=1) if cols else M
+            rows = [np.stack([self._pair(di, dj) for dj in sets], axis=1) for di in new]
+            M = np.concatenate([M, *rows], axis=0)
+        self._log_behaviour = (order, M)
+        return M
+
+    @staticmethod
+    def _pair(di: Dataset, dj: Dataset) -> NDArray:
+        """``log p(samples of di | rho of dj)`` (the stored denominator of eq. 4 for dj = di)."""
+        return di.log_density if dj is di else gaussian_log_density(di.samples, dj.mean, dj.std)
+
     def _update(self) -> UpdateInfo:
         """Phase 3: apply H up to ``S + 1`` times to the stacked database (eq. 5-7)."""
         sets = [d for d in self._database if d.returns.size > 0]
@@ -850,7 +890,7 @@ class RIWPGPE:
                 self.iteration, 0, 0, 0, 0, 0.0, 1.0, e, e, e, e, e, e, e, e, 0.0, 0.0, 0.0
             )
         mu0, s0 = self._mean, self._std
-        st = _Stack(sets, mu0, s0, self.variant)
+        st = _Stack(sets, mu0, s0, self.variant, self._behaviour_matrix(sets))
         S = self.recursions
         mean_norms = np.zeros(S + 1)
         std_norms = np.zeros(S + 1)

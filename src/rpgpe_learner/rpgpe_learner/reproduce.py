@@ -43,10 +43,18 @@ ABLATION_GRID = {
     "cartpole": ((0, 10, 100), (0, 10, 100)),
     "basketball": ((0, 10), (0, 10, 100)),
 }
-#: PGPE's learning-rate grid and the seeds it is tuned on (never evaluation seeds: those are
-#: 0 .. seeds-1)
-PGPE_LEARNING_RATES = (0.05, 0.2, 0.5, 1.0, 2.0, 4.0, 8.0)
-TUNING_SEEDS = (100, 101, 102)
+#: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
+#: 0 .. seeds-1): PGPE's learning rate, and the default R-IW-PGPE's learning rate and sigma
+#: bound (at the largest L and S); the same seeds and criterion for both (:func:`choose`)
+PGPE_LEARNING_RATES = {
+    "cartpole": (0.05, 0.2, 0.5, 1.0, 2.0, 4.0, 8.0),
+    "basketball": (0.2, 0.5, 1.0, 2.0, 4.0),
+}
+RIW_LEARNING_RATES = (0.05, 0.2)
+#: epsilon of the paper (both tasks), used with ``variant="paper"``
+PAPER_LEARNING_RATE = 0.05
+RIW_STD_SHIFTS = (1.03, 1.1)
+TUNING_SEEDS = {"cartpole": (100, 101, 102, 103, 104), "basketball": (100, 101, 102)}
 #: mean return of an iteration's trials whose first reach is counted (in trials)
 RETURN_THRESHOLDS = {"cartpole": (250.0, 300.0), "basketball": (50.0, 80.0)}
 METHOD_LABEL = {
@@ -89,15 +97,21 @@ def plan(
     iterations: int,
     variant: str = "mis",
     task: str | None = None,
-    pgpe_learning_rate: float | None = None,
+    tuned: dict[str, dict[str, float]] | None = None,
+    tuning_seeds: Sequence[int] | None = None,
 ) -> list[RunSpec]:
     """The runs of an experiment.
 
-    For the ablation without ``pgpe_learning_rate`` these are the tuning runs of PGPE only;
-    with it, the evaluation runs (the grid, tuned PGPE, CMA-ES).
+    For the ablation without ``tuned`` these are the tuning runs (PGPE's and R-IW-PGPE's
+    grids on the tuning seeds); with the chosen settings (``{"pgpe": {...}, "riwpgpe":
+    {...}}``), the evaluation runs: the L x S grid at R-IW-PGPE's chosen step control, tuned
+    PGPE, CMA-ES, the safeguards removed and the paper's estimator.
     """
     name = experiment_task(experiment, task)
-    v = {"variant": variant}
+    # the paper's estimator runs with the paper's epsilon; the default with its own
+    v: dict[str, Any] = {"variant": variant}
+    if variant == "paper":
+        v["learning_rate"] = PAPER_LEARNING_RATE
     if experiment == "fig4":
         return [
             RunSpec(f"{m}_seed{s}", name, m, s, iterations, dict(v), group=m)
@@ -117,42 +131,56 @@ def plan(
             for s in range(seeds)
         ]
     # ablation
-    if pgpe_learning_rate is None:
-        return [
-            RunSpec(f"tune_pgpe_lr{lr:g}_seed{s}", name, "pgpe", s, iterations,
-                    {**v, "learning_rate": lr}, group=f"PGPE lr={lr:g} (tuning)")
-            for lr in PGPE_LEARNING_RATES
-            for s in TUNING_SEEDS
-        ]  # fmt: skip
     reuse, recursions = ABLATION_GRID[name]
+    full = {"reuse": max(reuse), "recursions": max(recursions)}
+    if tuned is None:  # the tuning runs
+        t_seeds = TUNING_SEEDS[name] if tuning_seeds is None else tuple(tuning_seeds)
+        specs = [
+            RunSpec(f"tune_pgpe_lr{lr:g}_seed{s}", name, "pgpe", s, iterations,
+                    {**v, "learning_rate": lr}, group=f"tune pgpe lr={lr:g}")
+            for lr in PGPE_LEARNING_RATES[name]
+            for s in t_seeds
+        ]  # fmt: skip
+        specs += [
+            RunSpec(f"tune_riwpgpe_lr{lr:g}_k{k:g}_seed{s}", name, "riwpgpe", s, iterations,
+                    {**v, **full, "learning_rate": lr, "max_std_shift": k},
+                    group=f"tune riwpgpe lr={lr:g} k={k:g}")
+            for lr in RIW_LEARNING_RATES
+            for k in RIW_STD_SHIFTS
+            for s in t_seeds
+        ]  # fmt: skip
+        return specs
+    riw = tuned["riwpgpe"]
+    tag = f"lr{riw['learning_rate']:g}_k{riw['max_std_shift']:g}"
     specs = [
-        RunSpec(f"L{L:03d}_S{S:03d}_seed{s}", name, "riwpgpe", s, iterations,
-                {**v, "reuse": L, "recursions": S}, group=f"L={L} S={S}")
+        RunSpec(f"L{L:03d}_S{S:03d}_{tag}_seed{s}", name, "riwpgpe", s, iterations,
+                {**v, **riw, "reuse": L, "recursions": S}, group=f"L={L} S={S}")
         for L in reuse
         for S in recursions
         for s in range(seeds)
     ]  # fmt: skip
+    lr_p = tuned["pgpe"]["learning_rate"]
     specs += [
-        RunSpec(f"pgpe_tuned_lr{pgpe_learning_rate:g}_seed{s}", name, "pgpe", s, iterations,
-                {**v, "learning_rate": pgpe_learning_rate},
-                group=f"PGPE tuned (lr={pgpe_learning_rate:g})")
+        RunSpec(f"pgpe_tuned_lr{lr_p:g}_seed{s}", name, "pgpe", s, iterations,
+                {**v, "learning_rate": lr_p}, group=f"PGPE tuned (lr={lr_p:g})")
         for s in range(seeds)
     ]  # fmt: skip
     specs += [
         RunSpec(f"cmaes_seed{s}", name, "cmaes", s, iterations, {}, group="CMA-ES")
         for s in range(seeds)
     ]
-    # the default's safeguards, each removed on its own, and the paper's estimator, at the
-    # largest L and S (1e12 stands for "no bound": JSON has no infinity)
-    full = {"reuse": max(reuse), "recursions": max(recursions)}
-    for label, tag, extra in (
-        ("default without truncation", "no_truncation", {"max_weight": 1e12}),
-        ("default without the sigma bound", "no_sigma_bound", {"max_std_shift": 1e12}),
-        ("paper variant (eq. 4-7)", "paper", {"variant": "paper"}),
-    ):
+    # the default's safeguards, each removed on its own, and the paper's estimator (with its
+    # own epsilon), at the largest L and S (1e12 stands for "no bound": JSON has no infinity)
+    for label, name_tag, extra in (
+        ("default without truncation", f"no_truncation_{tag}", {**riw, "max_weight": 1e12}),
+        ("default without the sigma bound", f"no_sigma_bound_{tag}",
+         {**riw, "max_std_shift": 1e12}),
+        ("paper variant (eq. 4-7)", "paper",
+         {"variant": "paper", "learning_rate": PAPER_LEARNING_RATE}),
+    ):  # fmt: skip
         specs += [
-            RunSpec(f"{tag}_seed{s}", name, "riwpgpe", s, iterations, {**v, **full, **extra},
-                    group=label)
+            RunSpec(f"{name_tag}_seed{s}", name, "riwpgpe", s, iterations,
+                    {**v, **full, **extra}, group=label)
             for s in range(seeds)
         ]  # fmt: skip
     return specs
@@ -220,8 +248,10 @@ def run_experiment(
     test_noise: float = 0.02,
     variant: str = "mis",
     task: str | None = None,
+    tuning_seeds: Sequence[int] | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) an experiment and write its CSV, plot and metrics into ``out``."""
+    """Run (or resume) an experiment and write its CSV, plot and metrics into ``out``
+    (``tuning_seeds``: the ablation's, default :data:`TUNING_SEEDS`)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     name = experiment_task(experiment, task)
@@ -229,17 +259,19 @@ def run_experiment(
     print(f"rpgpe reproduce {experiment}: task {name}, variant {variant}, {seeds} seed(s), "
           f"{iterations} iterations per run -> {out}", flush=True)  # fmt: skip
     tuning: dict[str, Any] | None = None
-    pgpe_lr = None
+    tuned = None
     if experiment == "ablation":
-        tune = plan(experiment, seeds=seeds, iterations=iterations, variant=variant, task=name)
+        tune = plan(experiment, seeds=seeds, iterations=iterations, variant=variant, task=name,
+                    tuning_seeds=tuning_seeds)  # fmt: skip
         _run_all(tune, out, workers, t0)
-        tuning = tune_pgpe(out, tune, name)
-        pgpe_lr = tuning["chosen_learning_rate"]
-        print(f"rpgpe reproduce: PGPE learning rate {pgpe_lr:g} chosen on seeds "
-              f"{list(TUNING_SEEDS)} ({tuning['criterion']})", flush=True)  # fmt: skip
+        tuning = {m: choose(out, [s for s in tune if s.method == m], name)
+                  for m in ("pgpe", "riwpgpe")}  # fmt: skip
+        tuned = {m: t["chosen"] for m, t in tuning.items()}
+        print(f"rpgpe reproduce: chosen on seeds {tuning['pgpe']['seeds']}: {tuned}",
+              flush=True)  # fmt: skip
     specs = plan(
         experiment, seeds=seeds, iterations=iterations, variant=variant, task=name,
-        pgpe_learning_rate=pgpe_lr,
+        tuned=tuned,
     )  # fmt: skip
     n_workers = _run_all(specs, out, workers, t0)
     rows = collect(out, specs)
@@ -247,7 +279,7 @@ def run_experiment(
     metrics = summarise(experiment, name, specs, rows, out)
     metrics["variant"] = variant
     if tuning is not None:
-        metrics["pgpe_tuning"] = tuning
+        metrics["tuning"] = tuning
     metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
     # sum of the run times over all invocations (each run's own wall time, as measured)
     metrics["run_wall_seconds"] = _run_times(out, specs)
@@ -263,30 +295,33 @@ def run_experiment(
     return metrics
 
 
-def tune_pgpe(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
-    """Pick PGPE's learning rate: the smallest median (over the tuning seeds) of trials to the
-    first successful mean policy, ties and all-never broken by trials to the higher return
-    threshold, then the lower (never-reached counts as infinity)."""
+def choose(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
+    """Pick the settings of one method's tuning grid: the smallest median (over the tuning
+    seeds) of trials to the first successful mean policy; ties, and all never, broken by
+    trials to the higher return threshold, then the lower (never counts as infinity), then
+    by the order of the grid."""
     rows = collect(out, specs)
-    per: dict[str, Any] = {}
-    keys = []
-    for lr in PGPE_LEARNING_RATES:
-        runs = [s for s in specs if s.overrides["learning_rate"] == lr]
+    tuned_keys = ("learning_rate", "max_std_shift")
+    configs: dict[tuple[Any, ...], list[RunSpec]] = {}
+    for s in specs:
+        key = tuple((k, s.overrides[k]) for k in tuned_keys if k in s.overrides)
+        configs.setdefault(key, []).append(s)
+    criteria = ("trials_to_mean_policy_success", *_threshold_keys(task)[::-1])
+    grid: dict[str, Any] = {}
+    scored = []
+    for order, (key, runs) in enumerate(configs.items()):
         m = [_run_metrics([r for r in rows if r["run"] == s.name], task) for s in runs]
-        score = tuple(
-            _median_inf([x[k] for x in m])
-            for k in ("trials_to_mean_policy_success", *_threshold_keys(task)[::-1])
-        )
-        per[f"{lr:g}"] = {"median_trials": dict(zip(
-            ("mean_policy_success", *[f"return_{t:g}" for t in RETURN_THRESHOLDS[task][::-1]]),
-            score, strict=True)), "per_seed": m}  # fmt: skip
-        keys.append((score, lr))
-    best = min(keys, key=lambda k: (tuple(math.inf if v is None else v for v in k[0]), k[1]))
+        score = tuple(_median_inf([x[k] for x in m]) for k in criteria)
+        label = ", ".join(f"{k}={v:g}" for k, v in key)
+        grid[label] = {"median_trials": dict(zip(criteria, score, strict=True)),
+                       "per_seed": m}  # fmt: skip
+        scored.append((tuple(math.inf if v is None else v for v in score), order, key))
+    best = min(scored)[2]
     return {
-        "chosen_learning_rate": best[1],
-        "seeds": list(TUNING_SEEDS),
+        "chosen": dict(best),
+        "seeds": sorted({s.seed for s in specs}),
         "criterion": "median trials to mean-policy success, then to the return thresholds",
-        "grid": per,
+        "grid": grid,
     }
 
 

@@ -179,11 +179,11 @@ class CartPoleTask:
     trials: int = 10  # N
     reuse: int = 100  # L
     recursions: int = 100  # S
-    learning_rate: float = 0.05  # epsilon
+    learning_rate: float = 0.2  # epsilon (the paper: 0.05; see learner_node.yaml)
     initial_std: float = 0.5  # std of every parameter of p(w | rho) at the start
     variant: str = "mis"  # estimator of RIWPGPE: "mis" (default) | "paper" (eq. 4-7)
     max_weight: float = 1.0  # "mis": truncation of the weights (on-policy samples)
-    max_std_shift: float = 1.1  # "mis": per tell, sigma within this factor
+    max_std_shift: float = 1.03  # "mis": per tell, sigma within this factor
     max_mean_kl: float = math.inf  # "mis": per tell, bound on the mean's KL (nats)
     evaluate_every: int = 1  # run the mean policy every k iterations (0: never)
     max_joint_velocity: float = 4.0  # rad/s, desired velocities are clipped to this
@@ -300,7 +300,7 @@ class BasketballTask:
     trials: int = 10  # N
     reuse: int = 10  # L
     recursions: int = 10  # S
-    learning_rate: float = 0.05
+    learning_rate: float = 0.2
     initial_std: float = 2.0  # rad/s of desired joint velocity per basis weight
     variant: str = "mis"
     max_weight: float = 1.0

@@ -16,8 +16,13 @@ learner_node:
       trials: 10              # N
       reuse: 100              # L
       recursions: 100         # S
-      learning_rate: 0.05     # epsilon
+      learning_rate: 0.2      # epsilon per application of H (the paper: 0.05; tuned, see
+                              # docs/results.md; rpgpe reproduce uses 0.05 with variant paper)
       initial_std: 0.5
+      variant: mis            # estimator: mis (default) | paper (eq. 4-7 as written)
+      max_std_shift: 1.03     # mis: sigma changes by at most this factor per iteration
+      max_weight: 1.0         # mis: no sample weighs more than an on-policy one
+      evaluate_every: 1       # run the mean policy every k iterations (0: never)
       max_joint_velocity: 4.0
       success_angle: 0.3
       success_window: 0.5
@@ -36,7 +41,11 @@ learner_node:
       trials: 10              # N
       reuse: 10               # L
       recursions: 10          # S
-      learning_rate: 0.05
+      learning_rate: 0.2      # the paper: 0.05 (see cartpole)
       initial_std: 2.0        # rad/s per basis weight: wide enough that throws of different
                               # lengths occur from the start (0.5 barely moves the ball)
+      variant: mis
+      max_std_shift: 1.1
+      max_weight: 1.0
+      evaluate_every: 1
       max_joint_velocity: 12.0
