@@ -49,11 +49,16 @@ test: build lint typecheck pytest
 bench: build
 	$(BIN)/rpgpe bench all
 
-# The paper's experiments (long: see docs/results.md for the time each takes here).
+# The paper's experiments and the ablation (long: docs/results.md gives the time each took).
 reproduce: build
+	$(BIN)/rpgpe reproduce ablation --seeds 5 --iterations 100 --out results/ablation_cartpole
+	$(BIN)/rpgpe reproduce ablation --task basketball --seeds 5 --iterations 50 --out results/ablation_basketball
 	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4
+	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper
+	$(BIN)/rpgpe reproduce basketball --seeds 5 --iterations 80 --out results/basketball
+	$(BIN)/rpgpe reproduce basketball --variant paper --seeds 5 --iterations 80 --out results/basketball_paper
 	$(BIN)/rpgpe reproduce fig5 --seeds 5 --iterations 60 --out results/fig5
-	$(BIN)/rpgpe reproduce basketball --seeds 2 --iterations 100 --out results/basketball
+	$(BIN)/rpgpe reproduce fig5 --variant paper --seeds 5 --iterations 60 --out results/fig5_paper
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log $(VENV)
