@@ -121,3 +121,16 @@ def test_cmaes_peer_runs_with_the_same_policy_and_budget(tmp_path: Path) -> None
     assert doc["iterations"][0]["mean_policy_return"] is not None
     mean, std = runner.load_rho(tmp_path / "c")
     assert mean.shape == (240,) and np.all(np.isfinite(mean)) and np.all(std > 0)
+
+
+def test_rpgpe_show_draws_the_swing_up_of_the_mean_policy(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = _learn(tmp_path, "cartpole", 1, trials=2, recursions=1)
+    assert cli.main(["show", str(run), "--out", str(tmp_path / "s.png")]) == 0
+    assert (tmp_path / "s.png").stat().st_size > 30_000
+    assert "s.png" in capsys.readouterr().out
+    bb = _learn(tmp_path, "basketball", 1, trials=2, recursions=0)
+    assert cli.main(["show", str(bb)]) == 2
+    err = capsys.readouterr().err
+    assert "expected a cart-pole run" in err and err.count("\n") == 1

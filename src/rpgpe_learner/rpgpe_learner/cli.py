@@ -6,6 +6,7 @@ Examples::
     rpgpe learn --task cartpole --transport ros --iterations 2 --run-dir runs/cp_ros
     rpgpe learn --resume runs/cp --iterations 80
     rpgpe evaluate runs/cp
+    rpgpe show runs/cp
     rpgpe plot runs/cp
     rpgpe bench all
 """
@@ -175,6 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the noise (0)")
 
+    show = sub.add_parser(
+        "show", help="picture of the swing-up of a cart-pole run's mean policy (swing_up.png)"
+    )
+    show.add_argument("run_dir", type=Path)
+    show.add_argument("--out", type=Path, default=None, help="default: RUN_DIR/swing_up.png")
+
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
     plot.add_argument("run_dir", type=Path)
 
@@ -283,6 +290,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
         png = plot_run(run_dir)
         print(f"rpgpe: learning curve: {png}")
+        if summary["task"] == "cartpole" and final is not None:
+            from rpgpe_learner.show import show_run
+
+            print(f"rpgpe: the mean policy's swing-up: {show_run(run_dir)}")
     except ImportError as exc:  # matplotlib missing: the run itself is complete
         print(f"rpgpe: no plot ({exc})", file=sys.stderr)
     print(f"rpgpe: summary: {run_dir / 'summary.json'}")
@@ -338,6 +349,11 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(evaluate.format_result(res))
             print(f"rpgpe evaluate: saved {Path(args.run_dir) / 'evaluation.json'}")
+            return 0
+        if args.command == "show":
+            from rpgpe_learner.show import show_run
+
+            print(f"rpgpe show: {show_run(args.run_dir, args.out)}")
             return 0
         if args.command == "plot":
             from rpgpe_learner.plots import plot_run
