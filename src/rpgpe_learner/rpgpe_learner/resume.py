@@ -45,10 +45,14 @@ def resume_run(
             f"{summary_path}: expected the summary.json of a run, found none"
         ) from None
     method, task_name, seed = summary["method"], summary["task"], int(summary["seed"])
-    if method == "reinforce":
+    if method in ("reinforce", "cmaes"):
+        why = {
+            "reinforce": "its per-step exploration noise is not recorded",
+            "cmaes": "its evolution paths and covariance are not recorded",
+        }[method]
         raise ResumeError(
-            "method: resume needs a PGPE-family run (pgpe, iwpgpe, riwpgpe), got 'reinforce' "
-            "(its per-step exploration noise is not recorded)"
+            f"method: resume needs a PGPE-family run (pgpe, iwpgpe, riwpgpe), got {method!r} "
+            f"({why})"
         )
     if backend is None and summary.get("transport") == "ros":
         # a ROS run continues over ROS: learner_node (resume:=true) calls back into this
