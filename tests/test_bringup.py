@@ -21,6 +21,7 @@ from rpgpe_learner.bringup import (
     NodeDied,
     NotReady,
     format_param_value,
+    package_prefix,
     resolve_executable,
     ros_arguments,
     workspace_environment,
@@ -234,3 +235,31 @@ def test_workspace_environment(install: Path) -> None:
     ament = env["AMENT_PREFIX_PATH"].split(os.pathsep)
     assert ament[:2] == [str(install / "pkg_a"), str(install / "pkg_b")] and "/opt/x" in ament
     assert env["PYTHONPATH"].split(os.pathsep)[0] == str(site)
+
+
+def test_executables_are_found_through_the_ament_index(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A merged prefix (``/opt/ros/jazzy``-like, or a plain ``colcon build --merge-install``)
+    on AMENT_PREFIX_PATH is found by package name, as ``ros2 run`` finds it; a package the
+    index does not know falls back to this repository's workspace."""
+    prefix = tmp_path / "opt_ros"
+    exe = prefix / "lib" / "pkg_c" / "node_c"
+    exe.parent.mkdir(parents=True)
+    exe.write_text(f"#!{sys.executable}\n" + textwrap.dedent(NODE))
+    exe.chmod(0o755)
+    marker = prefix / "share" / "ament_index" / "resource_index" / "packages" / "pkg_c"
+    marker.parent.mkdir(parents=True)
+    marker.write_text("")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    assert package_prefix("pkg_c") == prefix
+    assert package_prefix("pkg_c", tmp_path / "ws") == tmp_path / "ws" / "pkg_c"  # explicit
+    assert package_prefix("no_such_pkg").name == "no_such_pkg"  # the repository's workspace
+    monkeypatch.delenv("AMENT_PREFIX_PATH")  # a plain shell: no index at all
+    assert package_prefix("pkg_c").parent.name == "install"
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    run = tmp_path / "run"
+    with Bringup(run) as b:
+        node = b.start("pkg_c", "node_c")
+        b.wait_ready(timeout=10.0)
+        assert node.argv[0] == str(exe)

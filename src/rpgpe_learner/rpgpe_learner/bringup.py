@@ -133,16 +133,34 @@ def ros_arguments(
     return args
 
 
-def resolve_executable(install_dir: str | Path, package: str, executable: str) -> Path:
-    """``<install_dir>/<package>/lib/<package>/<executable>``, what ``ros2 run`` resolves.
+def package_prefix(package: str, install_dir: str | Path | None = None) -> Path:
+    """The install prefix of ``package``: ``<install_dir>/<package>`` when an install space
+    is given; else the prefix the ament index knows (a sourced workspace, or
+    ``/opt/ros/jazzy`` on a machine with ROS installed: ``AMENT_PREFIX_PATH``), as ``ros2
+    run`` finds it; else this repository's workspace (``make build``)."""
+    if install_dir is not None:
+        return Path(install_dir) / package
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    except ImportError:
+        return DEFAULT_INSTALL_DIR / package
+    try:
+        return Path(get_package_prefix(package))
+    except (PackageNotFoundError, ValueError, LookupError, OSError):  # OSError: no index set
+        return DEFAULT_INSTALL_DIR / package
+
+
+def executable_path(prefix: str | Path, package: str, executable: str) -> Path:
+    """``<prefix>/lib/<package>/<executable>``, what ``ros2 run`` resolves.
 
     Raises ``FileNotFoundError`` (run ``make build``) or ``PermissionError`` (not executable),
     and ``BringupError`` when the script's interpreter (its ``#!`` line) does not exist.
     """
-    path = Path(install_dir) / package / "lib" / package / executable
+    path = Path(prefix) / "lib" / package / executable
     if not path.is_file():
         raise FileNotFoundError(
-            f"{package} {executable}: expected an executable at {path} (run `make build`)"
+            f"{package} {executable}: expected an executable at {path} (run `make build`, or "
+            "source the workspace that installs it)"
         )
     if not os.access(path, os.X_OK):
         raise PermissionError(f"{package} {executable}: expected {path} to be executable")
@@ -156,6 +174,12 @@ def resolve_executable(install_dir: str | Path, package: str, executable: str) -
                 "to exist (rebuild the workspace with this venv: `make build`)"
             )
     return path
+
+
+def resolve_executable(install_dir: str | Path, package: str, executable: str) -> Path:
+    """``<install_dir>/<package>/lib/<package>/<executable>`` (a colcon install space with a
+    prefix per package); see :func:`executable_path`."""
+    return executable_path(Path(install_dir) / package, package, executable)
 
 
 def workspace_environment(
@@ -260,7 +284,7 @@ class Bringup:
         run_dir: str | Path,
         domain_id: int | None = None,
         *,
-        install_dir: str | Path = DEFAULT_INSTALL_DIR,
+        install_dir: str | Path | None = None,
         env: Mapping[str, str] | None = None,
         localhost_only: bool = True,
         sigint_timeout: float = 5.0,
@@ -272,7 +296,7 @@ class Bringup:
         self.run_dir = Path(run_dir)
         self.log_dir = self.run_dir / "logs"
         self.domain_id = None if domain_id is None else int(domain_id)
-        self.install_dir = Path(install_dir)
+        self.install_dir = None if install_dir is None else Path(install_dir)
         self.extra_env = dict(env or {})
         self.localhost_only = localhost_only
         self.timeouts = (float(sigint_timeout), float(sigterm_timeout), float(kill_timeout))
@@ -320,7 +344,9 @@ class Bringup:
     # ------------------------------------------------------------------ starting
     def environment(self) -> dict[str, str]:
         """The environment every node starts with."""
-        env = workspace_environment(self.install_dir)
+        env = workspace_environment(
+            self.install_dir if self.install_dir is not None else DEFAULT_INSTALL_DIR
+        )
         env.update(
             PYTHONUNBUFFERED="1",
             RCUTILS_COLORIZED_OUTPUT="0",
@@ -366,7 +392,7 @@ class Bringup:
             raise ValueError(f"name: expected letters, digits, '_', '.', '-', got {name!r}")
         if name in self.nodes:
             raise ValueError(f"name: expected a new node name, got {name!r} (already started)")
-        exe = resolve_executable(self.install_dir, package, executable)
+        exe = executable_path(package_prefix(package, self.install_dir), package, executable)
         argv = [
             str(exe),
             *args,

@@ -30,7 +30,7 @@ from typing import Any
 
 import yaml
 
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup, NodeDied
+from rpgpe_learner.bringup import Bringup, NodeDied
 
 PROFILES = ("sim", "hardware")
 HARDWARE_FILE = Path(__file__).resolve().parent / "config" / "hardware.yaml"
@@ -69,7 +69,7 @@ def learn_over_ros(
     progress: Callable[[str], None] | None = print,
     profile: str = "sim",
     domain_id: int | None = None,
-    install_dir: str | Path = DEFAULT_INSTALL_DIR,
+    install_dir: str | Path | None = None,
     resume: bool = False,
     ready_timeout: float = 60.0,
     on_started: Callable[[Bringup], None] | None = None,
