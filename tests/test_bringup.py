@@ -263,3 +263,41 @@ def test_executables_are_found_through_the_ament_index(
         node = b.start("pkg_c", "node_c")
         b.wait_ready(timeout=10.0)
         assert node.argv[0] == str(exe)
+
+
+def test_nodes_die_with_a_supervisor_killed_by_sigkill(tmp_path: Path, install: Path) -> None:
+    """SIGKILL gives the supervisor no chance to stop its nodes; the kernel does it."""
+    import subprocess
+
+    script = tmp_path / "supervisor.py"
+    script.write_text(
+        textwrap.dedent(f"""
+        import sys, time
+        from rpgpe_learner.bringup import Bringup
+        with Bringup({str(tmp_path / "run")!r}, install_dir={str(install)!r}) as b:
+            node = b.start("pkg_a", "node_a")
+            b.wait_ready(timeout=20.0)
+            print(node.popen.pid, flush=True)
+            time.sleep(60)
+    """)
+    )
+    sup = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    assert sup.stdout is not None
+    pid = int(sup.stdout.readline())
+    os.kill(pid, 0)  # the node runs
+    sup.kill()
+    sup.wait(timeout=10)
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        try:  # reap it if it became our zombie (it is not our child: init reaps it)
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            pass
+        time.sleep(0.05)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the node outlived its SIGKILLed supervisor")
