@@ -46,7 +46,7 @@ def test_profile_documents_the_drivers_and_real_time_mode() -> None:
 
 
 def test_learner_runs_against_standin_drivers(tmp_path: Path) -> None:
-    domain = 231 - os.getpid() % 10
+    domain = 91 + os.getpid() % 10  # 91..100 (see test_ros_learning.new_domain)
     env = workspace_environment(DEFAULT_INSTALL_DIR)
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     log = open(tmp_path / "standin.log", "wb")

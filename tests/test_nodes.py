@@ -38,7 +38,7 @@ _counter = iter(range(1000))
 
 
 def domain_id() -> int:
-    return 1 + (os.getpid() * 7 + next(_counter)) % 200
+    return 1 + (os.getpid() * 7 + next(_counter)) % 30  # 1..30 (see test_ros_learning)
 
 
 def ns(stamp: Any) -> int:

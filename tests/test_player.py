@@ -106,7 +106,7 @@ class Listener:
 def domain_id(request: pytest.FixtureRequest) -> int:
     """A ROS domain per test (pid and test), isolating parallel test runs on this machine."""
     offset = sum(map(ord, request.node.name)) % 7
-    return 1 + (os.getpid() * 7 + offset) % 100
+    return 31 + (os.getpid() * 7 + offset) % 10  # 31..40
 
 
 @pytest.fixture

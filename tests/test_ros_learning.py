@@ -41,8 +41,10 @@ _offsets = iter(range(1000))
 
 
 def new_domain() -> int:
-    """A ROS domain per run (201..230), apart from the other test files' domains."""
-    return 201 + (os.getpid() + next(_offsets)) % 30
+    """A ROS domain per run (41..80), apart from the other test files' domains (all within
+    0..101, the domains that are safe on Linux): test_nodes 1..30, test_player 31..40,
+    test_domains 86..87, test_hardware_profile 91..100."""
+    return 41 + (os.getpid() + next(_offsets)) % 40
 
 
 class Listener:

@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--domain-id",
         type=_nonneg_int,
         default=None,
-        help="ROS_DOMAIN_ID of the run (default: derived from the pid)",
+        help="ROS_DOMAIN_ID of the run, 0..101 (default: an exported ROS_DOMAIN_ID, else a "
+        "free domain found by probing; --resume reuses the run's own)",
     )
     learn.add_argument("--run-dir", type=Path, default=None, help="output directory")
     learn.add_argument(
@@ -223,6 +224,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             iterations=args.iterations,
             record=not args.no_record,
             progress=None if args.quiet else print,
+            ros_options={} if args.domain_id is None else {"domain_id": args.domain_id},
         )
         run_dir = args.resume
     else:

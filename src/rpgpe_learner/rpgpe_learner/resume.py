@@ -34,8 +34,10 @@ def resume_run(
     record: bool = True,
     progress: Callable[[str], None] | None = print,
     backend: runner.TrialBackend | None = None,
+    ros_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Continue the run in ``run_dir`` up to ``iterations`` in total (default: as before)."""
+    """Continue the run in ``run_dir`` up to ``iterations`` in total (default: as before);
+    a ROS run continues over ROS, with ``ros_options`` (e.g. ``domain_id``)."""
     run = Path(run_dir)
     summary_path = run / "summary.json"
     try:
@@ -59,7 +61,9 @@ def resume_run(
         # function with its ROS backend
         from rpgpe_learner.ros_transport import resume_over_ros
 
-        return resume_over_ros(run, iterations=iterations, record=record, progress=progress)
+        return resume_over_ros(
+            run, iterations=iterations, record=record, progress=progress, **(ros_options or {})
+        )
     scan = scan_run(run)
     for skipped in scan.skipped:
         if progress is not None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -52,9 +53,81 @@ def hardware_profile(path: str | Path = HARDWARE_FILE) -> dict[str, Any]:
     return dict(doc["hardware"])
 
 
+#: The domains that are safe on Linux: for ROS_DOMAIN_ID > 101 the DDS ports can fall in
+#: the ephemeral port range (32768-60999), as the ROS 2 documentation warns.
+MAX_SAFE_DOMAIN_ID = 101
+#: What a run records about its ROS set-up, beside summary.json (``--resume`` reads it).
+ROS_RUN_FILE = "ros_run.json"
+
+
 def default_domain_id() -> int:
-    """A ROS_DOMAIN_ID of this run: from the pid (1..200), so parallel runs do not meet."""
-    return 1 + os.getpid() % 200
+    """A candidate ROS_DOMAIN_ID from the pid (1..101), so parallel runs do not meet."""
+    return 1 + os.getpid() % MAX_SAFE_DOMAIN_ID
+
+
+def domain_in_use(domain_id: int, wait: float = 1.0) -> list[str]:
+    """The ROS nodes that answer discovery on ``domain_id`` within ``wait`` seconds (this
+    host's discovery range); an empty list means the domain looks free."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(domain_id))
+    try:
+        node = rclpy.create_node("rpgpe_domain_probe", context=context)
+        deadline = time.monotonic() + wait
+        names: list[str] = []
+        while time.monotonic() < deadline:
+            names = [
+                f"{ns.rstrip('/')}/{n}"
+                for n, ns in node.get_node_names_and_namespaces()
+                if n != "rpgpe_domain_probe"
+            ]
+            if names:
+                break
+            time.sleep(0.1)
+        node.destroy_node()
+        return names
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def choose_domain_id(
+    explicit: int | None = None,
+    *,
+    probe: Callable[[int], list[str]] = domain_in_use,
+    tries: int = 8,
+) -> tuple[int, str]:
+    """The run's ROS_DOMAIN_ID and where it came from: ``--domain-id``, else an exported
+    ``ROS_DOMAIN_ID`` (honoured as the user's choice), else a free domain in 1..101, found by
+    probing candidates from the pid for other nodes.
+
+    Raises ValueError for a domain outside 0..101 given on the command line, or when no free
+    domain was found.
+    """
+    if explicit is not None:
+        if not 0 <= int(explicit) <= MAX_SAFE_DOMAIN_ID:
+            raise ValueError(
+                f"--domain-id: expected 0..{MAX_SAFE_DOMAIN_ID} (higher domains can collide "
+                f"with Linux's ephemeral ports), got {explicit}"
+            )
+        return int(explicit), "--domain-id"
+    exported = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if exported:
+        try:
+            value = int(exported)
+        except ValueError:
+            raise ValueError(f"ROS_DOMAIN_ID: expected an integer, got {exported!r}") from None
+        return value, "ROS_DOMAIN_ID"
+    first = default_domain_id()
+    for k in range(tries):
+        candidate = 1 + (first - 1 + 7 * k) % MAX_SAFE_DOMAIN_ID
+        busy = probe(candidate)
+        if not busy:
+            return candidate, "free (probed)"
+    raise ValueError(
+        f"ROS_DOMAIN_ID: expected a free domain in 1..{MAX_SAFE_DOMAIN_ID}, found other nodes "
+        f"on the {tries} tried (e.g. {busy[:3]}); pass --domain-id or export ROS_DOMAIN_ID"
+    )
 
 
 def learn_over_ros(
@@ -89,7 +162,14 @@ def learn_over_ros(
         raise ValueError(f"profile: expected one of {PROFILES}, got {profile!r}")
     run = Path(run_dir).resolve()
     run.mkdir(parents=True, exist_ok=True)
-    domain = default_domain_id() if domain_id is None else int(domain_id)
+    recorded = _recorded_domain(run) if resume else None
+    if resume and domain_id is None and recorded is not None:
+        domain, origin = recorded, f"recorded in {ROS_RUN_FILE}"
+    else:
+        domain, origin = choose_domain_id(domain_id)
+    (run / ROS_RUN_FILE).write_text(
+        json.dumps({"domain_id": domain, "domain_origin": origin, "profile": profile}) + "\n"
+    )
     learner_params: dict[str, Any] = {
         "task": task_name,
         "method": method,
@@ -112,7 +192,7 @@ def learn_over_ros(
         where = "simulation, lockstep" if profile == "sim" else "hardware drivers, real time"
         progress(
             f"rpgpe: {task_name} / {method} / seed {seed}: {iterations} iterations over ROS "
-            f"({where}, ROS_DOMAIN_ID {domain}) -> {run}"
+            f"({where}, ROS_DOMAIN_ID {domain}: {origin}) -> {run}"
         )
     env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # headless rendering (cameras)
     with Bringup(run, domain, install_dir=install_dir, env=env) as b:
@@ -165,6 +245,13 @@ def resume_over_ros(
         resume=True,
         **kwargs,
     )
+
+
+def _recorded_domain(run: Path) -> int | None:
+    try:
+        return int(json.loads((run / ROS_RUN_FILE).read_text())["domain_id"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 class _LogFollower:

@@ -1,0 +1,50 @@
+"""Which ROS domain a run uses: the user's, or a free one, recorded and reused on resume."""
+
+from __future__ import annotations
+
+import pytest
+from rpgpe_learner.ros_transport import MAX_SAFE_DOMAIN_ID, choose_domain_id, domain_in_use
+
+
+def test_explicit_domain_wins_and_must_be_safe(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    assert choose_domain_id(12, probe=lambda d: ["x"]) == (12, "--domain-id")
+    with pytest.raises(ValueError, match=r"--domain-id: expected 0\.\.101 .*ephemeral.*got 150"):
+        choose_domain_id(150)
+
+
+def test_exported_ros_domain_id_is_honoured(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ROS_DOMAIN_ID", "42")
+    assert choose_domain_id(probe=lambda d: pytest.fail("no probing")) == (42, "ROS_DOMAIN_ID")
+    monkeypatch.setenv("ROS_DOMAIN_ID", "forty")
+    with pytest.raises(ValueError, match="ROS_DOMAIN_ID: expected an integer, got 'forty'"):
+        choose_domain_id()
+
+
+def test_busy_domains_are_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    tried: list[int] = []
+
+    def probe(d: int) -> list[str]:
+        tried.append(d)
+        return ["/someone_else"] if len(tried) < 3 else []
+
+    domain, origin = choose_domain_id(probe=probe)
+    assert domain == tried[-1] and len(tried) == 3 and origin == "free (probed)"
+    assert all(1 <= d <= MAX_SAFE_DOMAIN_ID for d in tried) and len(set(tried)) == 3
+    with pytest.raises(ValueError, match=r"expected a free domain.*someone_else"):
+        choose_domain_id(probe=lambda d: ["/someone_else"], tries=3)
+
+
+@pytest.mark.ros
+def test_the_probe_sees_a_node_on_its_domain() -> None:
+    rclpy = pytest.importorskip("rclpy")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=86)
+    try:
+        node = rclpy.create_node("someone_else", context=context)
+        assert "/someone_else" in domain_in_use(86, wait=3.0)
+        assert domain_in_use(87, wait=0.5) == []
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
