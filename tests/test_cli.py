@@ -62,3 +62,29 @@ def test_resume_refuses_conflicting_options_and_fewer_iterations(
     assert (run / "summary.json").read_text() == before  # nothing completed was discarded
     assert cli.main(["learn", "--resume", str(run), "--iterations", "3", "--no-record"]) == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3
+
+
+def test_a_run_that_fails_in_iteration_0_resumes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The summary exists before the first trial: a rerun into the folder is refused with
+    the resume hint, and --resume completes the run."""
+    from rpgpe_learner import runner
+
+    run = tmp_path / "r"
+
+    class Broken:
+        def run(self, iteration: int, params: object, explorer: object = None) -> object:
+            raise OSError(28, "No space left on device")
+
+    with pytest.raises(OSError, match="No space left"):
+        runner.learn(
+            task_name="cartpole", method="riwpgpe", iterations=2, seed=0, run_dir=run,
+            overrides={"trials": 2, "recursions": 1}, backend=Broken(), progress=None,
+        )  # fmt: skip
+    doc = json.loads((run / "summary.json").read_text())
+    assert doc["iterations"] == [] and doc["requested_iterations"] == 2
+    assert cli.main(["learn", "--run-dir", str(run), "--no-record", "--quiet"]) == 2
+    assert "use --resume" in capsys.readouterr().err
+    assert cli.main(["learn", "--resume", str(run), "--no-record", "--quiet"]) == 0
+    assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 2

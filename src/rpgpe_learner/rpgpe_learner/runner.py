@@ -562,6 +562,8 @@ def learn(
         "requested_iterations": iterations,
         "iterations": [],
     }
+    # the run exists from its first moment: a failure in iteration 0 resumes like any other
+    write_json(run / "summary.json", summary)
     return run_loop(
         learner, backend, task_name, summary, run, iterations, record=record, progress=progress
     )
