@@ -88,3 +88,29 @@ def test_a_run_that_fails_in_iteration_0_resumes(
     assert "use --resume" in capsys.readouterr().err
     assert cli.main(["learn", "--resume", str(run), "--no-record", "--quiet"]) == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 2
+
+
+def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "r"
+    args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
+    assert cli.main(["learn", "--iterations", "2", "--run-dir", str(run), *args]) == 0
+    before = json.loads((run / "summary.json").read_text())["iterations"]
+    episodes = run / "episodes"
+    (episodes / ".iter0002_trial00.partial-1-ab" / "iter0002_trial00").mkdir(parents=True)
+    bag = episodes / "iter0001_trial01" / "iter0001_trial01.mcap"
+    bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])  # cut in half
+    capsys.readouterr()
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "moved iter0001_trial01 to quarantine/iter0001_trial01" in out
+    assert "quarantine/.iter0002_trial00.partial-1-ab" in out
+    assert sorted(p.name for p in (run / "quarantine").iterdir()) == [
+        ".iter0002_trial00.partial-1-ab", "iter0001_trial01"
+    ]  # fmt: skip
+    after = json.loads((run / "summary.json").read_text())["iterations"]
+    assert len(after) == 3
+    assert after[0]["returns"] == before[0]["returns"]
+    assert after[1]["returns"] == before[1]["returns"]  # the lost trial ran again, the same
+    assert (episodes / "iter0001_trial01" / "iter0001_trial01.mcap").exists()

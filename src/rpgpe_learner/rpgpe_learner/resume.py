@@ -65,9 +65,20 @@ def resume_run(
             run, iterations=iterations, record=record, progress=progress, **(ros_options or {})
         )
     scan = scan_run(run)
+    quarantine = run / "quarantine"
     for skipped in scan.skipped:
+        # moved aside (not deleted: a person may want to look at it); its trial runs again
+        quarantine.mkdir(exist_ok=True)
+        target = quarantine / skipped.path.name
+        k = 1
+        while target.exists():
+            target, k = quarantine / f"{skipped.path.name}.{k}", k + 1
+        skipped.path.rename(target)
         if progress is not None:
-            progress(f"resume: skipping {skipped.path.name}: {skipped.reason}")
+            progress(
+                f"resume: moved {skipped.path.name} to {target.relative_to(run)}: "
+                f"{skipped.reason}"
+            )
     task = runner.make_task(task_name, summary.get("overrides") or {})
     learner = runner.make_learner(method, task, seed)
     assert isinstance(learner, runner.PGPELearner)
