@@ -19,6 +19,9 @@
   <exec_depend>psmove_bridge</exec_depend>
   <exec_depend>ball_tracker</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
