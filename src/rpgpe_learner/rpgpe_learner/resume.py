@@ -76,8 +76,7 @@ def resume_run(
         skipped.path.rename(target)
         if progress is not None:
             progress(
-                f"resume: moved {skipped.path.name} to {target.relative_to(run)}: "
-                f"{skipped.reason}"
+                f"resume: moved {skipped.path.name} to {target.relative_to(run)}: {skipped.reason}"
             )
     task = runner.make_task(task_name, summary.get("overrides") or {})
     learner = runner.make_learner(method, task, seed)
