@@ -70,8 +70,8 @@ def test_ablation_smoke_tunes_both_methods_on_seeds_it_never_evaluates(tmp_path:
         assert t["seeds"] == [100]  # never an evaluation seed (0)
     assert tuning["pgpe"]["chosen"]["learning_rate"] in reproduce.PGPE_LEARNING_RATES["cartpole"]
     chosen = tuning["riwpgpe"]["chosen"]
-    assert chosen["learning_rate"] in reproduce.RIW_LEARNING_RATES
-    assert chosen["max_std_shift"] in reproduce.RIW_STD_SHIFTS
+    assert chosen["learning_rate"] in reproduce.RIW_TUNING["cartpole"][0]
+    assert chosen["max_std_shift"] in reproduce.RIW_TUNING["cartpole"][1]
     assert len(tuning["riwpgpe"]["grid"]) == 4
     groups = set(m["groups"])
     assert {"L=0 S=0", "L=100 S=100", "CMA-ES", "paper variant (eq. 4-7)"} <= groups
@@ -84,3 +84,20 @@ def test_ablation_smoke_tunes_both_methods_on_seeds_it_never_evaluates(tmp_path:
     ) / "summary.json").read_text())  # fmt: skip
     assert doc["overrides"]["learning_rate"] == chosen["learning_rate"]
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
+
+
+def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
+    """The basketball's budgeted ablation: PGPE's grid on the tuning seeds, no R-IW-PGPE
+    tuning runs (one setting), and L in {0, 10} at S=10 beside tuned PGPE and CMA-ES."""
+    tune = reproduce.plan("ablation", seeds=5, iterations=3, task="basketball")
+    assert {s.method for s in tune} == {"pgpe"}
+    assert len(tune) == len(reproduce.PGPE_LEARNING_RATES["basketball"]) * 3 >= 12
+    assert not {s.seed for s in tune} & set(range(5))
+    chosen = {
+        "pgpe": {"learning_rate": 1.0},
+        "riwpgpe": {"learning_rate": 0.2, "max_std_shift": 1.1},
+    }
+    ev = reproduce.plan("ablation", seeds=5, iterations=3, task="basketball", tuned=chosen)
+    groups = {s.group for s in ev}
+    assert groups == {"L=0 S=10", "L=10 S=10", "PGPE tuned (lr=1)", "CMA-ES"}
+    assert len(ev) == 20

@@ -41,19 +41,27 @@ FIG5_S = (0, 1, 2, 3, 4, 5, 10, 15, 20, 30, 40, 60, 80, 100)
 #: the ablation's grid of reuse windows L and recursions S, per task
 ABLATION_GRID = {
     "cartpole": ((0, 10, 100), (0, 10, 100)),
-    "basketball": ((0, 10), (0, 10, 100)),
+    # a basketball trial renders stereo pairs for the tracker (about 1 s per trial on the
+    # 2-core machine), so its ablation is the paper's S=10 with and without reuse
+    "basketball": ((0, 10), (10,)),
 }
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
 #: 0 .. seeds-1): PGPE's learning rate, and the default R-IW-PGPE's learning rate and sigma
 #: bound (at the largest L and S); the same seeds and criterion for both (:func:`choose`)
 PGPE_LEARNING_RATES = {
     "cartpole": (0.05, 0.2, 0.5, 1.0, 2.0, 4.0, 8.0),
-    "basketball": (0.2, 0.5, 1.0, 2.0, 4.0),
+    "basketball": (0.5, 1.0, 2.0, 4.0),
 }
-RIW_LEARNING_RATES = (0.05, 0.2)
+#: R-IW-PGPE's tuning grid per task: learning rates x sigma bounds; the basketball's is the
+#: task default alone (not tuned, for budget: PGPE is tuned, the proposed method is not)
+RIW_TUNING = {
+    "cartpole": ((0.05, 0.2), (1.03, 1.1)),
+    "basketball": ((0.2,), (1.1,)),
+}
+#: tasks whose ablation also removes each safeguard and runs the paper's estimator
+SAFEGUARD_ABLATION_TASKS = ("cartpole",)
 #: epsilon of the paper (both tasks), used with ``variant="paper"``
 PAPER_LEARNING_RATE = 0.05
-RIW_STD_SHIFTS = (1.03, 1.1)
 TUNING_SEEDS = {"cartpole": (100, 101, 102, 103, 104), "basketball": (100, 101, 102)}
 #: mean return of an iteration's trials whose first reach is counted (in trials)
 RETURN_THRESHOLDS = {"cartpole": (250.0, 300.0), "basketball": (50.0, 80.0)}
@@ -145,9 +153,10 @@ def plan(
             RunSpec(f"tune_riwpgpe_lr{lr:g}_k{k:g}_seed{s}", name, "riwpgpe", s, iterations,
                     {**v, **full, "learning_rate": lr, "max_std_shift": k},
                     group=f"tune riwpgpe lr={lr:g} k={k:g}")
-            for lr in RIW_LEARNING_RATES
-            for k in RIW_STD_SHIFTS
+            for lr in RIW_TUNING[name][0]
+            for k in RIW_TUNING[name][1]
             for s in t_seeds
+            if len(RIW_TUNING[name][0]) * len(RIW_TUNING[name][1]) > 1
         ]  # fmt: skip
         return specs
     riw = tuned["riwpgpe"]
@@ -171,7 +180,7 @@ def plan(
     ]
     # the default's safeguards, each removed on its own, and the paper's estimator (with its
     # own epsilon), at the largest L and S (1e12 stands for "no bound": JSON has no infinity)
-    for label, name_tag, extra in (
+    for label, name_tag, extra in () if name not in SAFEGUARD_ABLATION_TASKS else (
         ("default without truncation", f"no_truncation_{tag}", {**riw, "max_weight": 1e12}),
         ("default without the sigma bound", f"no_sigma_bound_{tag}",
          {**riw, "max_std_shift": 1e12}),
@@ -265,7 +274,12 @@ def run_experiment(
                     tuning_seeds=tuning_seeds)  # fmt: skip
         _run_all(tune, out, workers, t0)
         tuning = {m: choose(out, [s for s in tune if s.method == m], name)
-                  for m in ("pgpe", "riwpgpe")}  # fmt: skip
+                  for m in ("pgpe", "riwpgpe") if any(s.method == m for s in tune)}  # fmt: skip
+        if "riwpgpe" not in tuning:  # one setting: nothing to choose
+            (lr,), (k,) = RIW_TUNING[name]
+            tuning["riwpgpe"] = {"chosen": {"learning_rate": lr, "max_std_shift": k},
+                                 "seeds": [], "criterion": "not tuned (one setting)",
+                                 "grid": {}}  # fmt: skip
         tuned = {m: t["chosen"] for m, t in tuning.items()}
         print(f"rpgpe reproduce: chosen on seeds {tuning['pgpe']['seeds']}: {tuned}",
               flush=True)  # fmt: skip
