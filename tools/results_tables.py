@@ -95,18 +95,23 @@ def ratio_table(m: dict[str, Any]) -> str:
 
 
 def tuning_table(m: dict[str, Any]) -> str:
-    t = m.get("pgpe_tuning")
-    if not t:
-        return ""
-    crit = list(next(iter(t["grid"].values()))["median_trials"])
-    head = ["PGPE learning rate"] + [f"median trials to {c.replace('_', ' ')}" for c in crit]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for lr, g in t["grid"].items():
-        mark = " (chosen)" if float(lr) == t["chosen_learning_rate"] else ""
-        lines.append(
-            "| " + " | ".join([lr + mark] + [_t(g["median_trials"][c]) for c in crit]) + " |"
-        )
-    return "\n".join(lines) + f"\n\nTuning seeds {t['seeds']}; criterion: {t['criterion']}."
+    """One table per tuned method: each setting's median trials on the tuning seeds."""
+    out = []
+    for method, t in (m.get("tuning") or {}).items():
+        if not t.get("grid"):
+            out.append(f"{method}: not tuned, {t['chosen']} ({t['criterion']}).")
+            continue
+        crit = list(next(iter(t["grid"].values()))["median_trials"])
+        chosen = ", ".join(f"{k}={v:g}" for k, v in t["chosen"].items())
+        head = [f"{method} setting"] + [f"median trials to {c.replace('_', ' ')}" for c in crit]
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for label, g in t["grid"].items():
+            mark = " (chosen)" if label == chosen else ""
+            cells = [label + mark] + [_t(g["median_trials"][c]) for c in crit]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append(f"\nTuning seeds {t['seeds']}; criterion: {t['criterion']}.")
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
 
 
 def shots_table(m: dict[str, Any]) -> str:
