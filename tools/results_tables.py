@@ -103,7 +103,9 @@ def tuning_table(m: dict[str, Any]) -> str:
             continue
         crit = list(next(iter(t["grid"].values()))["median_trials"])
         chosen = ", ".join(f"{k}={v:g}" for k, v in t["chosen"].items())
-        head = [f"{method} setting"] + [f"median trials to {c.replace('_', ' ')}" for c in crit]
+        head = [f"{method} setting"] + [
+            f"median trials to {c.removeprefix('trials_to_').replace('_', ' ')}" for c in crit
+        ]
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for label, g in t["grid"].items():
             mark = " (chosen)" if label == chosen else ""
