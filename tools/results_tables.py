@@ -15,6 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 
 def _t(x: Any) -> str:
     """Trials (or '>budget' for never)."""
@@ -137,6 +139,35 @@ def shots_table(m: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\nTorque noise: {100 * noise:g} % of each joint's limit."
 
 
+def reuse_diagnostics(d: Path) -> str:
+    """Per L x S group of an ablation: how much of the update the stored older sets carry
+    (median over seeds of each run's median over iterations, from ``runs/*/summary.json``)."""
+    groups: dict[str, list[dict[str, float]]] = {}
+    for run in sorted((d / "runs").glob("L*_S*_seed*")):
+        doc = json.loads((run / "summary.json").read_text())
+        diag = [it.get("diagnostics") or {} for it in doc["iterations"]]
+        keys = ("old_data_weight", "ess_total", "kl")
+        per = {k: [x[k] for x in diag if x.get(k) is not None] for k in keys}
+        label = "L={} S={}".format(*(int(p[1:]) for p in run.name.split("_")[:2]))
+        groups.setdefault(label, []).append(
+            {k: float(np.median(v)) if v else math.nan for k, v in per.items()}
+        )
+    if not groups:
+        return ""
+    lines = [
+        "| group | weight share of the older sets | ESS of all stored samples "
+        "| KL(rho_new, rho_old) per tell (nats) |",
+        "|---|---|---|---|",
+    ]
+    for label, runs in groups.items():
+        cells = [np.median([r[k] for r in runs]) for k in ("old_data_weight", "ess_total", "kl")]
+        lines.append(f"| {label} | {cells[0]:.3f} | {cells[1]:.1f} | {cells[2]:.2f} |")
+    return "\n".join(lines) + (
+        "\n\nMedian over seeds of each run's median over its iterations (`diagnostics` in "
+        "`runs/*/summary.json`)."
+    )
+
+
 def main(argv: list[str]) -> int:
     for d in argv:
         path = Path(d) / "metrics.json"
@@ -148,7 +179,8 @@ def main(argv: list[str]) -> int:
             f"of run time in total, median {cost.get('median_run', 0):.0f} s per run.\n"
         )
         print(group_table(m) + "\n")
-        for extra in (ratio_table(m), tuning_table(m), shots_table(m)):
+        extras = (ratio_table(m), tuning_table(m), shots_table(m), reuse_diagnostics(Path(d)))
+        for extra in extras:
             if extra:
                 print(extra + "\n")
     return 0
