@@ -267,6 +267,10 @@ class RosLink:
         self.pub_trials.publish(record.to_ros_msg())
 
 
+#: how often an invalid trial is run again before it is given up (kept out of the database)
+TRIAL_RETRIES = 2
+
+
 class _OverRos:
     """What both tasks share: trial indices, rho of the iteration, records and bags."""
 
@@ -285,6 +289,21 @@ class _OverRos:
         self._rho: tuple[FloatArray, FloatArray] | None = None
         self._trial_ids: list[int] = []
         self.last_invalid: list[tuple[int, str]] = []
+        #: tries per trial: an invalid trial (a stalled or lost message, a drop) is run again
+        #: with the same parameters from a fresh reset, so that an iteration keeps its N
+        #: valid trials; the simulator is deterministic, so a retried trial's return is the
+        #: one it would have had
+        self.attempts = 1 + TRIAL_RETRIES
+        self.retried = 0
+
+    def _retry_note(self, iteration: int, row: int, why: str | None, attempt: int) -> None:
+        self.retried += 1
+        if self.log is not None:
+            self.log(
+                f"trial {self._trial_id(row)} of iteration {iteration} invalid: {why}; "
+                f"running it again with the same parameters (try {attempt + 1} of "
+                f"{self.attempts})"
+            )
 
     def begin_iteration(
         self, iteration: int, mean: FloatArray, std: FloatArray, trials: NDArray[np.int_]
@@ -429,8 +448,12 @@ class CartPoleOverRos(_OverRos):
         psi_window = np.full(b, np.nan)
         self.last_invalid = []
         for i in range(b):
-            ep, why, messages = self._trial(params[i : i + 1], explorer)
-            ok = why is None
+            for attempt in range(1, self.attempts + 1):
+                ep, why, messages = self._trial(params[i : i + 1], explorer)
+                ok = why is None
+                if ok or attempt == self.attempts:
+                    break
+                self._retry_note(iteration, i, why, attempt)
             if ok:
                 returns[i] = ep.returns[0]
                 success[i] = bool(ep.success()[0])
@@ -612,94 +635,98 @@ class BasketballOverRos(_OverRos):
         robot_time = 0.0
         self.last_invalid = []
         for i in range(b):
-            why: str | None = None
-            messages: list[tuple[str, int, Any]] = []
-            t_end = 0
-            if self.record:
-                link.start_recording()
-            try:
-                js_box.clear()
-                self.crossing = self.done = None
-                self._wait_matched([self.pub_cmd])
-                # the tracker first: sim/reset already publishes the frame at t = 0
-                services = ["/ball/reset", "/sim/reset"] if self.reset_sim else ["/ball/reset"]
-                link.reset(services)
-                if not link.spin_until(lambda: bool(js_box)):
-                    raise TrialStalled("no joint_states after the reset")
-                t0 = 0 if 0 in js_box else max(js_box)
-                names = list(js_box[t0].name)
-                sel = [names.index(j) for j in task.joints]
-                q0 = np.array(js_box[t0].position)[sel]
-                link.flush()
-                drops_before = link.drop_counts()
-                plan = plan_basketball(
-                    task, params[i : i + 1], q0, self.nominal_velocity, lo, hi, explorer
-                )
-                msg = JointTrajectory(joint_names=list(task.joints))
-                set_stamp(msg.header.stamp, t0 if self.mode == "lockstep" else time.time_ns())
-                for k in range(k_steps):
-                    pt = JointTrajectoryPoint(
-                        positions=plan.positions[0, k].tolist(),
-                        velocities=plan.velocities[0, k].tolist(),
-                    )
-                    set_stamp(pt.time_from_start, k * dt_ns)
-                    msg.points.append(pt)
-                self.pub_cmd.publish(msg)
+            for attempt in range(1, self.attempts + 1):
+                why: str | None = None
+                messages: list[tuple[str, int, Any]] = []
+                t_end = 0
                 if self.record:
-                    t_cmd = to_ns(msg.header.stamp)
-                    tfs = [k * dt_ns for k in range(k_steps)]
-                    messages.append(
-                        (
-                            "/joint_commands",
-                            t_cmd,
-                            rec.joint_trajectory(
-                                t_cmd, task.joints, plan.positions[0], plan.velocities[0], tfs
-                            ),
+                    link.start_recording()
+                try:
+                    js_box.clear()
+                    self.crossing = self.done = None
+                    self._wait_matched([self.pub_cmd])
+                    # the tracker first: sim/reset already publishes the frame at t = 0
+                    services = ["/ball/reset", "/sim/reset"] if self.reset_sim else ["/ball/reset"]
+                    link.reset(services)
+                    if not link.spin_until(lambda: bool(js_box)):
+                        raise TrialStalled("no joint_states after the reset")
+                    t0 = 0 if 0 in js_box else max(js_box)
+                    names = list(js_box[t0].name)
+                    sel = [names.index(j) for j in task.joints]
+                    q0 = np.array(js_box[t0].position)[sel]
+                    link.flush()
+                    drops_before = link.drop_counts()
+                    plan = plan_basketball(
+                        task, params[i : i + 1], q0, self.nominal_velocity, lo, hi, explorer
+                    )
+                    msg = JointTrajectory(joint_names=list(task.joints))
+                    set_stamp(msg.header.stamp, t0 if self.mode == "lockstep" else time.time_ns())
+                    for k in range(k_steps):
+                        pt = JointTrajectoryPoint(
+                            positions=plan.positions[0, k].tolist(),
+                            velocities=plan.velocities[0, k].tolist(),
                         )
-                    )
+                        set_stamp(pt.time_from_start, k * dt_ns)
+                        msg.points.append(pt)
+                    self.pub_cmd.publish(msg)
+                    if self.record:
+                        t_cmd = to_ns(msg.header.stamp)
+                        tfs = [k * dt_ns for k in range(k_steps)]
+                        messages.append(
+                            (
+                                "/joint_commands",
+                                t_cmd,
+                                rec.joint_trajectory(
+                                    t_cmd, task.joints, plan.positions[0], plan.velocities[0], tfs
+                                ),
+                            )
+                        )
 
-                def finished() -> bool:
-                    return self.crossing is not None and (
-                        self.done is not None or not self.reset_sim
-                    )
+                    def finished() -> bool:
+                        return self.crossing is not None and (
+                            self.done is not None or not self.reset_sim
+                        )
 
-                if not link.spin_until(finished):
-                    raise TrialStalled(
-                        f"no ball/crossing{' or sim/trial_done' if self.reset_sim else ''} "
-                        f"(no message for {link.step_timeout} s)"
-                    )
-                if self.mode == "lockstep":
-                    link.quiet(0.1)
-                # measured joints at t_k = t0 + k dt (lockstep: every step is there)
-                stamps = sorted(t for t in js_box if t >= t0)
-                if self.mode == "lockstep":
-                    missing = [k for k in range(k_steps) if t0 + k * dt_ns not in js_box]
-                    if missing:
-                        raise TrialStalled(f"joint_states of steps {missing[:5]}... missing")
-                    chosen = [t0 + k * dt_ns for k in range(k_steps)]
-                else:
-                    chosen = (stamps + [stamps[-1]] * k_steps)[:k_steps]
-                q_meas = np.array([np.array(js_box[t].position)[sel] for t in chosen])[None]
-                q_target = np.concatenate([q0[None], plan.positions[0, :-1]])[None]
-                cost[i] = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)[0]
-                c = self.crossing
-                px[i], py[i] = c.point.x, c.point.y
-                terminal[i] = 0.0
-                if math.isfinite(px[i]) and math.isfinite(py[i]):
-                    terminal[i] = basketball_terminal_reward(
-                        px[i : i + 1], py[i : i + 1], alpha0=task.alpha0, alpha1=task.alpha1,
-                        goal_y=task.goal_y,
-                    )[0]  # fmt: skip
-                    dist[i] = math.hypot(px[i], py[i] - task.goal_y)
-                returns[i] = terminal[i] - cost[i]
-                end = self.done.stamp if self.done is not None else c.header.stamp
-                t_end = to_ns(end)
-                robot_time += (t_end - t0) / NS
-                why = self._check_drops(drops_before)
-            except TrialStalled as exc:
-                why = str(exc)
-            messages += link.stop_recording()
-            ok = why is None
+                    if not link.spin_until(finished):
+                        raise TrialStalled(
+                            f"no ball/crossing{' or sim/trial_done' if self.reset_sim else ''} "
+                            f"(no message for {link.step_timeout} s)"
+                        )
+                    if self.mode == "lockstep":
+                        link.quiet(0.1)
+                    # measured joints at t_k = t0 + k dt (lockstep: every step is there)
+                    stamps = sorted(t for t in js_box if t >= t0)
+                    if self.mode == "lockstep":
+                        missing = [k for k in range(k_steps) if t0 + k * dt_ns not in js_box]
+                        if missing:
+                            raise TrialStalled(f"joint_states of steps {missing[:5]}... missing")
+                        chosen = [t0 + k * dt_ns for k in range(k_steps)]
+                    else:
+                        chosen = (stamps + [stamps[-1]] * k_steps)[:k_steps]
+                    q_meas = np.array([np.array(js_box[t].position)[sel] for t in chosen])[None]
+                    q_target = np.concatenate([q0[None], plan.positions[0, :-1]])[None]
+                    cost[i] = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)[0]
+                    c = self.crossing
+                    px[i], py[i] = c.point.x, c.point.y
+                    terminal[i] = 0.0
+                    if math.isfinite(px[i]) and math.isfinite(py[i]):
+                        terminal[i] = basketball_terminal_reward(
+                            px[i : i + 1], py[i : i + 1], alpha0=task.alpha0, alpha1=task.alpha1,
+                            goal_y=task.goal_y,
+                        )[0]  # fmt: skip
+                        dist[i] = math.hypot(px[i], py[i] - task.goal_y)
+                    returns[i] = terminal[i] - cost[i]
+                    end = self.done.stamp if self.done is not None else c.header.stamp
+                    t_end = to_ns(end)
+                    robot_time += (t_end - t0) / NS
+                    why = self._check_drops(drops_before)
+                except TrialStalled as exc:
+                    why = str(exc)
+                messages += link.stop_recording()
+                ok = why is None
+                if ok or attempt == self.attempts:
+                    break
+                self._retry_note(iteration, i, why, attempt)
             valid[i] = ok
             success[i] = ok and bool(dist[i] < task.ring_radius)
             if not ok:
