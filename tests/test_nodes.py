@@ -268,3 +268,74 @@ def test_tracker_drops_images_of_the_wrong_encoding_or_size(tmp_path: Path) -> N
             node.destroy_node()
         finally:
             rclpy.shutdown(context=ctx)
+
+
+def test_bridge_integrates_by_the_imu_stamps_and_keeps_a_500hz_stream(tmp_path: Path) -> None:
+    """bridge_node alone: Imu messages 10 ms apart advance the cart-pole 10 ms each (five
+    2 ms RK4 steps, as the core does it), a gap beyond ros.max_gap is counted and bounded,
+    and 1000 messages at 500 Hz all come out."""
+    from psmove_bridge.bridge_node import core_defaults
+    from psmove_bridge.cartpole import CartPole, CartPoleParams, force_from_gyro
+
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("psmove_bridge", "bridge_node")
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        gaps: list[int] = []
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        L.node.create_subscription(UInt32, "/cartpole/gaps", lambda m: gaps.append(m.data), latched)
+        deep = QoSProfile(depth=2000)
+        got: dict[int, JointState] = {}
+        L.node.create_subscription(
+            JointState,
+            "/cartpole/joint_states",
+            lambda m: got.update({ns(m.header.stamp): m}),
+            deep,
+        )
+        pub = L.node.create_publisher(Imu, "/psmove/imu", deep)
+        try:
+            assert L.call("/cartpole/reset").success
+            p = CartPoleParams.from_dict(core_defaults())
+            ref = CartPole(p)
+            rates = 1.5 * np.sin(np.arange(100) / 7.0)  # rad/s about the gyro axis
+
+            def imu(t_ns: int, rate: float) -> Imu:
+                m = Imu()
+                m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+                setattr(m.angular_velocity, "xyz"[p.gyro_axis], float(rate))
+                return m
+
+            assert L.spin_until(lambda: 0 in got)
+            for k, rate in enumerate(rates):  # stamps 10 ms apart, the first at 10 ms
+                pub.publish(imu((k + 1) * 10_000_000, rate))
+                f = float(force_from_gyro(rate, p.gyro_gain, p.force_limit))
+                for _ in range(1 if k == 0 else 5):
+                    ref.step([f])
+                L.ex.spin_once(timeout_sec=0.001)
+            assert L.spin_until(lambda: 1_000_000_000 in got)
+            last = got[1_000_000_000]
+            eta, eta_dot, psi, psi_dot = ref.state[0].tolist()
+            assert np.allclose([*last.position, *last.velocity], [eta, psi, eta_dot, psi_dot])
+            assert L.spin_until(lambda: gaps == [0] or (bool(gaps) and gaps[-1] == 0), 2.0)
+            # a 1 s gap: counted once, integrated over ros.max_gap (0.05 s) only
+            before = ref.state.copy()
+            pub.publish(imu(2_000_000_000, 0.0))
+            for _ in range(25):
+                ref.step([0.0])
+            assert L.spin_until(lambda: 2_000_000_000 in got and bool(gaps) and gaps[-1] == 1)
+            m = got[2_000_000_000]
+            assert not np.allclose(ref.state, before)
+            assert np.allclose(m.position, [ref.state[0, 0], ref.state[0, 2]])
+            # 1000 messages at 500 Hz (paced by the wall clock): every one integrated
+            t0 = 3_000_000_000
+            start = time.monotonic()
+            for k in range(1000):
+                pub.publish(imu(t0 + k * 2_000_000, 0.2))
+                while time.monotonic() < start + (k + 1) * 0.002:
+                    L.ex.spin_once(timeout_sec=0.0005)
+            L.spin_until(lambda: t0 + 999 * 2_000_000 in got, 5.0)
+            assert sum(1 for t in got if t >= t0) == 1000
+            b.check_alive()
+        finally:
+            L.close()

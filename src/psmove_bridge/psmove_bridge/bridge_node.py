@@ -1,10 +1,14 @@
 """ROS node of the virtual cart-pole: PS Move Imu in, one cart-pole step, JointState out.
 
 A thin adapter around :class:`psmove_bridge.cartpole.CartPole` (docs/ros_protocol.md): on
-each ``psmove/imu`` message stamped t_{k+1}, ``F_k = force_from_gyro(gyro pitch)``, one 2 ms
-RK4 step, and ``cartpole/joint_states`` (names ``[cart, pole]``, position ``[eta, psi]``,
-velocity ``[eta_dot, psi_dot]``, effort ``[F_k, 0]``) with the same stamp. The same in
-lockstep and in real time: the PS Move rate drives the cart-pole.
+each ``psmove/imu`` message stamped t_{k+1}, ``F_k = force_from_gyro(gyro pitch)``, the
+cart-pole is integrated from the previous message's stamp t_k to t_{k+1} with ``F_k`` held
+(``round((t_{k+1} - t_k) / dt)`` RK4 steps of ``dt`` = 2 ms, at least one; the first message
+after a reset takes one step), and ``cartpole/joint_states`` (names ``[cart, pole]``,
+position ``[eta, psi]``, velocity ``[eta_dot, psi_dot]``, effort ``[F_k, 0]``) goes out with
+the same stamp. In lockstep the stamps are 2 ms apart: one step per message. A gap longer
+than ``ros.max_gap`` (a lost stream, a stalled driver) is integrated over ``ros.max_gap``
+only, logged and counted on ``cartpole/gaps`` (std_msgs/UInt32, latched).
 
 Bad Imu messages (NaN/inf, a rate beyond ``ros.max_angular_velocity``, a stamp that does not
 increase) are dropped with one rate-limited log line, the cart-pole is not stepped, and
@@ -47,7 +51,8 @@ class BridgeNode(Node):
             self.declare_parameter(key, value)
         for key, value in (  # node-level keys (docs/ros_protocol.md)
             [
-                ("qos_depth", 1),
+                ("qos_depth", 100),  # a 500 Hz stream must not lose messages to a busy node
+                ("max_gap", 0.05),  # s: a longer gap between Imu stamps is counted
                 ("max_angular_velocity", 35.0),  # rad/s, the PS Move gyro range (2000 deg/s)
             ]
         ):
@@ -64,6 +69,13 @@ class BridgeNode(Node):
         self.msg = JointState(name=["cart", "pole"])
         self.dropped = 0
         self.last_ns = -1
+        self.gaps = 0
+        self.max_steps = max(
+            1, round(float(self.get_parameter("ros.max_gap").value) / self.params.dt)
+        )
+        self.dt_ns = round(self.params.dt * 1e9)
+        self.pub_gaps = self.create_publisher(UInt32, "cartpole/gaps", latched)
+        self.pub_gaps.publish(UInt32(data=0))
         self.pub_dropped.publish(UInt32(data=0))
         self.get_logger().info(f"bridge_node ready: gyro axis {self.params.gyro_axis}")
 
@@ -92,10 +104,22 @@ class BridgeNode(Node):
                 f"psmove/imu: expected a stamp after {self.last_ns * 1e-9:.3f} s, "
                 f"got {t_ns * 1e-9:.3f} s"
             )
+        steps = 1 if self.last_ns < 0 else max(1, round((t_ns - self.last_ns) / self.dt_ns))
+        if steps > self.max_steps:
+            self.gaps += 1
+            self.pub_gaps.publish(UInt32(data=self.gaps))
+            self.get_logger().warning(
+                f"gap #{self.gaps}: psmove/imu stamped {(t_ns - self.last_ns) * 1e-6:.1f} ms "
+                f"after the previous one (ros.max_gap {self.max_steps * self.params.dt} s); "
+                f"integrating {self.max_steps * self.params.dt} s",
+                throttle_duration_sec=1.0,
+            )
+            steps = self.max_steps
         self.last_ns = t_ns
         p = self.params
         force = float(force_from_gyro(w[p.gyro_axis], p.gyro_gain, p.force_limit))
-        self.cartpole.step([force])
+        for _ in range(steps):
+            self.cartpole.step([force])
         self.publish(msg.header.stamp, force)
 
     def publish(self, stamp: Time, force: float) -> None:
