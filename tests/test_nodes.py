@@ -339,3 +339,40 @@ def test_bridge_integrates_by_the_imu_stamps_and_keeps_a_500hz_stream(tmp_path: 
             b.check_alive()
         finally:
             L.close()
+
+
+def test_parameters_are_described_and_refuse_changes_on_a_running_node(
+    system: tuple[Bringup, Learner],
+) -> None:
+    """Parameters are read once at start-up: each is declared read-only with a description,
+    so `ros2 param set` on a running node is refused with a reason instead of "succeeding"."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+
+    _, L = system
+
+    def call(srv_type: Any, name: str, request: Any) -> Any:
+        cli = L.node.create_client(srv_type, name)
+        assert cli.wait_for_service(timeout_sec=10.0), name
+        fut = cli.call_async(request)
+        L.ex.spin_until_future_complete(fut, timeout_sec=10.0)
+        assert fut.done(), name
+        return fut.result()
+
+    cases = [
+        ("sim_node", "ros.mode", ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                 string_value="realtime")),
+        ("sim_node", "settle_time", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                    double_value=0.0)),
+        ("bridge_node", "gyro_gain", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                     double_value=1.0)),
+    ]  # fmt: skip
+    for node, name, value in cases:
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+        res = call(SetParameters, f"/{node}/set_parameters", req).results[0]
+        assert not res.successful and "read-only" in res.reason, (node, name, res.reason)
+        desc = call(
+            DescribeParameters, f"/{node}/describe_parameters",
+            DescribeParameters.Request(names=[name]),
+        ).descriptors[0]  # fmt: skip
+        assert desc.read_only and len(desc.description) > 10, (node, name, desc)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ import numpy as np
 import rclpy
 import yaml
 from geometry_msgs.msg import PointStamped, PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -60,16 +62,45 @@ def pose_matrix(msg: PoseStamped) -> np.ndarray:
     return T
 
 
+def yaml_comments(path: Path) -> dict[str, str]:
+    """The comment of each key of a params file (inline, else the block right above it;
+    the first where a key repeats), used as the parameter's description."""
+    out: dict[str, str] = {}
+    above: list[str] = []  # a comment block right above a key describes it too
+    for line in path.read_text().splitlines():
+        text = line.strip()
+        if text.startswith("#"):
+            above.append(text.lstrip("# "))
+            continue
+        m = re.match(r"([A-Za-z_]\w*):[^#]*(?:#\s*(\S.*))?$", text)
+        if m and (m.group(2) or above):
+            out.setdefault(m.group(1), (m.group(2) or " ".join(above)).strip())
+        above = []
+    return out
+
+
+def read_only(description: str) -> ParameterDescriptor:
+    """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
+    file; a change on the running node is refused (rclpy names the read-only parameter)."""
+    return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+
+
 class TrackerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tracker_node", **kwargs)
         defaults = {k: v for k, v in core_defaults().items() if not isinstance(v, dict)}
+        notes = yaml_comments(CONFIG_FILE)
         for key, value in defaults.items():
-            self.declare_parameter(key, value)
-        for key, value in (  # node-level keys (docs/ros_protocol.md)
-            [("image_qos_depth", 200), ("max_pending", 50)]
+            self.declare_parameter(
+                key, value, read_only(notes.get(key, "config/tracker_node.yaml"))
+            )
+        for key, value, what in (  # node-level keys (docs/ros_protocol.md)
+            [
+                ("image_qos_depth", 200, "depth of the image topics (reliable)"),
+                ("max_pending", 50, "unmatched left/right frames kept"),
+            ]
         ):
-            self.declare_parameter(f"ros.{key}", value)
+            self.declare_parameter(f"ros.{key}", value, read_only(what))
         params = {k: self.get_parameter(k).value for k in defaults}
         self.tracker = BallTracker.from_params(params)
         self.max_pending = int(self.get_parameter("ros.max_pending").value)

@@ -18,12 +18,14 @@ increase) are dropped with one rate-limited log line, the cart-pole is not stepp
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
 import rclpy
 import yaml
 from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -43,20 +45,44 @@ def core_defaults() -> dict[str, Any]:
     return {k: v for k, v in params.items() if k in CartPoleParams.__dataclass_fields__}
 
 
+def yaml_comments(path: Path) -> dict[str, str]:
+    """The comment of each key of a params file (inline, else the block right above it;
+    the first where a key repeats), used as the parameter's description."""
+    out: dict[str, str] = {}
+    above: list[str] = []  # a comment block right above a key describes it too
+    for line in path.read_text().splitlines():
+        text = line.strip()
+        if text.startswith("#"):
+            above.append(text.lstrip("# "))
+            continue
+        m = re.match(r"([A-Za-z_]\w*):[^#]*(?:#\s*(\S.*))?$", text)
+        if m and (m.group(2) or above):
+            out.setdefault(m.group(1), (m.group(2) or " ".join(above)).strip())
+        above = []
+    return out
+
+
+def read_only(description: str) -> ParameterDescriptor:
+    """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
+    file; a change on the running node is refused (rclpy names the read-only parameter)."""
+    return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+
+
 class BridgeNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("bridge_node", **kwargs)
         defaults = core_defaults()
+        notes = yaml_comments(CONFIG_FILE)
         for key, value in defaults.items():
-            self.declare_parameter(key, value)
-        for key, value in (  # node-level keys (docs/ros_protocol.md)
+            self.declare_parameter(key, value, read_only(notes.get(key, "config/bridge_node.yaml")))
+        for key, value, what in (  # node-level keys (docs/ros_protocol.md)
             [
-                ("qos_depth", 100),  # a 500 Hz stream must not lose messages to a busy node
-                ("max_gap", 0.05),  # s: a longer gap between Imu stamps is counted
-                ("max_angular_velocity", 35.0),  # rad/s, the PS Move gyro range (2000 deg/s)
+                ("qos_depth", 100, "depth of psmove/imu and cartpole/joint_states (reliable)"),
+                ("max_gap", 0.05, "s: a longer gap between Imu stamps is counted and bounded"),
+                ("max_angular_velocity", 35.0, "rad/s, the PS Move gyro range (2000 deg/s)"),
             ]
         ):
-            self.declare_parameter(f"ros.{key}", value)
+            self.declare_parameter(f"ros.{key}", value, read_only(what))
         self.params = CartPoleParams.from_dict({k: self.get_parameter(k).value for k in defaults})
         self.max_rate = float(self.get_parameter("ros.max_angular_velocity").value)
         self.cartpole = CartPole(self.params)

@@ -16,13 +16,16 @@ Bad commands are dropped with one rate-limited log line; the robot holds its pos
 from __future__ import annotations
 
 import math
+import re
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -46,25 +49,49 @@ def to_ns(stamp: Time) -> int:
     return int(stamp.sec) * NS + int(stamp.nanosec)
 
 
+def yaml_comments(path: Path) -> dict[str, str]:
+    """The comment of each key of a params file (inline, else the block right above it;
+    the first where a key repeats), used as the parameter's description."""
+    out: dict[str, str] = {}
+    above: list[str] = []  # a comment block right above a key describes it too
+    for line in path.read_text().splitlines():
+        text = line.strip()
+        if text.startswith("#"):
+            above.append(text.lstrip("# "))
+            continue
+        m = re.match(r"([A-Za-z_]\w*):[^#]*(?:#\s*(\S.*))?$", text)
+        if m and (m.group(2) or above):
+            out.setdefault(m.group(1), (m.group(2) or " ".join(above)).strip())
+        above = []
+    return out
+
+
+def read_only(description: str) -> ParameterDescriptor:
+    """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
+    file; a change on the running node is refused (rclpy names the read-only parameter)."""
+    return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+
+
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_node", **kwargs)
         defaults = core.load_params()
+        notes = yaml_comments(core.CONFIG_FILE)
         for key, value in defaults.items():  # the core's keys, defaults from config/
-            self.declare_parameter(key, value)
-        for key, value in (  # node-level keys (docs/ros_protocol.md)
+            self.declare_parameter(key, value, read_only(notes.get(key, "config/sim_node.yaml")))
+        for key, value, what in (  # node-level keys (docs/ros_protocol.md)
             [
-                ("mode", "lockstep"),  # lockstep | realtime
-                ("qos_depth", 1),  # per-step topics (reliable); images use image_qos_depth
-                ("image_qos_depth", 200),
-                ("clock_every", 1),  # publish /clock every N steps (sim time granularity)
-                ("flight_timeout", 2.5),  # s after the trajectory end, basketball
-                ("plane_height", 1.0),  # m, the flight ends once the ball is below it, falling
-                ("ack_timeout", 5.0),  # s of wall time to wait for a frame ack (lockstep)
-                ("joint_tolerance", 1e-6),  # rad beyond the joint range still accepted
+                ("mode", "lockstep", "lockstep | realtime"),
+                ("qos_depth", 1, "depth of the per-step topics (reliable)"),
+                ("image_qos_depth", 200, "depth of the image topics (reliable)"),
+                ("clock_every", 1, "publish /clock every N steps (sim time granularity)"),
+                ("flight_timeout", 2.5, "s after the trajectory end, basketball"),
+                ("plane_height", 1.0, "m, the flight ends once the ball is below it, falling"),
+                ("ack_timeout", 5.0, "s of wall time to wait for a frame ack (lockstep)"),
+                ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted"),
             ]
         ):
-            self.declare_parameter(f"ros.{key}", value)
+            self.declare_parameter(f"ros.{key}", value, read_only(what))
         p = {k: self.get_parameter(k).value for k in defaults}
         self.mode = self.get_parameter("ros.mode").value
         if self.mode not in ("lockstep", "realtime"):

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -41,13 +42,33 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("ros.reset_sim", True),
     ("ros.step_timeout", 5.0),
 )
+#: descriptions of the parameters (ros2 param describe); all are read once at start-up
+DESCRIPTIONS = {
+    "task": "cartpole | basketball",
+    "method": "reinforce | pgpe | iwpgpe | riwpgpe",
+    "iterations": "total iterations of N trials",
+    "seed": "seed of the run (iteration k samples with default_rng([seed, k]))",
+    "run_dir": "output directory (summary.json, episodes/)",
+    "record": "write one rosbag2/MCAP bag per trial",
+    "overrides": "JSON object of task parameters (rpgpe learn --set KEY=VALUE)",
+    "resume": "continue the run in run_dir from its episode bags",
+    "ros.mode": "lockstep (simulation) | realtime (hardware drivers)",
+    "ros.reset_sim": "call sim/reset before each trial (false: no simulator)",
+    "ros.step_timeout": "s without an awaited message before a trial is retried (watchdog)",
+}
 
 
 class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("learner_node", **kwargs)
         for key, value in PARAMETERS:
-            self.declare_parameter(key, value)
+            self.declare_parameter(
+                key,
+                value,
+                ParameterDescriptor(
+                    description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
+                ),
+            )
         p = {key: self.get_parameter(key).value for key, _ in PARAMETERS}
         if not p["run_dir"]:
             raise ValueError("run_dir: expected a directory, got an empty string")
