@@ -57,7 +57,7 @@ reproduce: build
 	$(BIN)/rpgpe reproduce ablation --task basketball --seeds 5 --iterations 30 --out results/ablation_basketball
 	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4
 	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper
-	$(BIN)/rpgpe reproduce basketball --seeds 5 --iterations 80 --out results/basketball
+	$(BIN)/rpgpe reproduce basketball --seeds 5 --iterations 40 --out results/basketball
 	$(BIN)/rpgpe reproduce basketball --variant paper --seeds 5 --iterations 80 --out results/basketball_paper
 	$(BIN)/rpgpe reproduce fig5 --seeds 5 --iterations 60 --out results/fig5
 	$(BIN)/rpgpe reproduce fig5 --variant paper --seeds 5 --iterations 60 --out results/fig5_paper

@@ -273,9 +273,11 @@ KILLED_WRITER = textwrap.dedent(
     path = R.episode_path(sys.argv[1], 0, 2)
     bag = R.EpisodeWriter(path, topics=R.TOPIC_TYPES)
     names = ["j%d" % k for k in range(15)]
+    rng = np.random.default_rng(7)  # values that zstd cannot squeeze to nothing
     t = 0
     while True:
-        bag.write("/joint_states", t, R.joint_state(t, names, np.zeros(15), np.zeros(15)))
+        q, qd = rng.standard_normal(15), rng.standard_normal(15)
+        bag.write("/joint_states", t, R.joint_state(t, names, q, qd))
         t += 2_000_000
         if t == 2_000_000 * 20000:
             print("written", flush=True)

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
@@ -217,6 +218,9 @@ class EpisodeWriter:
         try:
             self._partial_root.mkdir(parents=True)
             self._writer = Writer(self._partial_bag, version=9, storage_plugin=StoragePlugin.MCAP)
+            # zstd per MCAP chunk (rosbag2's storage-level compression): about 3x smaller,
+            # read by rosbags, the mcap reader and ros2 bag without extra settings
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             self._writer.open()
             self._connections = {
                 topic: self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
@@ -303,6 +307,8 @@ class EpisodeWriter:
         self._closed = True
         try:
             self._writer.close()
+            meta = self._partial_bag / "metadata.yaml"  # rosbags names itself the distro
+            meta.write_text(meta.read_text().replace("ros_distro: rosbags", "ros_distro: jazzy"))
             if self._fsync:
                 for name in (f"{self.path.name}.mcap", "metadata.yaml"):
                     _fsync(self._partial_bag / name)
