@@ -130,7 +130,7 @@ def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
     # rosbag2 layout: metadata.yaml v9 with mcap storage, and the mcap file it names
     meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["version"] == 9
-    assert meta["storage_identifier"] == "mcap"
+    assert meta["storage_identifier"] == "mcap" and meta["ros_distro"] == "jazzy"
     assert meta["relative_file_paths"] == ["iter0003_trial07.mcap"]
     assert (path / "iter0003_trial07.mcap").is_file()
     assert meta["message_count"] == len(written)
@@ -176,6 +176,7 @@ def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == len(written)
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
         seen = list(reader.iter_decoded_messages(log_time_order=True))
     assert len(seen) == len(written)
     got_index = sorted((channel.topic, message.log_time) for _, channel, message, _ in seen)
