@@ -376,3 +376,11 @@ def test_parameters_are_described_and_refuse_changes_on_a_running_node(
             DescribeParameters.Request(names=[name]),
         ).descriptors[0]  # fmt: skip
         assert desc.read_only and len(desc.description) > 10, (node, name, desc)
+    # the robot description is latched: a late subscriber still gets the URDF
+    from std_msgs.msg import String
+
+    got: list[str] = []
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    L.node.create_subscription(String, "/robot_description", lambda m: got.append(m.data), latched)
+    assert L.spin_until(lambda: bool(got))
+    assert got[0].lstrip().startswith("<?xml") and 'name="l_shoulder_pitch"' in got[0]

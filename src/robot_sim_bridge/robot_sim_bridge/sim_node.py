@@ -31,11 +31,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
-from std_msgs.msg import Header, UInt32
+from std_msgs.msg import Header, String, UInt32
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_sim_bridge import sim as core
+from robot_sim_bridge.urdf import urdf_from_model
 
 NS = 1_000_000_000
 DT_NS = round(core.CONTROL_PERIOD * NS)
@@ -119,6 +120,11 @@ class SimNode(Node):
         self.pub_done = self.create_publisher(Header, "sim/trial_done", latched)
         self.create_subscription(JointTrajectory, "joint_commands", self.on_command, qos)
         self.create_service(Trigger, "sim/reset", self.on_reset)
+        # the robot description, generated from the MJCF: robot_state_publisher (its
+        # robot_description parameter) + RViz or Foxglove draw the arm from joint_states
+        self.create_publisher(String, "robot_description", latched).publish(
+            String(data=urdf_from_model(self.sim.batch.model))
+        )
         self.rig = None
         if self.sim.batch.has_ball:
             self.rig = self.sim.stereo_rig()
