@@ -384,3 +384,54 @@ def test_parameters_are_described_and_refuse_changes_on_a_running_node(
     L.node.create_subscription(String, "/robot_description", lambda m: got.append(m.data), latched)
     assert L.spin_until(lambda: bool(got))
     assert got[0].lstrip().startswith("<?xml") and 'name="l_shoulder_pitch"' in got[0]
+
+
+def test_a_trajectory_is_executed_at_its_time_from_start(tmp_path: Path) -> None:
+    """Two points at 0.5 s and 1.0 s: sim_node interpolates from the posture at reception,
+    reaches each point at its time_from_start (within the PD's tracking lag) and holds the
+    last one after 1.0 s, as joint_trajectory_controller does."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"ros.qos_depth": 2000})
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            _trajectory_timing(b, L)
+        finally:
+            L.close()
+
+
+def _trajectory_timing(b: Bringup, L: Learner) -> None:
+    deep = QoSProfile(depth=2000)
+    js: dict[int, JointState] = {}
+    L.node.create_subscription(
+        JointState, "/joint_states", lambda m: js.update({ns(m.header.stamp): m}), deep
+    )
+    L.js = js
+    assert L.call("/sim/reset").success
+    assert L.spin_until(lambda: 0 in L.js)
+    home = np.array([L.js[0].position[L.js[0].name.index(n)] for n in ARM])
+    a, c = home.copy(), home.copy()
+    a[1] += 0.15  # l_shoulder_pitch
+    c[1] += 0.30
+    c[4] += 0.20  # l_elbow
+    msg = JointTrajectory(joint_names=ARM)
+    for t, q in ((0.5, a), (1.0, c)):
+        pt = JointTrajectoryPoint(positions=q.tolist())
+        pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(round(t * 1e9), 1_000_000_000)
+        msg.points.append(pt)
+    L.cmd.publish(msg)
+    end = 502 * DT_NS  # the points up to 1.0 s, then one step holding the last one
+    assert L.spin_until(lambda: end in L.js, 20.0)
+    L.spin_until(lambda: False, 0.3)
+    assert max(L.js) == end  # nothing beyond: the trajectory is over
+
+    def q_at(t_s: float) -> np.ndarray:
+        m = L.js[round(t_s / 0.002) * DT_NS]
+        return np.array([m.position[m.name.index(n)] for n in ARM])
+
+    assert np.allclose(q_at(0.25), (home + a) / 2, atol=0.03)
+    assert np.allclose(q_at(0.5), a, atol=0.03)
+    assert np.allclose(q_at(0.75), (a + c) / 2, atol=0.03)
+    assert np.allclose(q_at(1.0), c, atol=0.03)
+    b.check_alive()

@@ -162,7 +162,7 @@ def test_replays_recorded_messages_and_clock(
         str(tmp_path),  # a run directory: all its episodes
         "--rate", "0",
         "--remap", "/joint_states:=/replay/joint_states",
-        "--wait-for-subscribers", "1",
+        "--wait-for-subscribers", "1", "--wait-timeout", "30", "--delay", "0.3",
         "--ros-args", "--log-level", "info",
     )  # fmt: skip
     out = finish(proc)

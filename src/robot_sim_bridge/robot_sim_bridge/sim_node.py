@@ -15,6 +15,7 @@ Bad commands are dropped with one rate-limited log line; the robot holds its pos
 
 from __future__ import annotations
 
+import bisect
 import math
 import re
 import time
@@ -214,9 +215,17 @@ class SimNode(Node):
             self.sim.command(pt.positions, pt.velocities or None, msg.joint_names)
             if self.mode == "lockstep":
                 self.advance()
-        else:  # a whole trajectory: executed step by step from its first point
+        else:  # a whole trajectory: its points at their time_from_start (plan_step)
             self.plan = msg
             self.plan_start = self.k
+            self.plan_tfs = [to_ns(pt.time_from_start) for pt in msg.points]
+            # lockstep: the trajectory starts at its header stamp (sim time, now or later);
+            # real time: at reception (the sim's clock is its own step count)
+            start = to_ns(msg.header.stamp) if self.mode == "lockstep" else 0
+            self.plan_offset = max(0, start - self.k * DT_NS)
+            idx = [self.index[n] for n in msg.joint_names]
+            self.plan_q0 = self.sim.qpos()[idx]
+            self.plan_past_end = False
             self.flight_start = 0
             if self.mode == "lockstep":
                 self.run_plan()
@@ -264,18 +273,45 @@ class SimNode(Node):
             self.acked_ns = self.waiting_frame_ns
             self.run_plan()
 
+    def sample_plan(self, tau_ns: int) -> tuple[Any, Any]:
+        """Targets of the trajectory at ``tau_ns`` after its start, as joint_trajectory_
+        controller samples it (linear here): a point's own positions and velocities at its
+        time_from_start; between points, positions interpolated linearly and velocities
+        linearly if both points give them, else the segment's constant velocity; before the
+        first point, from the positions at reception (at rest)."""
+        assert self.plan is not None
+        pts, tfs = self.plan.points, self.plan_tfs
+        j = bisect.bisect_right(tfs, tau_ns) - 1
+        if j >= 0 and tfs[j] == tau_ns:
+            return pts[j].positions, pts[j].velocities or None
+        if j < 0:
+            qa, va, ta = self.plan_q0, np.zeros(len(self.plan_q0)), 0
+        else:
+            qa, va, ta = np.asarray(pts[j].positions), pts[j].velocities, tfs[j]
+        b = pts[j + 1]
+        qb, vb, tb = np.asarray(b.positions), b.velocities, tfs[j + 1]
+        s = (tau_ns - ta) / (tb - ta)
+        q = qa + s * (qb - qa)
+        if len(va) and len(vb):
+            qd = np.asarray(va) + s * (np.asarray(vb) - np.asarray(va))
+        else:
+            qd = (qb - qa) / ((tb - ta) / NS)
+        return q, qd
+
     def plan_step(self) -> int | None:
         assert self.plan is not None
-        i = self.k - self.plan_start
         pts = self.plan.points
-        if i < len(pts):
-            pt = pts[i]
-            self.sim.command(pt.positions, pt.velocities or None, self.plan.joint_names)
-        elif i == len(pts):  # hold the final posture during the flight
+        tau = (self.k - self.plan_start) * DT_NS - self.plan_offset
+        past_end = tau > self.plan_tfs[-1]
+        if not past_end:
+            q, qd = self.sample_plan(max(0, tau))
+            self.sim.command(q, qd, self.plan.joint_names)
+        elif not self.plan_past_end:  # hold the final posture (during the flight)
             self.sim.command(pts[-1].positions, None, self.plan.joint_names)
             self.flight_start = self.k
+            self.plan_past_end = True
         frame = self.advance()
-        if i >= len(pts) and self.sim.batch.has_ball:
+        if past_end and self.sim.batch.has_ball:
             z, vz = self.sim.ball_position()[2], self.sim.ball_velocity()[2]
             elapsed = (self.k - self.flight_start) * core.CONTROL_PERIOD
             reason = "descended" if (z < self.plane_height and vz < 0) else None
@@ -284,7 +320,7 @@ class SimNode(Node):
             if reason is not None:
                 self.pub_done.publish(Header(stamp=to_time(self.k * DT_NS), frame_id=reason))
                 self.plan = None
-        elif i >= len(pts):
+        elif past_end:
             self.plan = None
         return frame
 
@@ -346,6 +382,8 @@ class SimNode(Node):
                 )
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
                 return f"point {i}: expected finite values, got NaN or inf"
+            if i and to_ns(pt.time_from_start) <= to_ns(msg.points[i - 1].time_from_start):
+                return f"point {i}: expected time_from_start after the previous point's"
             if np.any(q < lo) or np.any(q > hi):
                 bad = [n for n, v, a, b in zip(names, q, lo, hi, strict=True) if not a <= v <= b]
                 return f"point {i}: expected positions inside the joint range, got {bad} outside"
