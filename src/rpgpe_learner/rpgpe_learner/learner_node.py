@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ from rclpy.node import Node
 
 from rpgpe_learner import runner
 from rpgpe_learner.ros_backend import BasketballOverRos, CartPoleOverRos
+from rpgpe_learner.tasks import BasketballTask, CartPoleTask
 
 PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("task", "cartpole"),
@@ -58,6 +60,11 @@ DESCRIPTIONS = {
 }
 
 
+def _plain(value: Any) -> Any:
+    """A parameter value as JSON-able Python (rclpy gives arrays for list parameters)."""
+    return list(value) if not isinstance(value, (str, bytes, bool, int, float)) else value
+
+
 class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("learner_node", **kwargs)
@@ -69,6 +76,25 @@ class LearnerNode(Node):
                     description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
                 ),
             )
+        # task parameters as nested keys of a params file (cartpole.trials: 3); read-only,
+        # no default (the task's own defaults apply); `overrides` (--set) wins over them
+        nested: dict[str, dict[str, Any]] = {}
+        for task_name, cls in (("cartpole", CartPoleTask), ("basketball", BasketballTask)):
+            for f in fields(cls):
+                name = f"{task_name}.{f.name}"
+                self.declare_parameter(
+                    name,
+                    None,
+                    ParameterDescriptor(
+                        description=f"task parameter {f.name} of the {task_name} (read at "
+                        "start-up; learner_node.yaml gives the defaults)",
+                        read_only=True,
+                        dynamic_typing=True,
+                    ),
+                )
+                value = self.get_parameter(name).value
+                if value is not None:
+                    nested.setdefault(task_name, {})[f.name] = _plain(value)
         p = {key: self.get_parameter(key).value for key, _ in PARAMETERS}
         if not p["run_dir"]:
             raise ValueError("run_dir: expected a directory, got an empty string")
@@ -79,7 +105,7 @@ class LearnerNode(Node):
         if not isinstance(overrides, dict):
             raise ValueError(f"overrides: expected a JSON object, got {p['overrides']!r}")
         self.params = p
-        self.overrides: dict[str, Any] = overrides
+        self.overrides: dict[str, Any] = {**nested.get(p["task"], {}), **overrides}
         self.run_dir = Path(p["run_dir"]).resolve()
         if p["resume"]:  # the run's own task, method and seed
             summary = json.loads((self.run_dir / "summary.json").read_text())
