@@ -55,6 +55,7 @@ bench: build
 reproduce: build
 	$(BIN)/rpgpe reproduce ablation --seeds 5 --iterations 100 --out results/ablation_cartpole
 	$(BIN)/rpgpe reproduce ablation --task basketball --seeds 5 --iterations 30 --out results/ablation_basketball
+	for r in results/ablation_basketball/runs/L010_S010_*; do $(BIN)/rpgpe evaluate $$r --trials 50 --torque-noise 0.02; done
 	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4
 	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper
 	$(BIN)/rpgpe reproduce basketball --seeds 5 --iterations 40 --out results/basketball

@@ -139,6 +139,37 @@ def shots_table(m: dict[str, Any]) -> str:
     return "\n".join(lines) + f"\n\nTorque noise: {100 * noise:g} % of each joint's limit."
 
 
+def evaluations_table(d: Path) -> str:
+    """The ``rpgpe evaluate`` results saved in the runs (``runs/*/evaluation.json``)."""
+    docs = [
+        (run.name, json.loads((run / "evaluation.json").read_text()))
+        for run in sorted((d / "runs").iterdir())
+        if (run / "evaluation.json").is_file()
+    ]
+    if not docs:
+        return ""
+    lines = [
+        "| run | mean policy after | exact robot (summary.json) | with torque noise: "
+        "successful | distance from the goal centre (mean ± std, max; m) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, e in docs:
+        final = json.loads((d / "runs" / name / "summary.json").read_text())["final_mean_policy"]
+        dist = e.get("distance_m") or {}
+        where = (
+            "no crossing"
+            if dist.get("mean") is None
+            else f"{dist['mean']:.3f} ± {dist['std']:.3f}, {dist['max']:.3f}"
+        )
+        lines.append(
+            f"| {name} | {e['after_iterations']} iterations ({e['after_trials']} trials) | "
+            f"{'scores' if final['success'] else 'misses'} | {e['successes']} of {e['trials']} "
+            f"| {where} |"
+        )
+    noise = docs[0][1]["torque_noise"]
+    return "\n".join(lines) + f"\n\nTorque noise: {100 * noise:g} % of each joint's limit."
+
+
 def reuse_diagnostics(d: Path) -> str:
     """Per L x S group of an ablation: how much of the update the stored older sets carry
     (median over seeds of each run's median over iterations, from ``runs/*/summary.json``)."""
@@ -179,7 +210,13 @@ def main(argv: list[str]) -> int:
             f"of run time in total, median {cost.get('median_run', 0):.0f} s per run.\n"
         )
         print(group_table(m) + "\n")
-        extras = (ratio_table(m), tuning_table(m), shots_table(m), reuse_diagnostics(Path(d)))
+        extras = (
+            ratio_table(m),
+            tuning_table(m),
+            shots_table(m),
+            reuse_diagnostics(Path(d)),
+            evaluations_table(Path(d)),
+        )
         for extra in extras:
             if extra:
                 print(extra + "\n")
