@@ -77,7 +77,7 @@ class BridgeNode(Node):
             self.declare_parameter(key, value, read_only(notes.get(key, "config/bridge_node.yaml")))
         for key, value, what in (  # node-level keys (docs/ros_protocol.md)
             [
-                ("qos_depth", 100, "depth of psmove/imu and cartpole/joint_states (reliable)"),
+                ("qos_depth", 1000, "depth of psmove/imu and cartpole/joint_states (reliable)"),
                 ("max_gap", 0.05, "s: a longer gap between Imu stamps is counted and bounded"),
                 ("max_angular_velocity", 35.0, "rad/s, the PS Move gyro range (2000 deg/s)"),
             ]
