@@ -62,7 +62,7 @@ def test_learner_runs_against_standin_drivers(tmp_path: Path) -> None:
     records: list[Float64MultiArray] = []
     node.create_subscription(
         Float64MultiArray, "/rpgpe/trials", records.append,
-        QoSProfile(depth=50, durability=DurabilityPolicy.VOLATILE),
+        QoSProfile(depth=50, durability=DurabilityPolicy.TRANSIENT_LOCAL),
     )  # fmt: skip
     ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(node)

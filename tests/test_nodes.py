@@ -407,9 +407,13 @@ def _trajectory_timing(b: Bringup, L: Learner) -> None:
     L.node.create_subscription(
         JointState, "/joint_states", lambda m: js.update({ns(m.header.stamp): m}), deep
     )
+    # the deep subscription must be matched before the burst: reset until it sees t = 0
+    for _ in range(10):
+        assert L.call("/sim/reset").success
+        if L.spin_until(lambda: 0 in js, 1.0):
+            break
+    assert 0 in js
     L.js = js
-    assert L.call("/sim/reset").success
-    assert L.spin_until(lambda: 0 in L.js)
     home = np.array([L.js[0].position[L.js[0].name.index(n)] for n in ARM])
     a, c = home.copy(), home.copy()
     a[1] += 0.15  # l_shoulder_pitch

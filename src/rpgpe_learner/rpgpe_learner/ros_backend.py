@@ -143,7 +143,10 @@ class RosLink:
             node.create_subscription(
                 UInt32, topic, lambda m, t=topic: self.drops.__setitem__(t, int(m.data)), latched
             )
-        self.pub_trials = node.create_publisher(Float64MultiArray, TRIAL_TOPIC, latched)
+        # the trial records stay available to late joiners (a recorder, a dashboard): the
+        # last TRIAL_HISTORY of them, transient local
+        history = QoSProfile(depth=TRIAL_HISTORY, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pub_trials = node.create_publisher(Float64MultiArray, TRIAL_TOPIC, history)
         self._clients: dict[str, Any] = {}
 
     def _on_raw(self, topic: str, cls: Any) -> Callable[[bytes], None]:
@@ -267,6 +270,8 @@ class RosLink:
         self.pub_trials.publish(record.to_ros_msg())
 
 
+#: trial records kept for late subscribers of /rpgpe/trials
+TRIAL_HISTORY = 100
 #: how often an invalid trial is run again before it is given up (kept out of the database)
 TRIAL_RETRIES = 2
 
