@@ -170,6 +170,38 @@ def evaluations_table(d: Path) -> str:
     return "\n".join(lines) + f"\n\nTorque noise: {100 * noise:g} % of each joint's limit."
 
 
+def all_runs_table(d: Path, task: str) -> str:
+    """Every complete evaluation run on disk, grouped by name (also seeds beyond the
+    experiment's ``--seeds``), with the same per-run criteria as metrics.json."""
+    from rpgpe_learner import reproduce as rep
+
+    groups: dict[str, list[Any]] = {}
+    for run in sorted((d / "runs").iterdir()):
+        doc = json.loads((run / "summary.json").read_text())
+        if run.name.startswith("tune_") or "final_mean_policy" not in doc:
+            continue
+        group, seed = run.name.rsplit("_seed", 1)
+        spec = rep.RunSpec(run.name, task, "x", int(seed), len(doc["iterations"]), {}, group)
+        groups.setdefault(group, []).append(spec)
+    keys = [*rep._threshold_keys(task), "trials_to_mean_policy_success"]
+    lines = [
+        "| runs on disk | seeds | " + " | ".join(k.replace("trials_to_", "median trials to ")
+        .replace("_", " ") for k in keys) + " |",
+        "|---|---|" + "---|" * len(keys),
+    ]  # fmt: skip
+    for group, specs in groups.items():
+        rows = rep.collect(d, specs)
+        per = [rep._run_metrics([r for r in rows if r["run"] == s.name], task) for s in specs]
+        cells = []
+        for k in keys:
+            med = rep._median_inf([m[k] for m in per])
+            seeds = ", ".join(_t(m[k]) for m in per)
+            cells.append(f"**{_med(med, specs[0].iterations * 10)}** ({seeds})")
+        seeds = ",".join(str(s.seed) for s in specs)
+        lines.append(f"| {group} | {seeds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def reuse_diagnostics(d: Path) -> str:
     """Per L x S group of an ablation: how much of the update the stored older sets carry
     (median over seeds of each run's median over iterations, from ``runs/*/summary.json``)."""
@@ -216,6 +248,7 @@ def main(argv: list[str]) -> int:
             shots_table(m),
             reuse_diagnostics(Path(d)),
             evaluations_table(Path(d)),
+            all_runs_table(Path(d), m["task"]) if m["experiment"] == "ablation" else "",
         )
         for extra in extras:
             if extra:
