@@ -334,7 +334,7 @@ def test_killed_writer_loses_no_completed_trial(tmp_path: Path) -> None:
     }
     assert "incomplete" in reasons[partial.name]
     assert "cannot open bag" in reasons["iter0000_trial03"]
-    assert "cannot" in reasons["iter0000_trial04"]
+    assert "expected an MCAP file with a footer" in reasons["iter0000_trial04"]  # truncated
     assert "trial record says iteration 2 trial 1" in reasons["iter0002_trial00"]
     assert f"expected 1 message on {TRIAL_TOPIC}, got 0" in reasons["iter0002_trial02"]
     assert R.read_run(tmp_path) == scan.records

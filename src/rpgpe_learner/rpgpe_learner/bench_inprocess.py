@@ -16,6 +16,7 @@ from pathlib import Path
 
 #: Targets of the issue (2-core machine).
 CARTPOLE_RTF_TARGET = 100.0
+CARTPOLE_RECORDED_RTF_TARGET = 50.0
 BASKETBALL_RTF_TARGET = 20.0
 
 
@@ -69,7 +70,11 @@ def bench_inprocess(repeats: int = 5) -> int:
     ok = _report(
         "cart-pole, no recording", *_iterations("cartpole", repeats, False), CARTPOLE_RTF_TARGET
     )
-    _report("cart-pole, recording every episode", *_iterations("cartpole", 2, True), None)
+    ok &= _report(
+        "cart-pole, recording every episode",
+        *_iterations("cartpole", repeats, True),
+        CARTPOLE_RECORDED_RTF_TARGET,
+    )
     ok &= _report(
         "basketball with stereo rendering",
         *_iterations("basketball", 3, False),

@@ -7,12 +7,14 @@ per-step arrays a batched in-process run logged (``CartPoleInProcess.last_log``,
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from rpgpe_learner import mcap_writer as mw
 from rpgpe_learner import recording as rec
 from rpgpe_learner.trial_record import TrialRecord
 
@@ -95,13 +97,65 @@ def record_batch(
     return paths
 
 
+#: stamp marker of the layout templates (sec fits an int32)
+_T_MARK = 1_234_567_890_987_654_321
+
+
+def _marker(n: int, field: int) -> FloatArray:
+    """``n`` doubles whose bytes occur nowhere else in a template (one set per field)."""
+    return np.asarray(
+        (np.arange(1, n + 1) + 1000.0 * field) * 1.2345678901234567e-200, dtype=np.float64
+    )
+
+
+def _cdr(msg: Any) -> bytes:
+    return bytes(rec.TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+
+
+@lru_cache(maxsize=8)
+def cartpole_layouts(joints: tuple[str, ...], task_joints: tuple[str, ...]) -> dict[str, Any]:
+    """:class:`~rpgpe_learner.mcap_writer.FixedLayout` of each per-step cart-pole topic."""
+    ts = mw.stamps(np.array([_T_MARK]))[0].tobytes()
+    n, m = len(joints), len(task_joints)
+    P, V, E = (_marker(n, k) for k in range(3))
+    Q, QD = _marker(m, 3), _marker(m, 4)
+    CP, CV, CE = (_marker(2, k) for k in range(5, 8))
+    W = _marker(3, 8)
+    js = rec.joint_state(_T_MARK, joints, P, V, E)
+    traj = rec.joint_trajectory(_T_MARK, task_joints, Q, QD, 0)
+    cart = rec.joint_state(_T_MARK, CARTPOLE_JOINT_NAMES, CP, CV, CE)
+    return {
+        "/clock": mw.FixedLayout(_cdr(rec.clock(_T_MARK)), {"stamp": ts}),
+        "/joint_states": mw.FixedLayout(
+            _cdr(js), {"stamp": ts, "p": P.tobytes(), "v": V.tobytes(), "e": E.tobytes()}
+        ),
+        "/joint_commands": mw.FixedLayout(
+            _cdr(traj), {"stamp": ts, "p": Q.tobytes(), "v": QD.tobytes()}
+        ),
+        "/psmove/imu": mw.FixedLayout(_cdr(rec.imu(_T_MARK, W)), {"stamp": ts, "w": W.tobytes()}),
+        "/cartpole/joint_states": mw.FixedLayout(
+            _cdr(cart), {"stamp": ts, "p": CP.tobytes(), "v": CV.tobytes(), "e": CE.tobytes()}
+        ),
+    }
+
+
 def _write_cartpole(path: Path, backend: Any, i: int, record: TrialRecord) -> None:
+    """One cart-pole episode: the per-step topics as whole blocks (the same messages, stamps
+    and order as one ``write`` per message, see ``tests/test_recording.py``)."""
     from robot_sim_bridge.sim import JOINT_NAMES
 
     log = backend.last_log
     task = backend.task
     dt = task.dt
     joints = list(JOINT_NAMES)
+    steps = task.steps
+    lay = cartpole_layouts(tuple(joints), tuple(task.joints))
+    t_k = np.rint(np.arange(steps) * dt * 1e9).astype(np.int64)  # == _ns(k * dt)
+    t_next = np.rint(np.arange(1, steps + 1) * dt * 1e9).astype(np.int64)
+    st = mw.stamps(t_next)
+    c = log["cartpole"][:, i]
+    force = np.zeros((steps, 2))
+    force[:, 0] = log["force"][:, i]
     with rec.EpisodeWriter(path, topics=CARTPOLE_TOPICS) as bag:
         q0, qd0, c0 = log["initial_q"][i], log["initial_qd"][i], log["initial_cartpole"][i]
         bag.write("/clock", 0, rec.clock(0))
@@ -111,29 +165,47 @@ def _write_cartpole(path: Path, backend: Any, i: int, record: TrialRecord) -> No
             0,
             rec.joint_state(0, CARTPOLE_JOINT_NAMES, c0[[0, 2]], c0[[1, 3]], [0.0, 0.0]),
         )
-        for k in range(task.steps):
-            t_k, t_next = _ns(k * dt), _ns((k + 1) * dt)
-            bag.write(
-                "/joint_commands",
-                t_k,
-                rec.joint_trajectory(t_k, task.joints, log["q_des"][k, i], log["qd_des"][k, i], 0),
-            )
-            bag.write("/clock", t_next, rec.clock(t_next))
-            bag.write(
-                "/joint_states",
-                t_next,
-                rec.joint_state(t_next, joints, log["q"][k, i], log["qd"][k, i], log["tau"][k, i]),
-            )
-            bag.write("/psmove/imu", t_next, rec.imu(t_next, log["gyro"][k, i]))
-            c = log["cartpole"][k, i]
-            bag.write(
-                "/cartpole/joint_states",
-                t_next,
-                rec.joint_state(
-                    t_next, CARTPOLE_JOINT_NAMES, c[[0, 2]], c[[1, 3]], [log["force"][k, i], 0.0]
-                ),
-            )
-        bag.write_trial_record(_ns(task.steps * dt), record)
+        # blocks in the order one step wrote them: ties at t_{k+1} keep clock, joint states,
+        # imu, cart-pole, then the next step's command
+        bag.write_rows("/clock", t_next, lay["/clock"].rows(steps, stamp=st))
+        bag.write_rows(
+            "/joint_states",
+            t_next,
+            lay["/joint_states"].rows(
+                steps,
+                stamp=st,
+                p=_f64(log["q"][:, i]),
+                v=_f64(log["qd"][:, i]),
+                e=_f64(log["tau"][:, i]),
+            ),
+        )
+        bag.write_rows(
+            "/psmove/imu",
+            t_next,
+            lay["/psmove/imu"].rows(steps, stamp=st, w=_f64(log["gyro"][:, i])),
+        )
+        bag.write_rows(
+            "/cartpole/joint_states",
+            t_next,
+            lay["/cartpole/joint_states"].rows(
+                steps, stamp=st, p=_f64(c[:, [0, 2]]), v=_f64(c[:, [1, 3]]), e=force
+            ),
+        )
+        bag.write_rows(
+            "/joint_commands",
+            t_k,
+            lay["/joint_commands"].rows(
+                steps,
+                stamp=mw.stamps(t_k),
+                p=_f64(log["q_des"][:, i]),
+                v=_f64(log["qd_des"][:, i]),
+            ),
+        )
+        bag.write_trial_record(_ns(steps * dt), record)
+
+
+def _f64(a: Any) -> FloatArray:
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord) -> None:

@@ -39,11 +39,11 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.rosbag2 import Reader, ReaderError, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
+from .mcap_writer import CHUNK_BYTES, McapBag, bag_template, verify_crcs
 from .trial_record import TRIAL_MSGTYPE, TRIAL_TOPIC, TrialRecord
 
 __all__ = [
@@ -217,18 +217,13 @@ class EpisodeWriter:
         self._partial_bag = self._partial_root / self.path.name
         try:
             self._partial_root.mkdir(parents=True)
-            self._writer = Writer(self._partial_bag, version=9, storage_plugin=StoragePlugin.MCAP)
             # zstd per MCAP chunk (rosbag2's storage-level compression): about 3x smaller,
             # read by rosbags, the mcap reader and ros2 bag without extra settings
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-            self._writer.open()
-            self._connections = {
-                topic: self._writer.add_connection(topic, msgtype, typestore=TYPESTORE)
-                for topic, msgtype in topics.items()
-            }
+            self._bag = McapBag(self._partial_bag, bag_template(topics))
         except (OSError, WriterError) as exc:
             self._discard()
             raise RecordingError(f"{self.path}: cannot create bag: {exc}") from exc
+        self._msgtypes = topics
         self._serializers = {
             topic: TYPESTORE.get_msgdef(msgtype) for topic, msgtype in topics.items()
         }
@@ -254,9 +249,9 @@ class EpisodeWriter:
         """
         if self._closed:
             raise RecordingError(f"{self.path}: writer is closed")
-        connection = self._connections.get(topic)
-        if connection is None:
-            raise ValueError(f"topic: expected one of {sorted(self._connections)}, got {topic!r}")
+        msgtype_expected = self._msgtypes.get(topic)
+        if msgtype_expected is None:
+            raise ValueError(f"topic: expected one of {sorted(self._msgtypes)}, got {topic!r}")
         if not isinstance(timestamp_ns, int | np.integer) or timestamp_ns < 0:
             raise ValueError(f"timestamp_ns: expected an int >= 0, got {timestamp_ns!r}")
         data: bytes | memoryview
@@ -266,9 +261,9 @@ class EpisodeWriter:
             data = memoryview(msg)
         else:
             msgtype = getattr(msg, "__msgtype__", None)
-            if msgtype != connection.msgtype:
+            if msgtype != msgtype_expected:
                 raise ValueError(
-                    f"msg on {topic}: expected {connection.msgtype} (typestore object or CDR "
+                    f"msg on {topic}: expected {msgtype_expected} (typestore object or CDR "
                     f"bytes), got {msgtype or type(msg).__name__}"
                 )
             try:
@@ -282,8 +277,41 @@ class EpisodeWriter:
                 struct.error,
             ) as exc:
                 raise RecordingError(f"{topic}: cannot serialize {msgtype}: {exc}") from exc
-        self._writer.write(connection, int(timestamp_ns), data)
+        self._bag.add(topic, int(timestamp_ns), data)
         self.counts[topic] += 1
+        if self._bag.pending_bytes > CHUNK_BYTES:  # streamed recording: chunks reach the disk
+            self._flush()
+
+    def write_rows(self, topic: str, timestamps_ns: ArrayLike, rows: np.ndarray) -> None:
+        """Write ``len(rows)`` messages on ``topic`` at once: row i holds the CDR bytes
+        (encapsulation header included) of the message logged at ``timestamps_ns[i]``, e.g.
+        from :meth:`mcap_writer.FixedLayout.rows`. Nothing is written to disk before
+        :meth:`close` (or the next chunk of :meth:`write`), and messages of all calls are
+        stored in time order.
+
+        Raises:
+            ValueError: unknown topic, negative timestamps, or rows not (n, size) uint8.
+            RecordingError: the writer is closed.
+        """
+        if self._closed:
+            raise RecordingError(f"{self.path}: writer is closed")
+        if topic not in self._msgtypes:
+            raise ValueError(f"topic: expected one of {sorted(self._msgtypes)}, got {topic!r}")
+        t = np.asarray(timestamps_ns)
+        if t.ndim != 1 or not np.issubdtype(t.dtype, np.integer) or (t.size and t.min() < 0):
+            raise ValueError(
+                f"timestamps_ns: expected a 1-d array of integers >= 0, got {t.dtype} {t.shape}"
+            )
+        if not isinstance(rows, np.ndarray) or rows.dtype != np.uint8 or rows.ndim != 2:
+            raise ValueError(f"rows: expected an (n, size) uint8 array, got {rows!r:.80}")
+        self._bag.add_rows(topic, t, rows)
+        self.counts[topic] += int(t.size)
+
+    def _flush(self) -> None:
+        try:
+            self._bag.flush()
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot write bag: {exc}") from exc
 
     def write_trial_record(self, timestamp_ns: int, record: TrialRecord) -> None:
         """Write the episode's trial record on ``/rpgpe/trials``.
@@ -306,13 +334,8 @@ class EpisodeWriter:
             return
         self._closed = True
         try:
-            self._writer.close()
-            meta = self._partial_bag / "metadata.yaml"  # rosbags names itself the distro
-            meta.write_text(meta.read_text().replace("ros_distro: rosbags", "ros_distro: jazzy"))
-            if self._fsync:
-                for name in (f"{self.path.name}.mcap", "metadata.yaml"):
-                    _fsync(self._partial_bag / name)
-        except (OSError, WriterError) as exc:
+            self._bag.close(fsync=self._fsync)
+        except OSError as exc:
             raise RecordingError(f"{self.path}: cannot finish bag: {exc}") from exc
         if self.path.exists():
             raise EpisodeExistsError(
@@ -333,7 +356,7 @@ class EpisodeWriter:
             return
         self._closed = True
         try:
-            self._writer.abort()
+            self._bag.abort()
         finally:
             self._discard()
 
@@ -755,8 +778,9 @@ def scan_run(run_dir: str | os.PathLike[str]) -> RunScan:
 
     Records come ordered by (iteration, trial), ``paths[k]`` is the bag of ``records[k]``.
     Skipped, each with its reason: ``.partial`` directories (writer did not finish),
-    bags rosbags cannot open or read, bags without exactly one valid trial record,
-    bags whose name disagrees with their record, duplicates, and foreign entries.
+    bags whose MCAP CRCs do not match their bytes, bags rosbags cannot open or read, bags
+    without exactly one valid trial record, bags whose name disagrees with their record,
+    duplicates, and foreign entries.
 
     Raises:
         FileNotFoundError: ``run_dir`` does not exist.
@@ -779,6 +803,9 @@ def scan_run(run_dir: str | os.PathLike[str]) -> RunScan:
             scan.skipped.append(SkippedEpisode(entry, reason))
             continue
         try:
+            mcap_file = entry / f"{entry.name}.mcap"
+            if mcap_file.is_file():
+                verify_crcs(mcap_file)  # flipped bytes anywhere (bags of rosbags have none)
             record = read_episode(entry, topics=[TRIAL_TOPIC]).trial_record
         except (RecordingError, OSError, ValueError) as exc:
             scan.skipped.append(SkippedEpisode(entry, str(exc)))
