@@ -114,3 +114,62 @@ def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
     assert after[0]["returns"] == before[0]["returns"]
     assert after[1]["returns"] == before[1]["returns"]  # the lost trial ran again, the same
     assert (episodes / "iter0001_trial01" / "iter0001_trial01.mcap").exists()
+
+
+def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import threading
+    import time
+
+    from rpgpe_learner import episodes, runner
+    from rpgpe_learner.recording import list_episodes
+
+    real = episodes.record_batch
+    threads: list[str] = []
+
+    def slow(*args: object, **kwargs: object) -> object:
+        threads.append(threading.current_thread().name)
+        time.sleep(0.5)  # the next iteration's trials run meanwhile
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(episodes, "record_batch", slow)
+    run = tmp_path / "r"
+    runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=3, seed=0, run_dir=run,
+        overrides={"trials": 2, "recursions": 1, "duration": 0.2}, progress=None,
+    )  # fmt: skip
+    assert len(threads) == 3 and all(t.startswith("rpgpe-bags") for t in threads)
+    assert len(list_episodes(run)) == 6  # the last iteration's bags were waited for
+
+
+def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rpgpe_learner import episodes, runner
+    from rpgpe_learner.recording import RecordingError
+
+    real = episodes.record_batch
+    overrides = {"trials": 2, "recursions": 1, "duration": 0.2}
+    ref = runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=4, seed=3, run_dir=tmp_path / "ref",
+        overrides=overrides, progress=None, record=False,
+    )  # fmt: skip
+
+    def broken(run: Path, it: int, *args: object, **kwargs: object) -> object:
+        if it == 1:
+            raise RecordingError(f"{run}: cannot write bag: [Errno 28] No space left on device")
+        return real(run, it, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(episodes, "record_batch", broken)
+    run = tmp_path / "r"
+    with pytest.raises(RecordingError, match="No space left"):
+        runner.learn(
+            task_name="cartpole", method="riwpgpe", iterations=4, seed=3, run_dir=run,
+            overrides=overrides, progress=None,
+        )  # fmt: skip
+    assert len(json.loads((run / "summary.json").read_text())["iterations"]) <= 3
+    monkeypatch.setattr(episodes, "record_batch", real)
+    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    got = json.loads((run / "summary.json").read_text())["iterations"]
+    assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]

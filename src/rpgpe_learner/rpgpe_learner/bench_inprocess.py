@@ -7,6 +7,7 @@ flight until the tracker saw the ball through the goal plane (or the timeout).
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import statistics
@@ -21,30 +22,27 @@ BASKETBALL_RTF_TARGET = 20.0
 
 
 def _iterations(task_name: str, repeats: int, record: bool) -> tuple[list[float], list[float]]:
+    """Wall and robot seconds of iterations 1..repeats of a real run (``runner.learn``, no
+    mean-policy evaluation), recording every episode or none. With recording, bags are
+    written behind the trials (``runner._BagWriter``); the wait for the last iteration's
+    bags after the loop is added to the last iteration, so no recording goes uncounted."""
     from rpgpe_learner import runner
 
-    task = runner.make_task(task_name)
-    backend = runner.make_backend(task, log=record)
-    learner = runner.make_learner("riwpgpe", task, seed=0)
     tmp = Path(tempfile.mkdtemp(prefix="rpgpe-bench-"))
-    walls, robot = [], []
+    ends: list[float] = []
     try:
-        for it in range(repeats + 1):
-            params, explorer = learner.ask()
-            mean, std = learner.rho()
-            t0 = time.perf_counter()
-            batch = backend.run(it, params, explorer)
-            if record:
-                from rpgpe_learner.episodes import record_batch
-
-                record_batch(tmp, it, task_name, backend, params, mean, std, batch)
-            wall = time.perf_counter() - t0
-            learner.tell(batch)
-            if it > 0:  # the first iteration builds the models and renderers
-                walls.append(wall)
-                robot.append(batch.robot_time)
+        summary = runner.learn(
+            task_name=task_name, method="riwpgpe", iterations=repeats + 1, seed=0,
+            run_dir=tmp / "run", overrides={"evaluate_every": 0}, record=record,
+            progress=lambda _line: ends.append(time.perf_counter()),
+        )  # fmt: skip
+        done = time.perf_counter()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    # the first iteration builds the models and renderers: excluded
+    walls = [b - a for a, b in itertools.pairwise(ends)]
+    walls[-1] += done - ends[-1]
+    robot = [float(r["robot_time_s"]) for r in summary["iterations"][1:]]
     return walls, robot
 
 

@@ -15,8 +15,10 @@ import json
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Protocol
 
 import numpy as np
@@ -72,9 +74,12 @@ class _InProcessBackend:
     extra_rows = True
 
     def __init__(
-        self, task: CartPoleTask | BasketballTask, scene: str, sim_params: dict[str, Any] | None,
+        self,
+        task: CartPoleTask | BasketballTask,
+        scene: str,
+        sim_params: dict[str, Any] | None,
         log: bool,
-    ) -> None:  # fmt: skip
+    ) -> None:
         from robot_sim_bridge import sim
 
         self._sim_mod = sim
@@ -90,8 +95,9 @@ class _InProcessBackend:
             self._sims[b] = self._sim_mod.CBiSimBatch(b, **self.sim_params)
         sim = self._sims[b]
         if self.torque_noise > 0.0:  # fresh, seeded generators for every batch
-            sim.set_torque_noise(self.torque_noise, [self.noise_seed * 100_003 + i for i in
-                                                     range(b)])  # fmt: skip
+            sim.set_torque_noise(
+                self.torque_noise, [self.noise_seed * 100_003 + i for i in range(b)]
+            )
         return sim
 
     #: execution noise for evaluations (``CBiSimBatch.set_torque_noise``); 0: exact robot
@@ -590,6 +596,91 @@ def run_loop(
     rows = summary["iterations"]
     trials_so_far = int(rows[-1]["trials_so_far"]) if rows else 0
     every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
+    with _BagWriter() as bags:
+        _iterate(
+            learner,
+            backend,
+            task_name,
+            summary,
+            run,
+            iterations,
+            record,
+            progress,
+            done_trials,
+            t_start,
+            rows,
+            trials_so_far,
+            every,
+            bags,
+        )
+    return summary
+
+
+class _BagWriter:
+    """Writes each iteration's episode bags on one background thread, so that recording
+    overlaps the next iteration's trials (zstd, CRC-32, file writes and fsync release the
+    GIL). At most one iteration is in flight: :meth:`submit` first waits for the previous
+    one and re-raises its error; leaving the ``with`` block waits for the last one, also
+    when the loop stops by an exception (Ctrl-C), so no finished trial loses its bag.
+
+    ``summary.json`` may list an iteration whose bags are still being written; a run killed
+    then resumes correctly, because ``--resume`` trusts the bags, not the summary (the
+    missing trials run again with the same seeded parameters).
+    """
+
+    def __init__(self) -> None:
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: Future[Any] | None = None
+
+    def submit(self, run: Path, it: int, task_name: str, backend: Any, *args: Any) -> None:
+        from rpgpe_learner.episodes import record_batch
+
+        self.wait()
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rpgpe-bags")
+        # the backend's next run makes a new log: keep references to this one's
+        snapshot = SimpleNamespace(
+            last_log=backend.last_log,
+            task=backend.task,
+            calibration=getattr(backend, "calibration", None),
+        )
+        params, mean, std, batch, todo = args
+        self._pending = self._pool.submit(
+            record_batch, run, it, task_name, snapshot, params, mean, std, batch, trials=todo
+        )
+
+    def wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def __enter__(self) -> _BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.wait()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+
+
+def _iterate(
+    learner: Learner,
+    backend: TrialBackend,
+    task_name: str,
+    summary: dict[str, Any],
+    run: Path,
+    iterations: int,
+    record: bool,
+    progress: Callable[[str], None] | None,
+    done_trials: dict[int, tuple[float, bool, bool]] | None,
+    t_start: float,
+    rows: list[dict[str, Any]],
+    trials_so_far: int,
+    every: int,
+    bags: _BagWriter,
+) -> None:
     while learner.iteration < iterations:
         it = learner.iteration
         params, explorer = learner.ask()
@@ -624,9 +715,7 @@ def run_loop(
         if evaluation is not None:
             evaluation = (*evaluation[:3], time.perf_counter() - t_eval)
         if record and todo.size and not getattr(backend, "records_episodes", False):
-            from rpgpe_learner.episodes import record_batch
-
-            record_batch(run, it, task_name, backend, params, mean, std, batch, trials=todo)
+            bags.submit(run, it, task_name, backend, params, mean, std, batch, todo)
         done_trials = None
         diag = learner.tell(batch)
         ok = batch.valid
@@ -654,15 +743,17 @@ def run_loop(
             t_eval = time.perf_counter()
             ret, succ, robot_s = evaluate_mean_policy(backend, learner.iteration, learner.rho()[0])
             summary["final_mean_policy"] = {
-                "after_iterations": learner.iteration, "after_trials": trials_so_far,
-                "return": ret, "success": succ, "robot_time_s": robot_s,
+                "after_iterations": learner.iteration,
+                "after_trials": trials_so_far,
+                "return": ret,
+                "success": succ,
+                "robot_time_s": robot_s,
                 "wall_s": time.perf_counter() - t_eval,
-            }  # fmt: skip
+            }
         save_rho(run, learner)
         write_json(run / "summary.json", summary)
         if progress is not None:
             progress(format_progress(row, iterations))
-    return summary
 
 
 def _split_rows(batch: TrialBatch, n: int) -> tuple[TrialBatch, TrialBatch]:
