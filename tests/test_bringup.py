@@ -19,6 +19,7 @@ from rpgpe_learner.bringup import (
     Bringup,
     BringupError,
     NodeDied,
+    NodeStopped,
     NotReady,
     format_param_value,
     package_prefix,
@@ -301,3 +302,25 @@ def test_nodes_die_with_a_supervisor_killed_by_sigkill(tmp_path: Path, install: 
     else:
         os.kill(pid, signal.SIGKILL)
         pytest.fail("the node outlived its SIGKILLed supervisor")
+
+
+def test_a_stopped_node_is_reported_and_everything_stops(tmp_path: Path, install: Path) -> None:
+    """SIGSTOP leaves a node alive but useless: the supervisor names it after the grace
+    period, and stopping the run continues it so that it ends on its SIGINT."""
+    with pytest.raises(NodeStopped, match=r"node 'node_a' \(pid \d+\) has been stopped for"):
+        with Bringup(tmp_path, install_dir=install, stopped_grace=0.5) as b:
+            p = b.start("pkg_a", "node_a")
+            other = b.start("pkg_b", "node_b")
+            b.wait_ready(timeout=10)
+            os.kill(p.pid, signal.SIGSTOP)  # shorter than the grace: not an error
+            b.wait(timeout=0.2)
+            os.kill(p.pid, signal.SIGCONT)
+            b.wait(timeout=0.7)
+            os.kill(p.pid, signal.SIGSTOP)
+            t0 = time.monotonic()
+            try:
+                b.wait(timeout=10)
+            finally:
+                waited = time.monotonic() - t0
+    assert 0.5 <= waited < 3.0
+    assert p.returncode == 0 and other.returncode == 0  # both ended on SIGINT

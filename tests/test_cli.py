@@ -122,8 +122,9 @@ def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
     import threading
     import time
 
-    from rpgpe_learner import episodes, runner
     from rpgpe_learner.recording import list_episodes
+
+    from rpgpe_learner import episodes, runner
 
     real = episodes.record_batch
     threads: list[str] = []
@@ -146,8 +147,9 @@ def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
 def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from rpgpe_learner import episodes, runner
     from rpgpe_learner.recording import RecordingError
+
+    from rpgpe_learner import episodes, runner
 
     real = episodes.record_batch
     overrides = {"trials": 2, "recursions": 1, "duration": 0.2}

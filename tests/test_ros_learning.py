@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup, NodeDied
+from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup, NodeDied, NodeStopped
 from rpgpe_learner.trial_record import TRIAL_TOPIC, TrialRecord
 
 from rpgpe_learner import recording as R
@@ -255,6 +255,44 @@ def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
     ref = tmp_path / "uninterrupted"
     runner.learn(
         task_name="cartpole", method="riwpgpe", iterations=3, seed=5, run_dir=ref,
+        overrides=overrides, progress=None,
+    )  # fmt: skip
+    assert np.array_equal(returns_of(ref), returns_of(run))
+
+
+def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
+    """SIGSTOP of sim_node (alive, but every trial would wait for it): the supervisor names
+    it within its grace period, and --resume completes the run with the same returns."""
+    run = tmp_path / "stopped"
+    overrides = {"trials": 4, "duration": 0.3}
+    stopped_at: list[float] = []
+
+    def stop_sim_when_iteration_1_started(b: Bringup) -> None:
+        pid = b.nodes["sim_node"].pid
+        target = R.episode_path(run, 1, 1)
+
+        def watch() -> None:
+            deadline = time.monotonic() + 60
+            while not target.exists() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            os.kill(pid, signal.SIGSTOP)
+            stopped_at.append(time.monotonic())
+
+        threading.Thread(target=watch, daemon=True).start()
+
+    with pytest.raises(NodeStopped) as stopped:
+        learn_over_ros(
+            task_name="cartpole", method="riwpgpe", iterations=3, seed=6, run_dir=run,
+            overrides=overrides, progress=None, domain_id=new_domain(),
+            on_started=stop_sim_when_iteration_1_started,
+        )  # fmt: skip
+    assert stopped.value.name == "sim_node" and stopped_at
+    assert time.monotonic() - stopped_at[0] < 2.0 + 15.0  # grace + stopping the nodes
+    summary = resume_over_ros(run, progress=None, domain_id=new_domain())
+    assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
+    ref = tmp_path / "uninterrupted"
+    runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=3, seed=6, run_dir=ref,
         overrides=overrides, progress=None,
     )  # fmt: skip
     assert np.array_equal(returns_of(ref), returns_of(run))

@@ -65,6 +65,19 @@ class NodeDied(BringupError):
         super().__init__(f"node {name!r} exited with {how}; last lines of {log_path}:\n{lines}")
 
 
+class NodeStopped(BringupError):
+    """A node's process has been stopped (SIGSTOP, SIGTSTP, a debugger) for too long: it
+    is alive, so nothing else would notice, but every trial would wait for it in vain."""
+
+    def __init__(self, name: str, pid: int, seconds: float, log_path: Path) -> None:
+        self.name, self.pid, self.seconds, self.log_path = name, pid, seconds, log_path
+        super().__init__(
+            f"node {name!r} (pid {pid}) has been stopped for {seconds:.1f} s (state T: "
+            f"SIGSTOP or a debugger); the run stops so that no trial waits for it "
+            f"(`kill -CONT {pid}` would have continued it; resume with --resume); log: {log_path}"
+        )
+
+
 class NotReady(BringupError):
     """A node did not log its readiness line in time."""
 
@@ -223,6 +236,17 @@ class NodeProcess:
     may_exit: bool = False  # True: exiting with code 0 is completion, not death
     ready: bool = False
     started: float = field(default_factory=time.monotonic)
+    stopped_since: float | None = None  # monotonic time it was first seen stopped
+
+    def state(self) -> str | None:
+        """The process state letter of ``/proc/PID/stat`` (``R``, ``S``, ``T`` stopped, ``t``
+        traced, ...), or None where it cannot be read (exited, or no procfs)."""
+        try:
+            stat = Path(f"/proc/{self.popen.pid}/stat").read_text()
+        except OSError:
+            return None
+        rest = stat.rpartition(")")[2].split()  # the name in (...) may hold spaces
+        return rest[0] if rest else None
 
     @property
     def pid(self) -> int:
@@ -277,6 +301,9 @@ class Bringup:
     sigint_timeout, sigterm_timeout, kill_timeout : float
         Seconds to wait after SIGINT before SIGTERM, after SIGTERM before SIGKILL, and
         after SIGKILL before giving up on a process.
+    stopped_grace : float
+        Seconds a node may stay stopped (process state ``T``) before the supervisor raises
+        :class:`NodeStopped` (below the 5 s a trial waits for a message).
     """
 
     def __init__(
@@ -290,6 +317,7 @@ class Bringup:
         sigint_timeout: float = 5.0,
         sigterm_timeout: float = 3.0,
         kill_timeout: float = 2.0,
+        stopped_grace: float = 2.0,
     ) -> None:
         if domain_id is not None and not (0 <= int(domain_id) <= 232):
             raise ValueError(f"domain_id: expected an integer in 0..232, got {domain_id!r}")
@@ -300,6 +328,7 @@ class Bringup:
         self.extra_env = dict(env or {})
         self.localhost_only = localhost_only
         self.timeouts = (float(sigint_timeout), float(sigterm_timeout), float(kill_timeout))
+        self.stopped_grace = float(stopped_grace)
         self.nodes: dict[str, NodeProcess] = {}
         self._old_handlers: dict[int, Any] = {}
         self._stopped = False
@@ -432,13 +461,25 @@ class Bringup:
         return [p for p in self.nodes.values() if p.alive]
 
     def check_alive(self) -> None:
-        """Raise :class:`NodeDied` for the first node that exited unexpectedly.
+        """Raise :class:`NodeDied` for the first node that exited unexpectedly, and
+        :class:`NodeStopped` for one stopped longer than ``stopped_grace`` seconds.
 
         A node started with ``may_exit=True`` that exited with code 0 is not an error.
         """
+        now = time.monotonic()
         for p in self.nodes.values():
             code = p.returncode
-            if code is None or (p.may_exit and code == 0):
+            if code is None:
+                if p.state() in ("T", "t"):
+                    p.stopped_since = p.stopped_since or now
+                    if now - p.stopped_since >= self.stopped_grace:
+                        stopped = NodeStopped(p.name, p.pid, now - p.stopped_since, p.log_path)
+                        _LOG.error("%s", stopped)
+                        raise stopped
+                else:
+                    p.stopped_since = None
+                continue
+            if p.may_exit and code == 0:
                 continue
             err = NodeDied(p.name, code, p.log_path, p.log_tail())
             _LOG.error("%s", err)
@@ -531,6 +572,8 @@ class Bringup:
                 _LOG.warning("%s to %s (did not stop in time)", sig.name, [p.name for p in alive])
             for p in alive:
                 p.signal(sig)
+                if sig == signal.SIGINT and p.state() in ("T", "t"):
+                    p.signal(signal.SIGCONT)  # a stopped node acts on SIGINT once continued
             deadline = time.monotonic() + wait_s
             while self.running() and time.monotonic() < deadline:
                 time.sleep(0.02)

@@ -377,12 +377,23 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, ImportError, FloatingPointError) as exc:
         print(f"rpgpe: error: {exc}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:
-        if type(exc).__name__ != "RenderingUnavailable":  # an expected failure: one line
+    except Exception as exc:
+        names = {c.__name__ for c in type(exc).__mro__}
+        if "RenderingUnavailable" in names:  # no GL backend: what to install, one line
+            print(f"rpgpe: error: {exc}", file=sys.stderr)
+            return 2
+        if not names & _RUN_FAILURES:
             raise
-        print(f"rpgpe: error: {exc}", file=sys.stderr)
-        return 2
+        # a node died or stopped, a bag could not be written: one line (the first, which
+        # names the node and its log), exit 1; what was completed stays, --resume continues
+        first = str(exc).splitlines()[0].rstrip(":") if str(exc) else type(exc).__name__
+        print(f"rpgpe: error: {first}", file=sys.stderr)
+        return 1
     return 2
+
+
+#: failures of a run (not of its arguments): reported in one line with exit code 1
+_RUN_FAILURES = {"BringupError", "RosTransportError", "RecordingError"}
 
 
 if __name__ == "__main__":
