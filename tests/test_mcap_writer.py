@@ -257,3 +257,34 @@ def test_scan_run_skips_a_bag_with_flipped_bytes(tmp_path: Path) -> None:
     assert [(r.iteration, r.trial) for r in scan.records] == [(0, 0), (0, 2)]
     (skipped,) = scan.skipped
     assert skipped.path.name == "iter0000_trial01" and "CRC mismatch" in skipped.reason
+
+
+def test_basketball_bags_carry_the_camera_pose_and_the_arm_joints(tmp_path: Path) -> None:
+    from rpgpe_learner import runner
+
+    task = runner.make_task("basketball", {"trials": 1})
+    backend = runner.make_backend(task, log=True)
+    learner = runner.make_learner("riwpgpe", task, seed=2)
+    params, explorer = learner.ask()
+    batch = backend.run(0, params, explorer)
+    (path,) = E.record_batch(tmp_path, 0, "basketball", backend, params, *learner.rho(), batch)
+    ep = R.read_episode(path)
+    ((t_pose, pose),) = ep.messages["/stereo/left/pose"]
+    T = backend.calibration.T_world_left()
+    p, q = pose.pose.position, pose.pose.orientation
+    assert t_pose == 0 and pose.header.frame_id == "world"
+    np.testing.assert_allclose([p.x, p.y, p.z], T[:3, 3], atol=1e-12)
+    x, y, z, w = q.x, q.y, q.z, q.w  # the rotation the quaternion stands for
+    R_q = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    np.testing.assert_allclose(R_q, T[:3, :3], atol=1e-9)
+    js = ep.messages["/joint_states"]
+    assert len(js) == task.steps
+    assert list(js[0][1].name) == list(task.joints)
+    assert [t for t, _ in js[:3]] == [0, 2_000_000, 4_000_000]
+    np.testing.assert_array_equal(js[5][1].position, backend.last_log["q"][0][5])

@@ -51,15 +51,17 @@ def write_bag(path: Path, steps: int, step_ns: int = STEP_NS) -> None:
 class Listener:
     """Raw subscriptions in this process, on a private context and domain."""
 
-    def __init__(self, domain_id: int, topics: dict[str, str]) -> None:
+    def __init__(self, domain_id: int, topics: dict[str, str], *, latched: bool = False) -> None:
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rpgpe_learner.player import message_class
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("player_test_listener", context=self.context)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        if latched:
+            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
         self.received: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topics}
         self.lock = threading.Lock()
         for topic, msgtype in topics.items():
@@ -113,8 +115,8 @@ def domain_id(request: pytest.FixtureRequest) -> int:
 def listener_factory(domain_id: int) -> Iterator[Any]:
     made: list[Listener] = []
 
-    def make(topics: dict[str, str]) -> Listener:
-        made.append(Listener(domain_id, topics))
+    def make(topics: dict[str, str], latched: bool = False) -> Listener:
+        made.append(Listener(domain_id, topics, latched=latched))
         return made[-1]
 
     yield make
@@ -160,11 +162,20 @@ def test_replays_recorded_messages_and_clock(
     proc = start_player(
         domain_id,
         str(tmp_path),  # a run directory: all its episodes
-        "--rate", "0",
-        "--remap", "/joint_states:=/replay/joint_states",
-        "--wait-for-subscribers", "1", "--wait-timeout", "30", "--delay", "0.3",
-        "--ros-args", "--log-level", "info",
-    )  # fmt: skip
+        "--rate",
+        "0",
+        "--remap",
+        "/joint_states:=/replay/joint_states",
+        "--wait-for-subscribers",
+        "1",
+        "--wait-timeout",
+        "30",
+        "--delay",
+        "0.3",
+        "--ros-args",
+        "--log-level",
+        "info",
+    )
     out = finish(proc)
     assert proc.returncode == 0, out
     expected = {
@@ -239,6 +250,42 @@ def test_rate_and_topic_filter(tmp_path: Path, listener_factory: Any, domain_id:
     # first arrival may be late on a loaded machine; nothing can arrive before it is due)
     assert 0.45 < spans["1.0"] < 1.5, spans
     assert 0.12 < spans["3.0"] < 0.7 * spans["1.0"], spans
+
+
+def test_latched_topics_are_replayed_latched(
+    tmp_path: Path, listener_factory: Any, domain_id: int
+) -> None:
+    """The bag records the camera pose as transient local (as sim_node offers it); the
+    player offers it so too, and a subscriber that joins after it was played still gets it."""
+    bag = tmp_path / "latched"
+    topics = {
+        "/stereo/left/pose": R.TOPIC_TYPES["/stereo/left/pose"],
+        **{"/psmove/imu": RECORDED["/psmove/imu"]},
+    }
+    pose = R.pose_stamped(T0_NS, [0.1, -2.0, 1.5], [0.5, -0.5, 0.5, 0.5])
+    with R.EpisodeWriter(bag, topics=topics) as b:
+        b.write("/stereo/left/pose", T0_NS, pose)
+        for i in range(80):  # 4 s after the pose
+            t = T0_NS + (i + 1) * 50_000_000
+            b.write("/psmove/imu", t, R.imu(t, [float(i), 0.0, 0.0]))
+    with R.EpisodeReader(bag) as reader:
+        (offered,) = reader.qos["/stereo/left/pose"]
+        assert offered.durability.name == "TRANSIENT_LOCAL" and offered.depth == 1
+        assert reader.qos["/psmove/imu"][0].durability.name == "VOLATILE"
+    early = listener_factory(topics)
+    proc = start_player(domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1")
+    try:
+        early.wait_for({"/psmove/imu": 5}, timeout_s=20)
+        assert early.counts()["/stereo/left/pose"] == 1  # played before these imu messages
+        late = listener_factory({"/stereo/left/pose": topics["/stereo/left/pose"]}, latched=True)
+        late.wait_for({"/stereo/left/pose": 1}, timeout_s=10)
+        assert late.counts()["/stereo/left/pose"] == 1, "a late joiner got no latched pose"
+        assert late.received["/stereo/left/pose"][0][1] == bytes(
+            R.TYPESTORE.serialize_cdr(pose, pose.__msgtype__)
+        )
+    finally:
+        out = finish(proc)
+    assert proc.returncode == 0, out
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])

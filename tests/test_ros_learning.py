@@ -321,6 +321,10 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     assert ep.count("/stereo/left/camera_info") >= 1
     assert ep.count("/joint_commands") == 1
     assert len(ep.messages["/joint_commands"][0][1].points) == 250
+    # sim_node's latched camera pose opens every episode (a replayed tracker needs it)
+    ((t_pose, pose),) = ep.messages["/stereo/left/pose"]
+    assert t_pose == 0 and pose.header.frame_id == "world" and pose.pose.orientation.w != 0
+    assert R.read_episode(paths[-1]).count("/stereo/left/pose") == 1
     assert ep.count("/joint_states") >= 251  # every step of the throw (control cost)
     assert ep.count("/ball/crossing") == 1
     img = ep.messages["/stereo/left/image_raw"][0][1]

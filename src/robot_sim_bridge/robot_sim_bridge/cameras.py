@@ -16,6 +16,7 @@ No rclpy here: this module is shared by the simulator and the ball tracker.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -115,6 +116,22 @@ class StereoCalibration:
         T[:3, :3] = self.left.R_world_cam
         T[:3, 3] = self.left.p_world_cam
         return T
+
+
+def rotation_to_quaternion(R: FloatArray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (Shepperd's method, w >= 0), as in
+    ``geometry_msgs/Quaternion``."""
+    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    x = math.copysign(
+        math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0, R[2, 1] - R[1, 2]
+    )
+    y = math.copysign(
+        math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0]
+    )
+    z = math.copysign(
+        math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1]
+    )
+    return x, y, z, w
 
 
 def check_rectified(rig: StereoCalibration, tol: float = 1e-6) -> None:

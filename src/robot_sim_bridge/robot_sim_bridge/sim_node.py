@@ -16,7 +16,6 @@ Bad commands are dropped with one rate-limited log line; the robot holds its pos
 from __future__ import annotations
 
 import bisect
-import math
 import re
 import time
 from pathlib import Path
@@ -37,6 +36,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_sim_bridge import sim as core
+from robot_sim_bridge.cameras import rotation_to_quaternion
 from robot_sim_bridge.urdf import urdf_from_model
 
 NS = 1_000_000_000
@@ -175,7 +175,7 @@ class SimNode(Node):
         pose = PoseStamped()
         pose.header.frame_id = "world"
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = T[:3, 3].tolist()
-        q = _quaternion(T[:3, :3])
+        q = rotation_to_quaternion(T[:3, :3])
         o = pose.pose.orientation
         o.x, o.y, o.z, o.w = q
         self.create_publisher(PoseStamped, "stereo/left/pose", latched).publish(pose)
@@ -395,21 +395,6 @@ class SimNode(Node):
         self.get_logger().warning(
             f"dropped message #{self.dropped}: {why}", throttle_duration_sec=1.0
         )
-
-
-def _quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method, w >= 0)."""
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    x = math.copysign(
-        math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2.0, R[2, 1] - R[1, 2]
-    )
-    y = math.copysign(
-        math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2.0, R[0, 2] - R[2, 0]
-    )
-    z = math.copysign(
-        math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2.0, R[1, 0] - R[0, 1]
-    )
-    return x, y, z, w
 
 
 def main(args: list[str] | None = None) -> None:

@@ -34,6 +34,7 @@ BASKETBALL_TOPICS = {
         "/stereo/left/camera_info",
         "/stereo/right/image_raw",
         "/stereo/right/camera_info",
+        "/stereo/left/pose",
         "/ball/position",
         "/ball/crossing",
     )
@@ -209,18 +210,33 @@ def _f64(a: Any) -> FloatArray:
 
 
 def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord) -> None:
+    from robot_sim_bridge.cameras import rotation_to_quaternion
+
     log = backend.last_log
     task = backend.task
     plan = log["plan"]
     calib = backend.calibration
     P_l, P_r = calib.projection_matrices()
+    T = calib.T_world_left()
     with rec.EpisodeWriter(path, topics=BASKETBALL_TOPICS) as bag:
+        # the left camera's pose (latched by sim_node; the tracker needs it on replay)
+        bag.write(
+            "/stereo/left/pose",
+            0,
+            rec.pose_stamped(0, T[:3, 3], rotation_to_quaternion(T[:3, :3])),
+        )
         tfs = [_ns(t + task.dt) for t in plan.times]
         bag.write(
             "/joint_commands",
             0,
             rec.joint_trajectory(0, task.joints, plan.positions[i], plan.velocities[i], tfs),
         )
+        # the arm's measured joint angles at every control step of the throw (the
+        # in-process run logs positions of the task's joints only)
+        q = log["q"][i]
+        for k in range(q.shape[0]):
+            t_k = _ns(k * task.dt)
+            bag.write("/joint_states", t_k, rec.joint_state(t_k, task.joints, q[k]))
         t_end = 0
         for t, left, right, xyz in log["frames"][i]:
             tn = _ns(t)

@@ -88,7 +88,7 @@ class BagTemplate:
 
 
 @lru_cache(maxsize=32)
-def _template(topics: tuple[tuple[str, str], ...]) -> BagTemplate:
+def _template(topics: tuple[tuple[str, str], ...], qos: tuple[Any, ...]) -> BagTemplate:
     from mcap.reader import make_reader
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -98,8 +98,10 @@ def _template(topics: tuple[tuple[str, str], ...]) -> BagTemplate:
         path = Path(tmp) / "t"
         writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         writer.open()
-        for topic, msgtype in topics:
-            writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+        for (topic, msgtype), offered in zip(topics, qos, strict=True):
+            writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=[offered]
+            )
         writer.close()
         metadata = yaml.safe_load((path / "metadata.yaml").read_text())
         with (path / "t.mcap").open("rb") as stream:
@@ -136,9 +138,10 @@ def _template(topics: tuple[tuple[str, str], ...]) -> BagTemplate:
     )
 
 
-def bag_template(topics: Mapping[str, str]) -> BagTemplate:
-    """The (cached) template of a bag with ``topics`` (name -> type), in this order."""
-    return _template(tuple(topics.items()))
+def bag_template(topics: Mapping[str, str], qos: Mapping[str, Any]) -> BagTemplate:
+    """The (cached) template of a bag with ``topics`` (name -> type), in this order, each
+    with its offered QoS (a ``rosbags.interfaces.Qos``)."""
+    return _template(tuple(topics.items()), tuple(qos[t] for t in topics))
 
 
 class FixedLayout:

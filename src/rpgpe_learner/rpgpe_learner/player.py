@@ -133,22 +133,40 @@ class EpisodePlayer:
             ValueError: a type has no rclpy class, or a topic was seen with another type.
         """
         with EpisodeReader(bag) as reader:
+            offered = reader.qos
             for topic, msgtype in reader.topics.items():
                 if self._selected(topic):
-                    self._publisher(topic, msgtype)
+                    self._publisher(topic, msgtype, offered.get(topic))
         return [self.remap.get(t, t) for t in self._publishers]
 
-    def _publisher(self, topic: str, msgtype: str) -> Any:
+    def _publisher(self, topic: str, msgtype: str, offered: list[Any] | None = None) -> Any:
         known = self._publishers.get(topic)
         if known is not None:
             if known[0] != msgtype:
                 raise ValueError(f"{topic}: expected type {known[0]} as before, got {msgtype}")
             return known[1]
         publisher = self.node.create_publisher(
-            message_class(msgtype), self.remap.get(topic, topic), self._qos
+            message_class(msgtype), self.remap.get(topic, topic), self._qos_for(offered)
         )
         self._publishers[topic] = (msgtype, publisher)
         return publisher
+
+    def _qos_for(self, offered: list[Any] | None) -> Any:
+        """The player's reliable keep-last QoS, transient local (with the recorded depth)
+        where the recorded publisher offered transient local, as ``ros2 bag play`` does with
+        its recorded QoS: a latched topic (the camera pose, a ball crossing) reaches
+        subscribers that join after it was played."""
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+        from rosbags.interfaces import QosDurability
+
+        if offered and offered[0].durability == QosDurability.TRANSIENT_LOCAL:
+            return QoSProfile(
+                history=self._qos.history,
+                depth=max(1, int(offered[0].depth)),
+                reliability=self._qos.reliability,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            )
+        return self._qos
 
     def wait_for_subscribers(self, count: int, timeout_s: float) -> bool:
         """Wait until every publisher (and /clock) has ``count`` subscribers."""

@@ -39,6 +39,14 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import Reader, ReaderError, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
@@ -48,6 +56,7 @@ from .trial_record import TRIAL_MSGTYPE, TRIAL_TOPIC, TrialRecord
 
 __all__ = [
     "EPISODES_DIR",
+    "TOPIC_QOS",
     "TOPIC_TYPES",
     "TRIAL_MSGTYPE",
     "TRIAL_TOPIC",
@@ -68,6 +77,8 @@ __all__ = [
     "joint_trajectory",
     "list_episodes",
     "point_stamped",
+    "pose_stamped",
+    "qos_profile",
     "read_episode",
     "read_run",
     "scan_run",
@@ -92,11 +103,42 @@ TOPIC_TYPES: dict[str, str] = {
     "/stereo/left/camera_info": "sensor_msgs/msg/CameraInfo",
     "/stereo/right/image_raw": "sensor_msgs/msg/Image",
     "/stereo/right/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/stereo/left/pose": "geometry_msgs/msg/PoseStamped",
     "/ball/position": "geometry_msgs/msg/PointStamped",
     "/ball/crossing": "geometry_msgs/msg/PointStamped",
     TRIAL_TOPIC: TRIAL_MSGTYPE,
 }
 """The project's topics and their types (a writer may record any subset, or others)."""
+
+
+def qos_profile(*, latched: bool = False, depth: int = 10) -> Qos:
+    """The QoS a topic's publisher offers, as rosbag2 records it (``offered_qos_profiles``):
+    reliable keep-last ``depth``, transient local where ``latched`` (late joiners get the
+    last ``depth`` messages), volatile otherwise; no deadline, lifespan or lease."""
+    never = QosTime(sec=0, nsec=0)
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=depth,
+        reliability=QosReliability.RELIABLE,
+        durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+        deadline=never,
+        lifespan=never,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=never,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+#: what the project's publishers offer where it is not ``qos_profile()``: the camera pose
+#: (sim_node) and the ball crossing (tracker_node), latched, and the trial records
+#: (learner_node, the last 100 kept)
+TOPIC_QOS: dict[str, Qos] = {
+    "/stereo/left/pose": qos_profile(latched=True, depth=1),
+    "/ball/crossing": qos_profile(latched=True, depth=1),
+    TRIAL_TOPIC: qos_profile(latched=True, depth=100),
+}
+
+_DEFAULT_QOS = qos_profile()
 
 _EPISODE_RE = re.compile(r"^iter(\d{4,})_trial(\d{2,})$")
 _PARTIAL_MARK = ".partial-"
@@ -177,12 +219,19 @@ class EpisodeWriter:
     """
 
     def __init__(
-        self, path: str | os.PathLike[str], *, topics: Mapping[str, str], fsync: bool = True
+        self,
+        path: str | os.PathLike[str],
+        *,
+        topics: Mapping[str, str],
+        fsync: bool = True,
+        qos: Mapping[str, Qos] | None = None,
     ) -> None:
         """Open a new bag for ``topics`` (topic name -> ROS 2 type, e.g. ``sensor_msgs/msg/Imu``).
 
         With ``fsync`` (default) the finished files are flushed to disk before the rename,
         so a completed episode also survives a power cut (costs ~25 ms per episode here).
+        ``qos``: the offered QoS recorded per topic (default :data:`TOPIC_QOS`, else
+        :func:`qos_profile`), which ``rpgpe replay`` publishes with.
 
         Raises:
             ValueError: a topic name is not absolute, or a type is not a standard Jazzy
@@ -219,7 +268,8 @@ class EpisodeWriter:
             self._partial_root.mkdir(parents=True)
             # zstd per MCAP chunk (rosbag2's storage-level compression): about 3x smaller,
             # read by rosbags, the mcap reader and ros2 bag without extra settings
-            self._bag = McapBag(self._partial_bag, bag_template(topics))
+            offered = {t: (qos or TOPIC_QOS).get(t, _DEFAULT_QOS) for t in topics}
+            self._bag = McapBag(self._partial_bag, bag_template(topics, offered))
         except (OSError, WriterError) as exc:
             self._discard()
             raise RecordingError(f"{self.path}: cannot create bag: {exc}") from exc
@@ -412,6 +462,8 @@ _Quaternion = _T["geometry_msgs/msg/Quaternion"]
 _Vector3 = _T["geometry_msgs/msg/Vector3"]
 _Point = _T["geometry_msgs/msg/Point"]
 _PointStamped = _T["geometry_msgs/msg/PointStamped"]
+_Pose = _T["geometry_msgs/msg/Pose"]
+_PoseStamped = _T["geometry_msgs/msg/PoseStamped"]
 _JointTrajectory = _T["trajectory_msgs/msg/JointTrajectory"]
 _JointTrajectoryPoint = _T["trajectory_msgs/msg/JointTrajectoryPoint"]
 _Clock = _T["rosgraph_msgs/msg/Clock"]
@@ -566,6 +618,22 @@ def point_stamped(t_ns: int, xyz: ArrayLike, *, frame_id: str = "world") -> Any:
     return _PointStamped(header=_header(t_ns, frame_id), point=_Point(x=x, y=y, z=z))
 
 
+def pose_stamped(
+    t_ns: int, position: ArrayLike, quaternion_xyzw: ArrayLike, *, frame_id: str = "world"
+) -> Any:
+    """``geometry_msgs/msg/PoseStamped``.
+
+    Raises:
+        ValueError: ``position`` does not have 3 values or the quaternion 4.
+    """
+    x, y, z = _f64("position", position, 3).tolist()
+    qx, qy, qz, qw = _f64("quaternion_xyzw", quaternion_xyzw, 4).tolist()
+    return _PoseStamped(
+        header=_header(t_ns, frame_id),
+        pose=_Pose(position=_Point(x=x, y=y, z=z), orientation=_Quaternion(x=qx, y=qy, z=qz, w=qw)),
+    )
+
+
 def clock(t_ns: int) -> Any:
     """``rosgraph_msgs/msg/Clock``.
 
@@ -687,6 +755,14 @@ class EpisodeReader:
     def topics(self) -> dict[str, str]:
         """Topic -> ROS 2 type name."""
         return {c.topic: c.msgtype for c in self._reader.connections}
+
+    @property
+    def qos(self) -> dict[str, list[Qos]]:
+        """Topic -> the offered QoS profiles recorded for it (empty where none was)."""
+        return {
+            c.topic: list(getattr(c.ext, "offered_qos_profiles", []) or [])
+            for c in self._reader.connections
+        }
 
     @property
     def message_counts(self) -> dict[str, int]:

@@ -132,8 +132,20 @@ class RosLink:
         self.subscriptions: dict[str, Any] = {}
         self.matched = False
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        #: latched topics published once (the camera pose): their last message opens every
+        #: episode bag, stamped 0, so that a replay gives a late tracker what it needs
+        self.static: dict[str, bytes] = {}
+        self._static_waited = False
+        for topic in [t for t in record if t in STATIC_TOPICS]:
+            node.create_subscription(
+                message_class(record[topic]),
+                topic,
+                lambda data, t=topic: self.static.__setitem__(t, bytes(data)),
+                latched,
+                raw=True,
+            )
         for topic in dict.fromkeys([*record, *decode]):
-            if topic == TRIAL_TOPIC:
+            if topic == TRIAL_TOPIC or topic in STATIC_TOPICS:
                 continue
             cls = decode.get(topic) or message_class(record[topic])
             self.subscriptions[topic] = node.create_subscription(
@@ -260,7 +272,13 @@ class RosLink:
 
     # ------------------------------------------------------------------ recording
     def start_recording(self) -> None:
-        self.buffer = []
+        if not self._static_waited:  # once: latched samples arrive after discovery
+            self._static_waited = True
+            wanted = [t for t in self.topics if t in STATIC_TOPICS]
+            deadline = time.monotonic() + 3.0  # a hard limit: a driver may publish none
+            while any(t not in self.static for t in wanted) and time.monotonic() < deadline:
+                self.ex.spin_once(timeout_sec=0.05)
+        self.buffer = [(topic, 0, data) for topic, data in self.static.items()]
 
     def stop_recording(self) -> list[tuple[str, int, bytes]]:
         out, self.buffer = self.buffer or [], None
@@ -272,6 +290,8 @@ class RosLink:
 
 #: trial records kept for late subscribers of /rpgpe/trials
 TRIAL_HISTORY = 100
+#: latched topics that are published once and recorded at the start of every episode
+STATIC_TOPICS = ("/stereo/left/pose",)
 #: how often an invalid trial is run again before it is given up (kept out of the database)
 TRIAL_RETRIES = 2
 
@@ -475,9 +495,15 @@ class CartPoleOverRos(_OverRos):
             if messages:
                 t_end = max(t_end, max(t for _, t, _ in messages))
             self._finish(
-                i, params[i], float(returns[i]), ok, bool(success[i]), components,
-                sorted(messages, key=lambda m: m[1]), t_end,
-            )  # fmt: skip
+                i,
+                params[i],
+                float(returns[i]),
+                ok,
+                bool(success[i]),
+                components,
+                sorted(messages, key=lambda m: m[1]),
+                t_end,
+            )
         return TrialBatch(
             returns=returns,
             valid=valid,
@@ -516,9 +542,12 @@ class CartPoleOverRos(_OverRos):
             link.flush()
             drops_before = link.drop_counts()
             ep = CartPoleEpisode(
-                self.task, w, self._q(js)[None], self.q_min[self.joint_idx],
+                self.task,
+                w,
+                self._q(js)[None],
+                self.q_min[self.joint_idx],
                 self.q_max[self.joint_idx],
-            )  # fmt: skip
+            )
             if explorer is not None:
                 ep.explorer = explorer
             cmd, point, pub = self.cmd, self.point, self.pub_cmd
@@ -716,9 +745,12 @@ class BasketballOverRos(_OverRos):
                     terminal[i] = 0.0
                     if math.isfinite(px[i]) and math.isfinite(py[i]):
                         terminal[i] = basketball_terminal_reward(
-                            px[i : i + 1], py[i : i + 1], alpha0=task.alpha0, alpha1=task.alpha1,
+                            px[i : i + 1],
+                            py[i : i + 1],
+                            alpha0=task.alpha0,
+                            alpha1=task.alpha1,
                             goal_y=task.goal_y,
-                        )[0]  # fmt: skip
+                        )[0]
                         dist[i] = math.hypot(px[i], py[i] - task.goal_y)
                     returns[i] = terminal[i] - cost[i]
                     end = self.done.stamp if self.done is not None else c.header.stamp
@@ -742,10 +774,16 @@ class BasketballOverRos(_OverRos):
                 t_end = max(t_end, max(t for _, t, _ in messages))
             crossing = np.array([px[i], py[i]]) if ok else np.array([math.nan, math.nan])
             self._finish(
-                i, params[i], float(returns[i]), ok, bool(success[i]),
+                i,
+                params[i],
+                float(returns[i]),
+                ok,
+                bool(success[i]),
                 {"terminal": float(terminal[i]), "control_cost": float(cost[i])},
-                sorted(messages, key=lambda m: m[1]), t_end, extras={"crossing": crossing},
-            )  # fmt: skip
+                sorted(messages, key=lambda m: m[1]),
+                t_end,
+                extras={"crossing": crossing},
+            )
         return TrialBatch(
             returns=returns,
             valid=valid,
