@@ -101,3 +101,17 @@ def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
     groups = {s.group for s in ev}
     assert groups == {"L=0 S=10", "L=10 S=10", "PGPE tuned (lr=1)", "CMA-ES"}
     assert len(ev) == 20
+
+
+def test_trust_plan_compares_reuse_at_the_same_bound() -> None:
+    specs = reproduce.plan("trust", seeds=5, iterations=100)
+    assert len(specs) == len(reproduce.TRUST_KL) * 2 * 5
+    for kl in reproduce.TRUST_KL:
+        lo = [s for s in specs if s.group == f"KL<={kl:g} L=0"]
+        hi = [s for s in specs if s.group == f"KL<={kl:g} L=100"]
+        assert [s.seed for s in lo] == [s.seed for s in hi] == [0, 1, 2, 3, 4]
+        for a, b in zip(lo, hi, strict=True):
+            assert a.overrides["reuse"] == 0 and b.overrides["reuse"] == 100
+            assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
+            assert b.overrides["max_mean_kl"] == kl and b.overrides["recursions"] == 100
+            assert a.method == b.method == "riwpgpe" and a.task == "cartpole"

@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
     rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
-    rep.add_argument("experiment", choices=("fig4", "fig5", "basketball", "ablation"))
+    rep.add_argument("experiment", choices=("fig4", "fig5", "basketball", "ablation", "trust"))
     rep.add_argument(
         "--variant",
         choices=("mis", "paper"),

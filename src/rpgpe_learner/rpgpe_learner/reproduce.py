@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation")
+EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust")
 FIG4_METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
 FIG5_S = (0, 1, 2, 3, 4, 5, 10, 15, 20, 30, 40, 60, 80, 100)
 #: the ablation's grid of reuse windows L and recursions S, per task
@@ -45,6 +45,11 @@ ABLATION_GRID = {
     # 2-core machine), so its ablation is the paper's S=10 with and without reuse
     "basketball": ((0, 10), (10,)),
 }
+#: the trust-region experiment (cart-pole): the same per-tell bound on the mean's KL for
+#: L = 0 and L = 100 at S = 100, at the default's epsilon and sigma bound; does reuse pay
+#: when the step is bounded, so that a better estimate can only change its direction?
+TRUST_KL = (0.5, 2.0, 8.0)
+TRUST_REUSE = (0, 100)
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
 #: 0 .. seeds-1): PGPE's learning rate, and the default R-IW-PGPE's learning rate and sigma
 #: bound (at the largest L and S); the same seeds and criterion for both (:func:`choose`)
@@ -72,8 +77,13 @@ METHOD_LABEL = {
     "riwpgpe": "R-IW-PGPE (proposed)",
     "cmaes": "CMA-ES",
 }
-METHOD_COLOUR = {"reinforce": "0.5", "pgpe": "tab:green", "iwpgpe": "tab:blue",
-                 "riwpgpe": "tab:red", "cmaes": "tab:purple"}  # fmt: skip
+METHOD_COLOUR = {
+    "reinforce": "0.5",
+    "pgpe": "tab:green",
+    "iwpgpe": "tab:blue",
+    "riwpgpe": "tab:red",
+    "cmaes": "tab:purple",
+}
 
 
 @dataclass(frozen=True)
@@ -95,6 +105,8 @@ def experiment_task(experiment: str, task: str | None) -> str:
         return "cartpole"
     if experiment == "ablation":
         return task or "cartpole"
+    if experiment == "trust":
+        return "cartpole"
     raise ValueError(f"experiment: expected one of {EXPERIMENTS}, got {experiment!r}")
 
 
@@ -128,14 +140,36 @@ def plan(
         ]
     if experiment == "fig5":
         return [
-            RunSpec(f"S{S:03d}_seed{s}", name, "riwpgpe", s, iterations,
-                    {**v, "recursions": S}, group=f"S={S}")
+            RunSpec(
+                f"S{S:03d}_seed{s}",
+                name,
+                "riwpgpe",
+                s,
+                iterations,
+                {**v, "recursions": S},
+                group=f"S={S}",
+            )
             for S in FIG5_S
             for s in range(seeds)
-        ]  # fmt: skip
+        ]
     if experiment == "basketball":
         return [
             RunSpec(f"riwpgpe_seed{s}", name, "riwpgpe", s, iterations, dict(v), group="riwpgpe")
+            for s in range(seeds)
+        ]
+    if experiment == "trust":
+        return [
+            RunSpec(
+                f"kl{kl:g}_L{L:03d}_seed{s}",
+                name,
+                "riwpgpe",
+                s,
+                iterations,
+                {**v, "reuse": L, "recursions": 100, "max_mean_kl": kl},
+                group=f"KL<={kl:g} L={L}",
+            )
+            for kl in TRUST_KL
+            for L in TRUST_REUSE
             for s in range(seeds)
         ]
     # ablation
@@ -144,54 +178,98 @@ def plan(
     if tuned is None:  # the tuning runs
         t_seeds = TUNING_SEEDS[name] if tuning_seeds is None else tuple(tuning_seeds)
         specs = [
-            RunSpec(f"tune_pgpe_lr{lr:g}_seed{s}", name, "pgpe", s, iterations,
-                    {**v, "learning_rate": lr}, group=f"tune pgpe lr={lr:g}")
+            RunSpec(
+                f"tune_pgpe_lr{lr:g}_seed{s}",
+                name,
+                "pgpe",
+                s,
+                iterations,
+                {**v, "learning_rate": lr},
+                group=f"tune pgpe lr={lr:g}",
+            )
             for lr in PGPE_LEARNING_RATES[name]
             for s in t_seeds
-        ]  # fmt: skip
+        ]
         specs += [
-            RunSpec(f"tune_riwpgpe_lr{lr:g}_k{k:g}_seed{s}", name, "riwpgpe", s, iterations,
-                    {**v, **full, "learning_rate": lr, "max_std_shift": k},
-                    group=f"tune riwpgpe lr={lr:g} k={k:g}")
+            RunSpec(
+                f"tune_riwpgpe_lr{lr:g}_k{k:g}_seed{s}",
+                name,
+                "riwpgpe",
+                s,
+                iterations,
+                {**v, **full, "learning_rate": lr, "max_std_shift": k},
+                group=f"tune riwpgpe lr={lr:g} k={k:g}",
+            )
             for lr in RIW_TUNING[name][0]
             for k in RIW_TUNING[name][1]
             for s in t_seeds
             if len(RIW_TUNING[name][0]) * len(RIW_TUNING[name][1]) > 1
-        ]  # fmt: skip
+        ]
         return specs
     riw = tuned["riwpgpe"]
     tag = f"lr{riw['learning_rate']:g}_k{riw['max_std_shift']:g}"
     specs = [
-        RunSpec(f"L{L:03d}_S{S:03d}_{tag}_seed{s}", name, "riwpgpe", s, iterations,
-                {**v, **riw, "reuse": L, "recursions": S}, group=f"L={L} S={S}")
+        RunSpec(
+            f"L{L:03d}_S{S:03d}_{tag}_seed{s}",
+            name,
+            "riwpgpe",
+            s,
+            iterations,
+            {**v, **riw, "reuse": L, "recursions": S},
+            group=f"L={L} S={S}",
+        )
         for L in reuse
         for S in recursions
         for s in range(seeds)
-    ]  # fmt: skip
+    ]
     lr_p = tuned["pgpe"]["learning_rate"]
     specs += [
-        RunSpec(f"pgpe_tuned_lr{lr_p:g}_seed{s}", name, "pgpe", s, iterations,
-                {**v, "learning_rate": lr_p}, group=f"PGPE tuned (lr={lr_p:g})")
+        RunSpec(
+            f"pgpe_tuned_lr{lr_p:g}_seed{s}",
+            name,
+            "pgpe",
+            s,
+            iterations,
+            {**v, "learning_rate": lr_p},
+            group=f"PGPE tuned (lr={lr_p:g})",
+        )
         for s in range(seeds)
-    ]  # fmt: skip
+    ]
     specs += [
         RunSpec(f"cmaes_seed{s}", name, "cmaes", s, iterations, {}, group="CMA-ES")
         for s in range(seeds)
     ]
     # the default's safeguards, each removed on its own, and the paper's estimator (with its
     # own epsilon), at the largest L and S (1e12 stands for "no bound": JSON has no infinity)
-    for label, name_tag, extra in () if name not in SAFEGUARD_ABLATION_TASKS else (
-        ("default without truncation", f"no_truncation_{tag}", {**riw, "max_weight": 1e12}),
-        ("default without the sigma bound", f"no_sigma_bound_{tag}",
-         {**riw, "max_std_shift": 1e12}),
-        ("paper variant (eq. 4-7)", "paper",
-         {"variant": "paper", "learning_rate": PAPER_LEARNING_RATE}),
-    ):  # fmt: skip
+    for label, name_tag, extra in (
+        ()
+        if name not in SAFEGUARD_ABLATION_TASKS
+        else (
+            ("default without truncation", f"no_truncation_{tag}", {**riw, "max_weight": 1e12}),
+            (
+                "default without the sigma bound",
+                f"no_sigma_bound_{tag}",
+                {**riw, "max_std_shift": 1e12},
+            ),
+            (
+                "paper variant (eq. 4-7)",
+                "paper",
+                {"variant": "paper", "learning_rate": PAPER_LEARNING_RATE},
+            ),
+        )
+    ):
         specs += [
-            RunSpec(f"{name_tag}_seed{s}", name, "riwpgpe", s, iterations,
-                    {**v, **full, **extra}, group=label)
+            RunSpec(
+                f"{name_tag}_seed{s}",
+                name,
+                "riwpgpe",
+                s,
+                iterations,
+                {**v, **full, **extra},
+                group=label,
+            )
             for s in range(seeds)
-        ]  # fmt: skip
+        ]
     return specs
 
 
@@ -220,9 +298,15 @@ def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
             print(f"  [{spec.name}] {line}", flush=True)
 
     runner.learn(
-        task_name=spec.task, method=spec.method, iterations=spec.iterations, seed=spec.seed,
-        run_dir=run_dir, record=False, overrides=dict(spec.overrides), progress=progress,
-    )  # fmt: skip
+        task_name=spec.task,
+        method=spec.method,
+        iterations=spec.iterations,
+        seed=spec.seed,
+        run_dir=run_dir,
+        record=False,
+        overrides=dict(spec.overrides),
+        progress=progress,
+    )
     return spec.name, time.perf_counter() - t0
 
 
@@ -230,8 +314,11 @@ def _run_all(specs: list[RunSpec], out: Path, workers: int | None, t0: float) ->
     """Run the specs whose runs are not complete yet; returns the number of workers used."""
     todo = [s for s in specs if not _complete(out / "runs" / s.name, s.iterations)]
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
-    print(f"rpgpe reproduce: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
-          f"{len(todo)} to run on {n_workers} worker(s) -> {out}", flush=True)  # fmt: skip
+    print(
+        f"rpgpe reproduce: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
+        f"{len(todo)} to run on {n_workers} worker(s) -> {out}",
+        flush=True,
+    )
     if todo:
         # one BLAS thread per worker: the workers already fill the cores
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -241,8 +328,11 @@ def _run_all(specs: list[RunSpec], out: Path, workers: int | None, t0: float) ->
             for k, (name, wall) in enumerate(
                 pool.imap_unordered(_execute, [(s, str(out)) for s in todo]), 1
             ):
-                print(f"rpgpe reproduce: run {name} done in {wall:.0f} s ({k}/{len(todo)}, "
-                      f"elapsed {time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
+                print(
+                    f"rpgpe reproduce: run {name} done in {wall:.0f} s ({k}/{len(todo)}, "
+                    f"elapsed {time.perf_counter() - t0:.0f} s)",
+                    flush=True,
+                )
     return n_workers
 
 
@@ -265,28 +355,46 @@ def run_experiment(
     out.mkdir(parents=True, exist_ok=True)
     name = experiment_task(experiment, task)
     t0 = time.perf_counter()
-    print(f"rpgpe reproduce {experiment}: task {name}, variant {variant}, {seeds} seed(s), "
-          f"{iterations} iterations per run -> {out}", flush=True)  # fmt: skip
+    print(
+        f"rpgpe reproduce {experiment}: task {name}, variant {variant}, {seeds} seed(s), "
+        f"{iterations} iterations per run -> {out}",
+        flush=True,
+    )
     tuning: dict[str, Any] | None = None
     tuned = None
     if experiment == "ablation":
-        tune = plan(experiment, seeds=seeds, iterations=iterations, variant=variant, task=name,
-                    tuning_seeds=tuning_seeds)  # fmt: skip
+        tune = plan(
+            experiment,
+            seeds=seeds,
+            iterations=iterations,
+            variant=variant,
+            task=name,
+            tuning_seeds=tuning_seeds,
+        )
         _run_all(tune, out, workers, t0)
-        tuning = {m: choose(out, [s for s in tune if s.method == m], name)
-                  for m in ("pgpe", "riwpgpe") if any(s.method == m for s in tune)}  # fmt: skip
+        tuning = {
+            m: choose(out, [s for s in tune if s.method == m], name)
+            for m in ("pgpe", "riwpgpe")
+            if any(s.method == m for s in tune)
+        }
         if "riwpgpe" not in tuning:  # one setting: nothing to choose
             (lr,), (k,) = RIW_TUNING[name]
-            tuning["riwpgpe"] = {"chosen": {"learning_rate": lr, "max_std_shift": k},
-                                 "seeds": [], "criterion": "not tuned (one setting)",
-                                 "grid": {}}  # fmt: skip
+            tuning["riwpgpe"] = {
+                "chosen": {"learning_rate": lr, "max_std_shift": k},
+                "seeds": [],
+                "criterion": "not tuned (one setting)",
+                "grid": {},
+            }
         tuned = {m: t["chosen"] for m, t in tuning.items()}
-        print(f"rpgpe reproduce: chosen on seeds {tuning['pgpe']['seeds']}: {tuned}",
-              flush=True)  # fmt: skip
+        print(f"rpgpe reproduce: chosen on seeds {tuning['pgpe']['seeds']}: {tuned}", flush=True)
     specs = plan(
-        experiment, seeds=seeds, iterations=iterations, variant=variant, task=name,
+        experiment,
+        seeds=seeds,
+        iterations=iterations,
+        variant=variant,
+        task=name,
         tuned=tuned,
-    )  # fmt: skip
+    )
     n_workers = _run_all(specs, out, workers, t0)
     rows = collect(out, specs)
     write_csv(out / f"{experiment}.csv", rows)
@@ -303,6 +411,8 @@ def run_experiment(
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1))
     if experiment == "ablation":
         png = plot_ablation(name, specs, rows, out / f"{experiment}.png")
+    elif experiment == "trust":
+        png = plot_trust(specs, rows, out / f"{experiment}.png")
     else:
         png = plot_experiment(experiment, name, specs, rows, out / f"{experiment}.png")
     print(f"rpgpe reproduce: {out / f'{experiment}.csv'}, {png}, {out / 'metrics.json'}")
@@ -327,8 +437,7 @@ def choose(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
         m = [_run_metrics([r for r in rows if r["run"] == s.name], task) for s in runs]
         score = tuple(_median_inf([x[k] for x in m]) for k in criteria)
         label = ", ".join(f"{k}={v:g}" for k, v in key)
-        grid[label] = {"median_trials": dict(zip(criteria, score, strict=True)),
-                       "per_seed": m}  # fmt: skip
+        grid[label] = {"median_trials": dict(zip(criteria, score, strict=True)), "per_seed": m}
         scored.append((tuple(math.inf if v is None else v for v in score), order, key))
     best = min(scored)[2]
     return {
@@ -345,8 +454,10 @@ def _run_times(out: Path, specs: list[RunSpec]) -> dict[str, float]:
     for s in specs:
         doc = json.loads((out / "runs" / s.name / "summary.json").read_text())
         per[s.name] = round(float(doc.get("elapsed_s") or 0.0), 1)
-    return {"sum_over_runs": round(sum(per.values()), 1), "median_run": float(
-        np.median(list(per.values())))}  # fmt: skip
+    return {
+        "sum_over_runs": round(sum(per.values()), 1),
+        "median_run": float(np.median(list(per.values()))),
+    }
 
 
 def collect(out: Path, specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
@@ -357,26 +468,43 @@ def collect(out: Path, specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
         doc = json.loads((out / "runs" / s.name / "summary.json").read_text())
         its = doc["iterations"][: s.iterations]
         for r in its:
-            rows.append({
-                "run": s.name, "group": s.group, "method": s.method, "seed": s.seed,
-                "iteration": r["iteration"] + 1, "trials": r["trials_so_far"],
-                "trials_before": r["trials_so_far"] - r["valid"],
-                "mean_return": r["mean_return"], "max_return": r["max_return"],
-                "success_rate": r["success_rate"],
-                "mean_policy_return": r.get("mean_policy_return"),
-                "mean_policy_success": r.get("mean_policy_success"),
-                "successes": r.get("successes") or [],
-            })  # fmt: skip
+            rows.append(
+                {
+                    "run": s.name,
+                    "group": s.group,
+                    "method": s.method,
+                    "seed": s.seed,
+                    "iteration": r["iteration"] + 1,
+                    "trials": r["trials_so_far"],
+                    "trials_before": r["trials_so_far"] - r["valid"],
+                    "mean_return": r["mean_return"],
+                    "max_return": r["max_return"],
+                    "success_rate": r["success_rate"],
+                    "mean_policy_return": r.get("mean_policy_return"),
+                    "mean_policy_success": r.get("mean_policy_success"),
+                    "successes": r.get("successes") or [],
+                }
+            )
         final = doc.get("final_mean_policy")
         if final is not None and its:
             last = its[-1]["trials_so_far"]
-            rows.append({
-                "run": s.name, "group": s.group, "method": s.method, "seed": s.seed,
-                "iteration": len(its) + 1, "trials": last, "trials_before": last,
-                "mean_return": None, "max_return": None, "success_rate": None,
-                "mean_policy_return": final["return"], "mean_policy_success": final["success"],
-                "successes": [],
-            })  # fmt: skip
+            rows.append(
+                {
+                    "run": s.name,
+                    "group": s.group,
+                    "method": s.method,
+                    "seed": s.seed,
+                    "iteration": len(its) + 1,
+                    "trials": last,
+                    "trials_before": last,
+                    "mean_return": None,
+                    "max_return": None,
+                    "success_rate": None,
+                    "mean_policy_return": final["return"],
+                    "mean_policy_success": final["success"],
+                    "successes": [],
+                }
+            )
     return rows
 
 
@@ -454,6 +582,12 @@ def summarise(
     }
     if experiment == "fig4":
         metrics["ratios_pgpe_over_riwpgpe"] = _ratios(groups, "pgpe", "riwpgpe")
+    if experiment == "trust":
+        lo, hi = TRUST_REUSE
+        metrics["reuse_ratio_L0_over_Lmax"] = {
+            f"KL<={kl:g}": _ratios(groups, f"KL<={kl:g} L={lo}", f"KL<={kl:g} L={hi}")
+            for kl in TRUST_KL
+        }
     if experiment == "ablation":
         reuse, recursions = ABLATION_GRID[task]
         lo, hi = min(reuse), max(reuse)
@@ -526,8 +660,9 @@ def plot_experiment(
 
     group_names = list(dict.fromkeys(s.group for s in specs))
     many = len(group_names) > 6
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 7.5), sharex=True,
-                                  gridspec_kw={"height_ratios": [1, 1]})  # fmt: skip
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(8, 7.5), sharex=True, gridspec_kw={"height_ratios": [1, 1]}
+    )
     cmap = plt.get_cmap("turbo" if experiment == "fig5" else "tab10")
     for k, g in enumerate(group_names):
         runs = [s.name for s in specs if s.group == g]
@@ -543,10 +678,13 @@ def plot_experiment(
             rs = [r for r in rows if r["run"] == n and r["mean_return"] is not None]
             curves.append(([r["trials"] for r in rs], [r["mean_return"] for r in rs]))
             ev = [r for r in rows if r["run"] == n and r["mean_policy_return"] is not None]
-            pol.append((
-                [r["trials_before"] for r in ev], [r["mean_policy_return"] for r in ev],
-                [bool(r["mean_policy_success"]) for r in ev],
-            ))  # fmt: skip
+            pol.append(
+                (
+                    [r["trials_before"] for r in ev],
+                    [r["mean_policy_return"] for r in ev],
+                    [bool(r["mean_policy_success"]) for r in ev],
+                )
+            )
         n_pts = min(len(c[0]) for c in curves)
         x = np.asarray(curves[0][0][:n_pts], dtype=float)
         y = np.array([c[1][:n_pts] for c in curves], dtype=float)
@@ -571,13 +709,18 @@ def plot_experiment(
         "ablation": f"Ablation on the {task}: reuse window L x recursions S, and peers",
     }[experiment]
     n_seeds = len(specs) // len(group_names)
-    ax.set_title(title + f"\nthick: median over {n_seeds} seeds" + ("" if many else
-                 "; thin: each seed"), fontsize=10)  # fmt: skip
+    ax.set_title(
+        title + f"\nthick: median over {n_seeds} seeds" + ("" if many else "; thin: each seed"),
+        fontsize=10,
+    )
     ax.set_ylabel("mean return of the iteration's trials")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2 if many else 1, loc="lower right")
-    ax2.set_ylabel("return of the mean policy\n(dots: it succeeds)" if not many else
-                   "return of the mean policy\n(median over seeds)")  # fmt: skip
+    ax2.set_ylabel(
+        "return of the mean policy\n(dots: it succeeds)"
+        if not many
+        else "return of the mean policy\n(median over seeds)"
+    )
     ax2.set_xlabel("trials")
     ax2.grid(alpha=0.3)
     fig.tight_layout()
@@ -604,20 +747,50 @@ def plot_ablation(task: str, specs: list[RunSpec], rows: list[dict[str, Any]], p
     """One column per number of recursions S (a line per reuse window L) and one for the
     peers; top: the iteration's mean return, bottom: the mean policy's (dots: success).
     Thin lines are seeds, thick ones their median."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     reuse, recursions = ABLATION_GRID[task]
     groups = list(dict.fromkeys(s.group for s in specs))
     peers = [g for g in groups if not g.startswith("L=")] + [f"L={max(reuse)} S={max(recursions)}"]
     columns = [[f"L={L} S={S}" for L in reuse] for S in recursions] + [peers]
     titles = [f"S = {S}" for S in recursions] + ["peers vs. the default"]
-    fig, axes = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 7), sharex=True,
-                             sharey="row", squeeze=False)  # fmt: skip
+    n_seeds = len([s for s in specs if s.group == groups[0]])
+    title = (
+        f"Ablation on the {task}: reuse window L x recursions S, and peers "
+        f"({n_seeds} seeds each: thin lines; thick: median)"
+    )
+    return _plot_columns(columns, titles, specs, rows, title, png)
+
+
+def plot_trust(specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> Path:
+    """One column per trust region (bound on the mean's KL per tell), L = 0 against
+    L = 100 in each; layout as :func:`plot_ablation`."""
+    columns = [[f"KL<={kl:g} L={L}" for L in TRUST_REUSE] for kl in TRUST_KL]
+    titles = [f"mean KL per tell <= {kl:g} nats, S = 100" for kl in TRUST_KL]
+    n_seeds = len({s.seed for s in specs})
+    title = (
+        f"Reuse at the same trust region (cart-pole; {n_seeds} seeds each: thin lines; "
+        "thick: median)"
+    )
+    return _plot_columns(columns, titles, specs, rows, title, png)
+
+
+def _plot_columns(
+    columns: list[list[str]],
+    titles: list[str],
+    specs: list[RunSpec],
+    rows: list[dict[str, Any]],
+    title: str,
+    png: Path,
+) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        2, len(columns), figsize=(4.2 * len(columns), 7), sharex=True, sharey="row", squeeze=False
+    )
     palette = plt.get_cmap("tab10")
-    for c, (names, title) in enumerate(zip(columns, titles, strict=True)):
+    for c, (names, col_title) in enumerate(zip(columns, titles, strict=True)):
         for k, g in enumerate(names):
             colour = palette(k)
             runs = [s.name for s in specs if s.group == g]
@@ -627,24 +800,26 @@ def plot_ablation(task: str, specs: list[RunSpec], rows: list[dict[str, Any]], p
                 axes[0, c].plot(cv[0], cv[1], color=colour, lw=0.5, alpha=0.35)
                 axes[1, c].plot(cv[2], cv[3], color=colour, lw=0.5, alpha=0.35)
                 hit = np.asarray(cv[4], dtype=bool)
-                axes[1, c].plot(np.asarray(cv[2])[hit], np.asarray(cv[3], dtype=float)[hit],
-                                "o", color=colour, ms=2)  # fmt: skip
+                axes[1, c].plot(
+                    np.asarray(cv[2])[hit],
+                    np.asarray(cv[3], dtype=float)[hit],
+                    "o",
+                    color=colour,
+                    ms=2,
+                )
             y = np.array([cv[1][:n_pts] for cv in curves], dtype=float)
-            axes[0, c].plot(curves[0][0][:n_pts], np.median(y, axis=0), color=colour, lw=2,
-                            label=g)  # fmt: skip
+            axes[0, c].plot(curves[0][0][:n_pts], np.median(y, axis=0), color=colour, lw=2, label=g)
             n_ev = min(len(cv[2]) for cv in curves)
             yp = np.array([cv[3][:n_ev] for cv in curves], dtype=float)
             axes[1, c].plot(curves[0][2][:n_ev], np.median(yp, axis=0), color=colour, lw=2)
-        axes[0, c].set_title(title, fontsize=10)
+        axes[0, c].set_title(col_title, fontsize=10)
         axes[0, c].legend(fontsize=7, loc="lower right")
         axes[1, c].set_xlabel("trials")
         for ax in axes[:, c]:
             ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("mean return of the iteration's trials")
     axes[1, 0].set_ylabel("return of the mean policy (dots: success)")
-    n_seeds = len([s for s in specs if s.group == groups[0]])
-    fig.suptitle(f"Ablation on the {task}: reuse window L x recursions S, and peers "
-                 f"({n_seeds} seeds each: thin lines; thick: median)", fontsize=11)  # fmt: skip
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
