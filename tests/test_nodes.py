@@ -187,12 +187,21 @@ def test_bad_input_is_dropped_logged_and_posture_held(
         dict(q=home[:4]),  # wrong length
         dict(q=[float("nan"), *home[1:]]),
         dict(q=[5.0, *home[1:]]),  # torso_yaw beyond its range
+        dict(q=home, qd=[0.0, 1e6, 0.0, 0.0, 0.0]),  # 1e6 rad/s: beyond ros.max_velocity
     ]
     for i, case in enumerate(bad):
-        L.command(0, case["q"], None, case.get("names", ARM))
+        L.command(0, case["q"], case.get("qd"), case.get("names", ARM))
         assert L.spin_until(lambda i=i: L.dropped.get("/sim/dropped") == i + 1), case
+    # a trajectory whose points imply 50 rad/s (1 rad in 20 ms), with no velocities given
+    fast = JointTrajectory(joint_names=ARM)
+    for k, dq in ((1, 0.0), (11, 1.0)):
+        pt = JointTrajectoryPoint(positions=[home[0], home[1] + dq, *home[2:]])
+        pt.time_from_start.nanosec = k * DT_NS
+        fast.points.append(pt)
+    L.cmd.publish(fast)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == len(bad) + 1)
     L.command(7, home)  # stale stamp: the sim is at t = 0
-    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 5)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == len(bad) + 2)
     imu = Imu()
     imu.header.stamp.sec = 1
     imu.angular_velocity.y = float("inf")
@@ -210,6 +219,31 @@ def test_bad_input_is_dropped_logged_and_posture_held(
     assert "dropped message #1: joint_commands: expected distinct names" in log
     blog = (tmp_path / "logs" / "bridge_node.log").read_text()
     assert "dropped message #1: psmove/imu: expected a finite angular velocity" in blog
+
+
+def test_estop_holds_the_posture_refuses_commands_until_released(
+    system: tuple[Bringup, Learner], tmp_path: Path
+) -> None:
+    from rpgpe_learner.estop import set_estop
+
+    b, L = system
+    assert L.call("/sim/reset").success
+    assert L.spin_until(lambda: 0 in L.js)
+    home = [L.js[0].position[L.js[0].name.index(n)] for n in ARM]
+    target = [home[0], home[1] + 0.3, *home[2:]]
+    assert set_estop(True, domain_id=b.domain_id) < 10.0  # sim/estopped confirms
+    for _ in range(3):
+        L.command(0, target)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 3)
+    L.spin_until(lambda: False, 0.3)
+    assert sorted(L.js) == [0]  # nothing moved
+    assert set_estop(False, domain_id=b.domain_id) < 10.0
+    L.command(0, target)
+    assert L.spin_until(lambda: DT_NS in L.js)  # commands are accepted again
+    log = (tmp_path / "logs" / "sim_node.log").read_text()
+    assert "E-STOP engaged (/estop true)" in log and "e-stop released" in log
+    assert "joint_commands: e-stop engaged; holding posture" in log
+    b.check_alive()
 
 
 def test_tracker_drops_images_of_the_wrong_encoding_or_size(tmp_path: Path) -> None:

@@ -62,9 +62,12 @@ class Listener:
         self.lock = threading.Lock()
         for topic, msgtype in topics.items():
             self.node.create_subscription(
-                message_class(msgtype), topic, self._store(topic), QoSProfile(depth=5000),
+                message_class(msgtype),
+                topic,
+                self._store(topic),
+                QoSProfile(depth=5000),
                 raw=True,
-            )  # fmt: skip
+            )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -115,17 +118,26 @@ def cartpole_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str,
     try:
         t0 = time.monotonic()
         summary = learn_over_ros(
-            task_name="cartpole", method="riwpgpe", iterations=2, seed=3, run_dir=run,
-            progress=lines.append, domain_id=domain,
-        )  # fmt: skip
+            task_name="cartpole",
+            method="riwpgpe",
+            iterations=2,
+            seed=3,
+            run_dir=run,
+            progress=lines.append,
+            domain_id=domain,
+        )
         wall = time.monotonic() - t0
         deadline = time.monotonic() + 5
         while len(listener.messages(TRIAL_TOPIC)) < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
         yield {
-            "run": run, "summary": summary, "lines": lines, "wall": wall, "domain": domain,
+            "run": run,
+            "summary": summary,
+            "lines": lines,
+            "wall": wall,
+            "domain": domain,
             "published": [decode_record(d) for d in listener.messages(TRIAL_TOPIC)],
-        }  # fmt: skip
+        }
     finally:
         listener.close()
 
@@ -139,9 +151,13 @@ def test_cartpole_over_ros_learns_and_matches_inprocess_bit_for_bit(
     assert [row["valid"] for row in summary["iterations"]] == [10, 10]
     assert sum("iter    2/2" in line for line in cartpole_run["lines"]) == 1  # progress shown
     ref = runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=2, seed=3, run_dir=tmp_path,
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=2,
+        seed=3,
+        run_dir=tmp_path,
         progress=None,
-    )  # fmt: skip
+    )
     ros_returns = returns_of(cartpole_run["run"])
     assert ros_returns.shape == (20,)
     for a, b in zip(ref["iterations"], summary["iterations"], strict=True):
@@ -159,16 +175,30 @@ def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, A
     ]
     ep = R.read_episode(paths[3])
     steps = 1000
-    assert ep.topics == {**{t: R.TOPIC_TYPES[t] for t in (
-        "/clock", "/joint_states", "/joint_commands", "/psmove/imu", "/cartpole/joint_states")},
-        TRIAL_TOPIC: R.TRIAL_MSGTYPE}  # fmt: skip
+    assert ep.topics == {
+        **{
+            t: R.TOPIC_TYPES[t]
+            for t in (
+                "/clock",
+                "/joint_states",
+                "/joint_commands",
+                "/psmove/imu",
+                "/cartpole/joint_states",
+            )
+        },
+        TRIAL_TOPIC: R.TRIAL_MSGTYPE,
+    }
     counts = {t: ep.count(t) for t in ep.topics}
     # states at t_0 .. t_K (reset + one per command), commands at t_0 .. t_{K-1}; the Imu
     # stamped 0 is the reset's announcement
     assert counts == {
-        "/clock": steps + 1, "/joint_states": steps + 1, "/cartpole/joint_states": steps + 1,
-        "/psmove/imu": steps + 1, "/joint_commands": steps, TRIAL_TOPIC: 1,
-    }  # fmt: skip
+        "/clock": steps + 1,
+        "/joint_states": steps + 1,
+        "/cartpole/joint_states": steps + 1,
+        "/psmove/imu": steps + 1,
+        "/joint_commands": steps,
+        TRIAL_TOPIC: 1,
+    }
     stamps = [t for t, _ in ep.messages["/cartpole/joint_states"]]
     assert stamps == [k * 2_000_000 for k in range(steps + 1)]
     for t, msg in ep.messages["/joint_states"]:
@@ -197,11 +227,25 @@ def test_a_ros_recorded_bag_replays_its_messages(
         time.sleep(0.5)
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         out = subprocess.run(
-            [sys.executable, "-m", "rpgpe_learner.player", str(bag), "--rate", "0",
-             "--wait-for-subscribers", "1", "--flush-timeout", "0.5", "--topics",
-             "/cartpole/joint_states"],
-            env=env, capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "rpgpe_learner.player",
+                str(bag),
+                "--rate",
+                "0",
+                "--wait-for-subscribers",
+                "1",
+                "--flush-timeout",
+                "0.5",
+                "--topics",
+                "/cartpole/joint_states",
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert out.returncode == 0, out.stdout + out.stderr
         deadline = time.monotonic() + 5
         while len(listener.messages("/cartpole/joint_states")) < len(recorded):
@@ -237,10 +281,16 @@ def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
 
     with pytest.raises(NodeDied) as died:
         learn_over_ros(
-            task_name="cartpole", method="riwpgpe", iterations=3, seed=5, run_dir=run,
-            overrides=overrides, progress=None, domain_id=new_domain(),
+            task_name="cartpole",
+            method="riwpgpe",
+            iterations=3,
+            seed=5,
+            run_dir=run,
+            overrides=overrides,
+            progress=None,
+            domain_id=new_domain(),
             on_started=kill_when_iteration_1_started,
-        )  # fmt: skip
+        )
     assert killed.is_set()
     assert died.value.name == "learner_node" and died.value.returncode == -signal.SIGKILL
     before = {(r.iteration, r.trial): r for r in R.read_run(run)}
@@ -254,9 +304,14 @@ def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
         assert after[key] == record
     ref = tmp_path / "uninterrupted"
     runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=3, seed=5, run_dir=ref,
-        overrides=overrides, progress=None,
-    )  # fmt: skip
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=3,
+        seed=5,
+        run_dir=ref,
+        overrides=overrides,
+        progress=None,
+    )
     assert np.array_equal(returns_of(ref), returns_of(run))
 
 
@@ -282,19 +337,83 @@ def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Pat
 
     with pytest.raises(NodeStopped) as stopped:
         learn_over_ros(
-            task_name="cartpole", method="riwpgpe", iterations=3, seed=6, run_dir=run,
-            overrides=overrides, progress=None, domain_id=new_domain(),
+            task_name="cartpole",
+            method="riwpgpe",
+            iterations=3,
+            seed=6,
+            run_dir=run,
+            overrides=overrides,
+            progress=None,
+            domain_id=new_domain(),
             on_started=stop_sim_when_iteration_1_started,
-        )  # fmt: skip
+        )
     assert stopped.value.name == "sim_node" and stopped_at
     assert time.monotonic() - stopped_at[0] < 2.0 + 15.0  # grace + stopping the nodes
     summary = resume_over_ros(run, progress=None, domain_id=new_domain())
     assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
     ref = tmp_path / "uninterrupted"
     runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=3, seed=6, run_dir=ref,
-        overrides=overrides, progress=None,
-    )  # fmt: skip
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=3,
+        seed=6,
+        run_dir=ref,
+        overrides=overrides,
+        progress=None,
+    )
+    assert np.array_equal(returns_of(ref), returns_of(run))
+
+
+def test_an_estop_stops_the_run_at_once_and_it_resumes(tmp_path: Path) -> None:
+    """`rpgpe estop` mid-run: sim_node holds and refuses commands, the learner stops without
+    retrying (one clear error), and --resume completes the run with the same returns."""
+    from rpgpe_learner.estop import set_estop
+    from rpgpe_learner.ros_transport import RosTransportError
+
+    run = tmp_path / "estop"
+    overrides = {"trials": 4, "duration": 0.3}
+    domain = new_domain()
+    engaged_at: list[float] = []
+
+    def estop_when_iteration_1_started(b: Bringup) -> None:
+        target = R.episode_path(run, 1, 1)
+
+        def watch() -> None:
+            deadline = time.monotonic() + 60
+            while not target.exists() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            set_estop(True, domain_id=domain)
+            engaged_at.append(time.monotonic())
+
+        threading.Thread(target=watch, daemon=True).start()
+
+    with pytest.raises(RosTransportError, match="e-stop is engaged"):
+        learn_over_ros(
+            task_name="cartpole",
+            method="riwpgpe",
+            iterations=3,
+            seed=8,
+            run_dir=run,
+            overrides=overrides,
+            progress=None,
+            domain_id=domain,
+            on_started=estop_when_iteration_1_started,
+        )
+    assert engaged_at and time.monotonic() - engaged_at[0] < 12.0  # no 5 s retries
+    log = (run / "logs" / "learner_node.log").read_text()
+    assert "e-stop: the robot's e-stop is engaged" in log and "running it again" not in log
+    summary = resume_over_ros(run, progress=None, domain_id=new_domain())
+    assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
+    ref = tmp_path / "uninterrupted"
+    runner.learn(
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=3,
+        seed=8,
+        run_dir=ref,
+        overrides=overrides,
+        progress=None,
+    )
     assert np.array_equal(returns_of(ref), returns_of(run))
 
 
@@ -303,9 +422,15 @@ def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Pat
 
 def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     summary = learn_over_ros(
-        task_name="basketball", method="riwpgpe", iterations=2, seed=0, run_dir=tmp_path,
-        overrides={"trials": 2}, progress=None, domain_id=new_domain(),
-    )  # fmt: skip
+        task_name="basketball",
+        method="riwpgpe",
+        iterations=2,
+        seed=0,
+        run_dir=tmp_path,
+        overrides={"trials": 2},
+        progress=None,
+        domain_id=new_domain(),
+    )
     rows = summary["iterations"]
     assert [row["iteration"] for row in rows] == [0, 1] and summary["transport"] == "ros"
     assert [row["valid"] for row in rows] == [2, 2]
@@ -336,10 +461,18 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     # the in-process runner mirrors the nodes (frames, stamps, end of flight): same returns
     ref = tmp_path / "inprocess"
     runner.learn(
-        task_name="basketball", method="riwpgpe", iterations=2, seed=0, run_dir=ref,
-        record=False, overrides={"trials": 2}, progress=None,
-    )  # fmt: skip
+        task_name="basketball",
+        method="riwpgpe",
+        iterations=2,
+        seed=0,
+        run_dir=ref,
+        record=False,
+        overrides={"trials": 2},
+        progress=None,
+    )
     ros_rows = [(r["mean_return"], r["max_return"]) for r in rows]
-    ref_rows = [(r["mean_return"], r["max_return"]) for r in json.loads(
-        (ref / "summary.json").read_text())["iterations"]]  # fmt: skip
+    ref_rows = [
+        (r["mean_return"], r["max_return"])
+        for r in json.loads((ref / "summary.json").read_text())["iterations"]
+    ]
     assert ros_rows == ref_rows

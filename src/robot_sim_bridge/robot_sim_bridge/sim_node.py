@@ -31,7 +31,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
-from std_msgs.msg import Header, String, UInt32
+from std_msgs.msg import Bool, Header, String, UInt32
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -91,6 +91,12 @@ class SimNode(Node):
                 ("plane_height", 1.0, "m, the flight ends once the ball is below it, falling"),
                 ("ack_timeout", 5.0, "s of wall time to wait for a frame ack (lockstep)"),
                 ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted"),
+                (
+                    "max_velocity",
+                    20.0,
+                    "rad/s: commanded or implied joint speeds above it "
+                    "are refused (the learner clips at 4 and 12)",
+                ),
             ]
         ):
             self.declare_parameter(f"ros.{key}", value, read_only(what))
@@ -103,6 +109,9 @@ class SimNode(Node):
         self.plane_height = float(self.get_parameter("ros.plane_height").value)
         self.ack_timeout = float(self.get_parameter("ros.ack_timeout").value)
         self.tol = float(self.get_parameter("ros.joint_tolerance").value)
+        self.max_velocity = float(self.get_parameter("ros.max_velocity").value)
+        if not self.max_velocity > 0:
+            raise ValueError(f"ros.max_velocity: expected > 0 rad/s, got {self.max_velocity}")
         self.sim = core.CBiSim(**p)
         self.index = {n: i for i, n in enumerate(core.JOINT_NAMES)}
 
@@ -121,6 +130,13 @@ class SimNode(Node):
         self.pub_done = self.create_publisher(Header, "sim/trial_done", latched)
         self.create_subscription(JointTrajectory, "joint_commands", self.on_command, qos)
         self.create_service(Trigger, "sim/reset", self.on_reset)
+        # emergency stop: /estop true (from anyone: stopping is the safe direction) holds
+        # the posture and refuses every command until /estop false; the state is latched
+        # on sim/estopped, which the learner watches (docs/ros_protocol.md)
+        self.estopped = False
+        self.pub_estopped = self.create_publisher(Bool, "sim/estopped", latched)
+        self.pub_estopped.publish(Bool(data=False))
+        self.create_subscription(Bool, "/estop", self.on_estop, latched)
         # the robot description, generated from the MJCF: robot_state_publisher (its
         # robot_description parameter) + RViz or Foxglove draw the arm from joint_states
         self.create_publisher(String, "robot_description", latched).publish(
@@ -199,7 +215,27 @@ class SimNode(Node):
         response.message = f"reset: t = 0, home posture, {self.dropped} dropped so far"
         return response
 
+    def on_estop(self, msg: Bool) -> None:
+        engage = bool(msg.data)
+        if engage == self.estopped:
+            return
+        self.estopped = engage
+        if engage:
+            self.plan = None  # a trajectory being executed stops where it is
+            q = self.sim.qpos()
+            self.sim.command(q, np.zeros_like(q), list(core.JOINT_NAMES))
+            self.get_logger().error(
+                "E-STOP engaged (/estop true): holding the posture, refusing every command "
+                "until /estop false"
+            )
+        else:
+            self.get_logger().warning("e-stop released (/estop false): commands accepted again")
+        self.pub_estopped.publish(Bool(data=engage))
+
     def on_command(self, msg: JointTrajectory) -> None:
+        if self.estopped:
+            self.drop("joint_commands: e-stop engaged; holding posture")
+            return
         error = self.validate(msg)
         if error is not None:
             self.drop(f"joint_commands: {error}; holding posture")
@@ -387,6 +423,20 @@ class SimNode(Node):
             if np.any(q < lo) or np.any(q > hi):
                 bad = [n for n, v, a, b in zip(names, q, lo, hi, strict=True) if not a <= v <= b]
                 return f"point {i}: expected positions inside the joint range, got {bad} outside"
+            fast = [(n, v) for n, v in zip(names, qd, strict=False) if abs(v) > self.max_velocity]
+            if i:  # the speed a trajectory implies between its points counts too
+                dt = (to_ns(pt.time_from_start) - to_ns(msg.points[i - 1].time_from_start)) / NS
+                q_prev = np.asarray(msg.points[i - 1].positions)
+                implied = np.abs(q - q_prev) / dt
+                fast += [
+                    (n, v) for n, v in zip(names, implied, strict=True) if v > self.max_velocity
+                ]
+            if fast:
+                n, v = fast[0]
+                return (
+                    f"point {i}: expected joint speeds within ros.max_velocity = "
+                    f"{self.max_velocity:g} rad/s, got {abs(v):.3g} rad/s on {n}"
+                )
         return None
 
     def drop(self, why: str) -> None:

@@ -189,6 +189,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="run benchmarks and print their figures")
     bench.add_argument("what", nargs="?", default="all", help="core | sim | inprocess | all")
 
+    estop = sub.add_parser(
+        "estop", help="engage (or --release) the robot's emergency stop over ROS"
+    )
+    estop.add_argument("--release", action="store_true", help="release an engaged e-stop")
+    estop.add_argument(
+        "--domain-id",
+        type=int,
+        default=None,
+        help="ROS_DOMAIN_ID of the run (default: the exported ROS_DOMAIN_ID, else 0)",
+    )
+
     replay = sub.add_parser("replay", help="publish a recorded episode (see episode_player)")
     replay.add_argument("args", nargs=argparse.REMAINDER)
     return parser
@@ -366,6 +377,18 @@ def main(argv: list[str] | None = None) -> int:
             from rpgpe_learner import bench as bench_mod
 
             return bench_mod.main(args.what)
+        if args.command == "estop":
+            import os
+
+            from rpgpe_learner.estop import set_estop
+
+            domain = args.domain_id
+            if domain is None:
+                domain = int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+            seconds = set_estop(not args.release, domain_id=domain)
+            what = "released" if args.release else "ENGAGED"
+            print(f"rpgpe estop: {what} on domain {domain} (confirmed in {seconds:.2f} s)")
+            return 0
         if args.command == "replay":
             from rpgpe_learner import player
 
@@ -393,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 #: failures of a run (not of its arguments): reported in one line with exit code 1
-_RUN_FAILURES = {"BringupError", "RosTransportError", "RecordingError"}
+_RUN_FAILURES = {"BringupError", "RosTransportError", "RecordingError", "EstopNotConfirmed"}
 
 
 if __name__ == "__main__":

@@ -28,7 +28,12 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from rpgpe_learner import runner
-from rpgpe_learner.ros_backend import BasketballOverRos, CartPoleOverRos
+from rpgpe_learner.ros_backend import (
+    EXIT_ESTOP,
+    BasketballOverRos,
+    CartPoleOverRos,
+    EmergencyStop,
+)
 from rpgpe_learner.tasks import BasketballTask, CartPoleTask
 
 PARAMETERS: tuple[tuple[str, Any], ...] = (
@@ -179,6 +184,10 @@ def main(args: list[str] | None = None) -> None:
         )
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 130
+    except EmergencyStop as exc:
+        if node is not None:
+            node.get_logger().error(f"e-stop: {exc}")
+        code = EXIT_ESTOP
     finally:
         if node is not None:
             node.destroy_node()

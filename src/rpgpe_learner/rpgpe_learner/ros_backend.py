@@ -64,6 +64,17 @@ class TrialStalled(Exception):
     """An awaited message did not come within the watchdog timeout."""
 
 
+class EmergencyStop(RuntimeError):
+    """The robot reports its e-stop engaged (``/sim/estopped`` true): the run stops at once,
+    without retrying the trial; what was completed is recorded and ``--resume`` continues."""
+
+
+#: learner_node's exit code when the robot's e-stop stopped the run
+EXIT_ESTOP = 3
+#: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
+ESTOP_STATE_TOPIC = "/sim/estopped"
+
+
 def cdr_stamp_ns(data: bytes | memoryview) -> int:
     """The leading ``builtin_interfaces/Time`` of a CDR message (header stamp or Clock), ns.
 
@@ -111,7 +122,7 @@ class RosLink:
     ) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
-        from std_msgs.msg import Float64MultiArray, UInt32
+        from std_msgs.msg import Bool, Float64MultiArray, UInt32
         from std_srvs.srv import Trigger
 
         from rpgpe_learner.player import message_class
@@ -155,11 +166,25 @@ class RosLink:
             node.create_subscription(
                 UInt32, topic, lambda m, t=topic: self.drops.__setitem__(t, int(m.data)), latched
             )
+        self.estopped = False
+        node.create_subscription(Bool, ESTOP_STATE_TOPIC, self._on_estop, latched)
         # the trial records stay available to late joiners (a recorder, a dashboard): the
         # last TRIAL_HISTORY of them, transient local
         history = QoSProfile(depth=TRIAL_HISTORY, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_trials = node.create_publisher(Float64MultiArray, TRIAL_TOPIC, history)
         self._clients: dict[str, Any] = {}
+
+    def _on_estop(self, msg: Any) -> None:
+        self.estopped = bool(msg.data)
+
+    def check_estop(self) -> None:
+        """Raise :class:`EmergencyStop` while the robot reports its e-stop engaged."""
+        if self.estopped:
+            raise EmergencyStop(
+                f"the robot's e-stop is engaged ({ESTOP_STATE_TOPIC} true): the run stops "
+                "after its last completed trial; release it (rpgpe estop --release) and "
+                "continue with --resume"
+            )
 
     def _on_raw(self, topic: str, cls: Any) -> Callable[[bytes], None]:
         recorded = topic in self.topics
@@ -192,6 +217,7 @@ class RosLink:
         deadline = time.monotonic() + limit
         spin = self.ex.spin_once
         while not cond():
+            self.check_estop()
             now = time.monotonic()
             if self.received != seen:  # progress: the watchdog restarts
                 seen, deadline = self.received, now + limit
@@ -249,11 +275,13 @@ class RosLink:
             if time.monotonic() > deadline:
                 raise TrialStalled(f"{service}: no service within {self.service_timeout} s")
             self.ex.spin_once(timeout_sec=0.05)
+            self.check_estop()
         fut = cli.call_async(self._trigger.Request())
         while not fut.done():
             if time.monotonic() > deadline:
                 raise TrialStalled(f"{service}: no answer within {self.service_timeout} s")
             self.ex.spin_once(timeout_sec=0.05)
+            self.check_estop()
         res = fut.result()
         return bool(res is not None and res.success)
 

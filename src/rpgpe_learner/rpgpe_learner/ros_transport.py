@@ -211,6 +211,14 @@ def learn_over_ros(
                 follower.poll()
         except NodeDied as exc:
             follower.poll()
+            from rpgpe_learner.ros_backend import EXIT_ESTOP
+
+            if exc.name == "learner_node" and exc.returncode == EXIT_ESTOP:
+                raise RosTransportError(
+                    "the robot's e-stop is engaged (/sim/estopped true): the run stopped after "
+                    f"its last completed trial; release it (rpgpe estop --release --domain-id "
+                    f"{domain}) and continue with rpgpe learn --resume {run}"
+                ) from None
             if progress is not None:
                 progress(f"rpgpe: node {exc.name!r} died ({exc.returncode}); stopping the others")
             raise
