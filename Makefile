@@ -14,6 +14,7 @@ ITERATIONS ?= 40
 # seed 104: a tuning seed of docs/results.md whose mean policy holds the pole from iteration 37
 SEED ?= 104
 TRANSPORT ?= ros
+REPRO_ARGS ?=
 
 .PHONY: venv build run test lint typecheck pytest bench reproduce clean
 
@@ -52,16 +53,18 @@ bench: build
 	$(BIN)/rpgpe bench all
 
 # The paper's experiments and the ablation (long: docs/results.md gives the time each took).
+# REPRO_ARGS: e.g. "--engine ray --address HEAD:6379" to run the grids on a Ray cluster
 reproduce: build
-	$(BIN)/rpgpe reproduce ablation --seeds 5 --iterations 100 --out results/ablation_cartpole
-	$(BIN)/rpgpe reproduce ablation --task basketball --seeds 5 --iterations 30 --out results/ablation_basketball
+	$(BIN)/rpgpe reproduce ablation --seeds 5 --iterations 100 --out results/ablation_cartpole $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce ablation --task basketball --seeds 5 --iterations 30 --out results/ablation_basketball $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce trust --seeds 5 --iterations 100 --out results/trust $(REPRO_ARGS)
 	for r in results/ablation_basketball/runs/L010_S010_*; do $(BIN)/rpgpe evaluate $$r --trials 50 --torque-noise 0.02; done
-	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4
-	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper
-	$(BIN)/rpgpe reproduce basketball --seeds 5 --iterations 40 --out results/basketball
-	$(BIN)/rpgpe reproduce basketball --variant paper --seeds 5 --iterations 80 --out results/basketball_paper
-	$(BIN)/rpgpe reproduce fig5 --seeds 5 --iterations 60 --out results/fig5
-	$(BIN)/rpgpe reproduce fig5 --variant paper --seeds 5 --iterations 60 --out results/fig5_paper
+	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4 $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce basketball --seeds 5 --iterations 40 --out results/basketball $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce basketball --variant paper --seeds 5 --iterations 80 --out results/basketball_paper $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce fig5 --seeds 5 --iterations 60 --out results/fig5 $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce fig5 --variant paper --seeds 5 --iterations 60 --out results/fig5_paper $(REPRO_ARGS)
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log $(VENV)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -115,3 +116,38 @@ def test_trust_plan_compares_reuse_at_the_same_bound() -> None:
             assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
             assert b.overrides["max_mean_kl"] == kl and b.overrides["recursions"] == 100
             assert a.method == b.method == "riwpgpe" and a.task == "cartpole"
+
+
+def test_ray_engine_gives_the_local_results_and_resume_spans_engines(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The same runs on a local Ray instance (started by the test) as on the process pool:
+    identical returns and rho; runs completed by one engine are skipped by the other."""
+    import numpy as np
+
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    reproduce.run_experiment("fig4", local, seeds=1, iterations=2, workers=2)
+    names = sorted(p.name for p in (local / "runs").iterdir())
+    assert len(names) == 4
+    (on_ray / "runs").mkdir(parents=True)
+    for name in names[:2]:  # half of the experiment done by the local engine
+        shutil.copytree(local / "runs" / name, on_ray / "runs" / name)
+    capsys.readouterr()
+    m = reproduce.run_experiment("fig4", on_ray, seeds=1, iterations=2, workers=2, engine="ray")
+    out = capsys.readouterr().out
+    assert "4 runs, 2 already complete, 2 to run on Ray (local)" in out
+    assert m["engine"] == "ray"
+    assert sorted(p.name for p in (on_ray / "runs").iterdir()) == names  # no temp dirs left
+    for name in names:
+        a = json.loads((local / "runs" / name / "summary.json").read_text())
+        b = json.loads((on_ray / "runs" / name / "summary.json").read_text())
+        assert [r["returns"] for r in a["iterations"]] == [r["returns"] for r in b["iterations"]]
+        assert a["final_mean_policy"]["return"] == b["final_mean_policy"]["return"]
+        with (
+            np.load(local / "runs" / name / "rho.npz") as ra,
+            np.load(on_ray / "runs" / name / "rho.npz") as rb,
+        ):
+            assert all(np.array_equal(ra[k], rb[k]) for k in ra.files)
+    again = reproduce.run_experiment("fig4", on_ray, seeds=1, iterations=2, workers=2)
+    assert "4 already complete, 0 to run" in capsys.readouterr().out
+    assert again["groups"] == m["groups"]

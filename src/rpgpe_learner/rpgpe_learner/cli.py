@@ -154,6 +154,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--out", type=Path, default=None, help="default: results/<experiment>")
     rep.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool on this machine (default); ray: one task per run on a "
+        "Ray cluster (--address; default a local Ray instance), results written here",
+    )
+    rep.add_argument(
+        "--address", default=None, help="with --engine ray: the cluster, e.g. auto or HOST:6379"
+    )
+    rep.add_argument(
         "--smoke", action="store_true", help="a few iterations of one seed, to check the pipeline"
     )
 
@@ -339,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
             stem = args.experiment + (f"_{args.task}" if args.task else "")
             stem += "_paper" if args.variant == "paper" else ""
             out = args.out or Path("results") / (stem + ("_smoke" if args.smoke else ""))
+            if args.address is not None and args.engine != "ray":
+                raise ValueError(f"--address: expected only with --engine ray, got {args.engine}")
             if args.task is not None and args.experiment != "ablation":
                 raise ValueError(f"--task: expected only with 'ablation', got {args.experiment}")
             run_experiment(
@@ -352,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
                 variant=args.variant,
                 task=args.task,
                 tuning_seeds=(100,) if args.smoke else None,
+                engine=args.engine,
+                address=args.address,
             )
             return 0
         if args.command == "evaluate":

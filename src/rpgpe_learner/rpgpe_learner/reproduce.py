@@ -27,6 +27,7 @@ import math
 import multiprocessing as mp
 import os
 import shutil
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -36,6 +37,8 @@ from typing import Any
 import numpy as np
 
 EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust")
+#: where the runs execute: a local process pool, or tasks on a Ray cluster
+ENGINES = ("local", "ray")
 FIG4_METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
 FIG5_S = (0, 1, 2, 3, 4, 5, 10, 15, 20, 30, 40, 60, 80, 100)
 #: the ablation's grid of reuse windows L and recursions S, per task
@@ -310,15 +313,109 @@ def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
     return spec.name, time.perf_counter() - t0
 
 
-def _run_all(specs: list[RunSpec], out: Path, workers: int | None, t0: float) -> int:
-    """Run the specs whose runs are not complete yet; returns the number of workers used."""
+def _execute_portable(spec: RunSpec) -> tuple[str, float, dict[str, bytes]]:
+    """Ray task: run one spec in a scratch directory of the worker's machine and return its
+    files (summary.json, rho.npz; no bags), which the driver writes into its ``out``."""
+    with tempfile.TemporaryDirectory(prefix="rpgpe-ray-") as tmp:
+        name, wall = _execute((spec, tmp))
+        run_dir = Path(tmp) / "runs" / spec.name
+        files = {
+            p.relative_to(run_dir).as_posix(): p.read_bytes()
+            for p in sorted(run_dir.rglob("*"))
+            if p.is_file()
+        }
+    return name, wall, files
+
+
+def _store_run(out: Path, name: str, files: dict[str, bytes]) -> None:
+    """Write a run's files under ``out/runs/name`` (complete or not at all: a temporary
+    directory renamed into place, so resume never sees half a run)."""
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=runs))
+    for rel, data in files.items():
+        target = tmp / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+    final = runs / name
+    if final.exists():
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+
+
+def _run_on_ray(todo: list[RunSpec], out: Path, address: str | None, cpus: int, t0: float) -> int:
+    """Each run as one Ray task (1 CPU) on the cluster at ``address`` (None: a local Ray
+    instance with ``cpus`` CPUs, started here); results are written where this driver runs.
+    Returns the number of CPUs the cluster offers."""
+    try:
+        import ray
+    except ImportError:
+        raise ImportError(
+            "--engine ray: expected the 'ray' package (pip install ray==2.60.0 on the driver "
+            "and on every worker), got none"
+        ) from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        env = {
+            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+            "OPENBLAS_NUM_THREADS": "1",
+            "OMP_NUM_THREADS": "1",
+        }
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": True,
+            "runtime_env": {"env_vars": env},
+        }
+        if address is None:
+            kwargs["num_cpus"] = cpus
+        ray.init(address=address, **kwargs)
+    try:
+        n_cpus = int(ray.cluster_resources().get("CPU", 1))
+        print(
+            f"rpgpe reproduce: Ray cluster at {address or 'local'} with {n_cpus} CPU(s)", flush=True
+        )
+        task = ray.remote(num_cpus=1, max_retries=2)(_execute_portable)
+        pending = [task.remote(s) for s in todo]
+        k = 0
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            name, wall, files = ray.get(done[0])
+            _store_run(out, name, files)
+            k += 1
+            print(
+                f"rpgpe reproduce: run {name} done in {wall:.0f} s on Ray ({k}/{len(todo)}, "
+                f"elapsed {time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
+    finally:
+        if started_here:
+            ray.shutdown()
+    return n_cpus
+
+
+def _run_all(
+    specs: list[RunSpec],
+    out: Path,
+    workers: int | None,
+    t0: float,
+    *,
+    engine: str = "local",
+    address: str | None = None,
+) -> int:
+    """Run the specs whose runs are not complete yet (on either engine: the same check, so
+    resume skips what either completed); returns the number of workers used."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
     todo = [s for s in specs if not _complete(out / "runs" / s.name, s.iterations)]
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    where = f"{n_workers} worker(s)" if engine == "local" else f"Ray ({address or 'local'})"
     print(
         f"rpgpe reproduce: {len(specs)} runs, {len(specs) - len(todo)} already complete, "
-        f"{len(todo)} to run on {n_workers} worker(s) -> {out}",
+        f"{len(todo)} to run on {where} -> {out}",
         flush=True,
     )
+    if todo and engine == "ray":
+        return _run_on_ray(todo, out, address, workers or os.cpu_count() or 1, t0)
     if todo:
         # one BLAS thread per worker: the workers already fill the cores
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -348,9 +445,12 @@ def run_experiment(
     variant: str = "mis",
     task: str | None = None,
     tuning_seeds: Sequence[int] | None = None,
+    engine: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) an experiment and write its CSV, plot and metrics into ``out``
-    (``tuning_seeds``: the ablation's, default :data:`TUNING_SEEDS`)."""
+    (``tuning_seeds``: the ablation's, default :data:`TUNING_SEEDS`; ``engine``: "local"
+    process pool or "ray", on the cluster at ``address`` or a local Ray instance)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     name = experiment_task(experiment, task)
@@ -371,7 +471,7 @@ def run_experiment(
             task=name,
             tuning_seeds=tuning_seeds,
         )
-        _run_all(tune, out, workers, t0)
+        _run_all(tune, out, workers, t0, engine=engine, address=address)
         tuning = {
             m: choose(out, [s for s in tune if s.method == m], name)
             for m in ("pgpe", "riwpgpe")
@@ -395,7 +495,7 @@ def run_experiment(
         task=name,
         tuned=tuned,
     )
-    n_workers = _run_all(specs, out, workers, t0)
+    n_workers = _run_all(specs, out, workers, t0, engine=engine, address=address)
     rows = collect(out, specs)
     write_csv(out / f"{experiment}.csv", rows)
     metrics = summarise(experiment, name, specs, rows, out)
@@ -406,6 +506,7 @@ def run_experiment(
     # sum of the run times over all invocations (each run's own wall time, as measured)
     metrics["run_wall_seconds"] = _run_times(out, specs)
     metrics["workers"] = n_workers
+    metrics["engine"] = engine
     if experiment == "basketball":
         metrics["test_shots"] = basketball_test_shots(out, specs, test_shots, test_noise)
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1))
