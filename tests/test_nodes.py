@@ -78,7 +78,7 @@ class Learner:
                 UInt32, t, lambda m, t=t: self.dropped.update({t: m.data}), latched
             )
         self.cmd = n.create_publisher(JointTrajectory, "/joint_commands", q)
-        self.imu_pub = n.create_publisher(Imu, "/psmove/imu", q)  # fmt: skip
+        self.imu_pub = n.create_publisher(Imu, "/psmove/imu", q)
 
     def spin_until(self, cond: Callable[[], bool], timeout: float = 10.0) -> bool:
         end = time.monotonic() + timeout
@@ -266,15 +266,19 @@ def test_tracker_drops_images_of_the_wrong_encoding_or_size(tmp_path: Path) -> N
             latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
             dropped: list[int] = []
             acks: list[int] = []
-            node.create_subscription(UInt32, "/ball/dropped", lambda m: dropped.append(m.data),
-                                     latched)  # fmt: skip
-            node.create_subscription(Header, "/ball/frame_ack", lambda m: acks.append(ns(m.stamp)),
-                                     q)  # fmt: skip
+            node.create_subscription(
+                UInt32, "/ball/dropped", lambda m: dropped.append(m.data), latched
+            )
+            node.create_subscription(
+                Header, "/ball/frame_ack", lambda m: acks.append(ns(m.stamp)), q
+            )
             pubs = {
-                side: (node.create_publisher(CameraInfo, f"/stereo/{side}/camera_info", q),
-                       node.create_publisher(Image, f"/stereo/{side}/image_raw", q))
+                side: (
+                    node.create_publisher(CameraInfo, f"/stereo/{side}/camera_info", q),
+                    node.create_publisher(Image, f"/stereo/{side}/image_raw", q),
+                )
                 for side in ("left", "right")
-            }  # fmt: skip
+            }
 
             def spin(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
                 end = time.monotonic() + timeout
@@ -290,8 +294,9 @@ def test_tracker_drops_images_of_the_wrong_encoding_or_size(tmp_path: Path) -> N
                 for pub_info, pub_img in pubs.values():
                     info.header.stamp.nanosec = k * 1000
                     pub_info.publish(info)
-                    img = Image(width=w, height=h, encoding=enc,
-                                step=w * (1 if enc == "mono8" else 3))  # fmt: skip
+                    img = Image(
+                        width=w, height=h, encoding=enc, step=w * (1 if enc == "mono8" else 3)
+                    )
                     img.header.stamp.nanosec = k * 1000
                     img.data = bytes(img.step * h)
                     pub_img.publish(img)
@@ -394,21 +399,31 @@ def test_parameters_are_described_and_refuse_changes_on_a_running_node(
         return fut.result()
 
     cases = [
-        ("sim_node", "ros.mode", ParameterValue(type=ParameterType.PARAMETER_STRING,
-                                                 string_value="realtime")),
-        ("sim_node", "settle_time", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                                    double_value=0.0)),
-        ("bridge_node", "gyro_gain", ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                                     double_value=1.0)),
-    ]  # fmt: skip
+        (
+            "sim_node",
+            "ros.mode",
+            ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="realtime"),
+        ),
+        (
+            "sim_node",
+            "settle_time",
+            ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0),
+        ),
+        (
+            "bridge_node",
+            "gyro_gain",
+            ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1.0),
+        ),
+    ]
     for node, name, value in cases:
         req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
         res = call(SetParameters, f"/{node}/set_parameters", req).results[0]
         assert not res.successful and "read-only" in res.reason, (node, name, res.reason)
         desc = call(
-            DescribeParameters, f"/{node}/describe_parameters",
+            DescribeParameters,
+            f"/{node}/describe_parameters",
             DescribeParameters.Request(names=[name]),
-        ).descriptors[0]  # fmt: skip
+        ).descriptors[0]
         assert desc.read_only and len(desc.description) > 10, (node, name, desc)
     # the robot description is latched: a late subscriber still gets the URDF
     from std_msgs.msg import String
@@ -473,3 +488,22 @@ def _trajectory_timing(b: Bringup, L: Learner) -> None:
     assert np.allclose(q_at(0.75), (a + c) / 2, atol=0.03)
     assert np.allclose(q_at(1.0), c, atol=0.03)
     b.check_alive()
+
+
+def test_realtime_sim_node_runs_with_use_sim_time(tmp_path: Path) -> None:
+    """use_sim_time:=true on the real-time sim: its tick runs on the steady clock (it is the
+    source of /clock), so it steps and publishes instead of waiting for itself."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start(
+            "robot_sim_bridge", "sim_node", params={"ros.mode": "realtime", "use_sim_time": True}
+        )
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            assert L.spin_until(lambda: len(L.js) >= 50, timeout=15.0), len(L.js)
+            stamps = sorted(L.js)
+            assert stamps[-1] > stamps[0]  # sim time advances
+            b.check_alive()
+        finally:
+            L.close()

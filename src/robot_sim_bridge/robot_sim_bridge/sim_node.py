@@ -26,6 +26,8 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -154,10 +156,15 @@ class SimNode(Node):
         self.imu.orientation_covariance[0] = -1.0  # no orientation estimate
         self.imu.linear_acceleration_covariance[0] = -1.0
         self._reset_state()
+        # both timers run on the steady wall clock whatever use_sim_time says: the real-time
+        # tick is where sim time comes from (on /clock, published by this node), and the ack
+        # watchdog measures wall time; on the node clock with use_sim_time:=true the tick
+        # would wait for a /clock that only it publishes
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
         if self.mode == "realtime":
-            self.create_timer(core.CONTROL_PERIOD, self.on_tick)
+            self.create_timer(core.CONTROL_PERIOD, self.on_tick, clock=steady)
         elif self.rig is not None:
-            self.create_timer(0.1, self.on_ack_watchdog)
+            self.create_timer(0.1, self.on_ack_watchdog, clock=steady)
         self.pub_dropped.publish(UInt32(data=0))
         self.get_logger().info(
             f"sim_node ready: scene {p['scene']}, mode {self.mode}, "
