@@ -9,11 +9,14 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["models/*.xml", "config/*.yaml"]},
+    package_data={package_name: ["models/*.xml", "config/*.yaml", "config/*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        (os.path.join("share", package_name, "config"), glob(package_name + "/config/*.yaml")),
+        (
+            os.path.join("share", package_name, "config"),
+            glob(package_name + "/config/*.yaml") + glob(package_name + "/config/*.xml"),
+        ),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

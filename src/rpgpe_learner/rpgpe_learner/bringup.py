@@ -51,6 +51,12 @@ DEFAULT_INSTALL_DIR = Path(__file__).resolve().parents[3] / "ros2_ws" / "install
 _PY_SITE = f"lib/python{sys.version_info.major}.{sys.version_info.minor}/site-packages"
 
 
+#: Fast DDS profile of simulated runs: loopback UDP and shared memory only
+LOCALHOST_PROFILE = Path(__file__).resolve().parent / "config" / "fastdds_localhost.xml"
+#: the variables Fast DDS 2.x (the Jazzy wheels: 2.14) and 3.x read the default profile from
+_FASTDDS_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
 class BringupError(RuntimeError):
     """A node could not be started, did not become ready, or died."""
 
@@ -297,7 +303,9 @@ class Bringup:
     env : mapping, optional
         Extra environment variables for every node.
     localhost_only : bool
-        Keep discovery on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+        Confine the nodes to this host: discovery (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``)
+        and transport (:data:`LOCALHOST_PROFILE`: Fast DDS over loopback UDP and shared memory
+        only, so a process elsewhere cannot reach them even with a static peer).
     sigint_timeout, sigterm_timeout, kill_timeout : float
         Seconds to wait after SIGINT before SIGTERM, after SIGTERM before SIGKILL, and
         after SIGKILL before giving up on a process.
@@ -385,6 +393,10 @@ class Bringup:
             env["ROS_DOMAIN_ID"] = str(self.domain_id)
         if self.localhost_only:
             env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+            # confined at the transport: loopback UDP and shared memory only (a profile the
+            # user exported is kept: theirs decides)
+            for var in _FASTDDS_PROFILE_VARS:
+                env.setdefault(var, os.environ.get(var) or str(LOCALHOST_PROFILE))
         env.update(self.extra_env)
         return env
 

@@ -195,7 +195,10 @@ def learn_over_ros(
             f"({where}, ROS_DOMAIN_ID {domain}: {origin}) -> {run}"
         )
     env = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # headless rendering (cameras)
-    with Bringup(run, domain, install_dir=install_dir, env=env) as b:
+    # simulated runs are confined to this host at the transport (docs/security.md); a
+    # hardware run must reach the drivers on the network
+    confined = profile == "sim"
+    with Bringup(run, domain, install_dir=install_dir, env=env, localhost_only=confined) as b:
         if profile == "sim":
             b.start("robot_sim_bridge", "sim_node", params=sim_params)
         pkg, exe = _DEVICE_NODES[task_name]
