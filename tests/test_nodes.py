@@ -232,9 +232,9 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     home = [L.js[0].position[L.js[0].name.index(n)] for n in ARM]
     target = [home[0], home[1] + 0.3, *home[2:]]
     assert set_estop(True, domain_id=b.domain_id) < 10.0  # sim/estopped confirms
-    for _ in range(3):
+    for i in range(3):  # one at a time: sim_node's command queue is 1 deep
         L.command(0, target)
-    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 3)
+        assert L.spin_until(lambda i=i: L.dropped.get("/sim/dropped") == i + 1)
     L.spin_until(lambda: False, 0.3)
     assert sorted(L.js) == [0]  # nothing moved
     assert set_estop(False, domain_id=b.domain_id) < 10.0
