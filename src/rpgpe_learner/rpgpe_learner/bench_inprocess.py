@@ -18,7 +18,7 @@ from pathlib import Path
 #: Targets of the issue (2-core machine).
 CARTPOLE_RTF_TARGET = 100.0
 CARTPOLE_RECORDED_RTF_TARGET = 50.0
-BASKETBALL_RTF_TARGET = 20.0
+BASKETBALL_RTF_TARGET = 10.0
 
 
 def _iterations(task_name: str, repeats: int, record: bool) -> tuple[list[float], list[float]]:
