@@ -89,9 +89,9 @@ def bench_realtime(run_dir: Path, domain_id: int) -> tuple[float, float]:
 
 def bench_ros() -> int:
     """Both figures; returns 0 if the real-time factor meets ``RTF_TARGET``, else 1."""
-    import os
+    from rpgpe_learner.ros_transport import choose_domain_id
 
-    domain = 1 + (os.getpid() * 3) % 200
+    domain, _ = choose_domain_id()  # a free one in the safe range (or ROS_DOMAIN_ID)
     with tempfile.TemporaryDirectory(prefix="rpgpe_bench_ros_") as tmp:
         rtf = bench_lockstep(Path(tmp) / "lockstep", domain)
         bench_realtime(Path(tmp) / "realtime", domain)
