@@ -206,12 +206,17 @@ def reuse_diagnostics(d: Path) -> str:
     """Per L x S group of an ablation: how much of the update the stored older sets carry
     (median over seeds of each run's median over iterations, from ``runs/*/summary.json``)."""
     groups: dict[str, list[dict[str, float]]] = {}
-    for run in sorted((d / "runs").glob("L*_S*_seed*")):
+    runs = sorted((d / "runs").glob("L*_S*_seed*")) + sorted((d / "runs").glob("kl*_L*_seed*"))
+    for run in runs:
         doc = json.loads((run / "summary.json").read_text())
         diag = [it.get("diagnostics") or {} for it in doc["iterations"]]
         keys = ("old_data_weight", "ess_total", "kl")
         per = {k: [x[k] for x in diag if x.get(k) is not None] for k in keys}
-        label = "L={} S={}".format(*(int(p[1:]) for p in run.name.split("_")[:2]))
+        a, b = run.name.split("_")[:2]
+        if a.startswith("kl"):  # the trust experiment: kl<bound>_L<reuse>
+            label = f"KL<={a[2:]} L={int(b[1:])}"
+        else:
+            label = f"L={int(a[1:])} S={int(b[1:])}"
         groups.setdefault(label, []).append(
             {k: float(np.median(v)) if v else math.nan for k, v in per.items()}
         )
