@@ -30,9 +30,18 @@ def test_bad_task_parameters_are_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], setting: str, message: str
 ) -> None:
     code = cli.main(
-        ["learn", "--set", setting, "--iterations", "1", "--run-dir", str(tmp_path / "r"),
-         "--no-record", "--quiet"]
-    )  # fmt: skip
+        [
+            "learn",
+            "--set",
+            setting,
+            "--iterations",
+            "1",
+            "--run-dir",
+            str(tmp_path / "r"),
+            "--no-record",
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("rpgpe: error: cartpole task parameters: ") and err.count("\n") == 1
@@ -79,9 +88,15 @@ def test_a_run_that_fails_in_iteration_0_resumes(
 
     with pytest.raises(OSError, match="No space left"):
         runner.learn(
-            task_name="cartpole", method="riwpgpe", iterations=2, seed=0, run_dir=run,
-            overrides={"trials": 2, "recursions": 1}, backend=Broken(), progress=None,
-        )  # fmt: skip
+            task_name="cartpole",
+            method="riwpgpe",
+            iterations=2,
+            seed=0,
+            run_dir=run,
+            overrides={"trials": 2, "recursions": 1},
+            backend=Broken(),
+            progress=None,
+        )
     doc = json.loads((run / "summary.json").read_text())
     assert doc["iterations"] == [] and doc["requested_iterations"] == 2
     assert cli.main(["learn", "--run-dir", str(run), "--no-record", "--quiet"]) == 2
@@ -107,8 +122,9 @@ def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
     assert "moved iter0001_trial01 to quarantine/iter0001_trial01" in out
     assert "quarantine/.iter0002_trial00.partial-1-ab" in out
     assert sorted(p.name for p in (run / "quarantine").iterdir()) == [
-        ".iter0002_trial00.partial-1-ab", "iter0001_trial01"
-    ]  # fmt: skip
+        ".iter0002_trial00.partial-1-ab",
+        "iter0001_trial01",
+    ]
     after = json.loads((run / "summary.json").read_text())["iterations"]
     assert len(after) == 3
     assert after[0]["returns"] == before[0]["returns"]
@@ -137,9 +153,14 @@ def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
     monkeypatch.setattr(episodes, "record_batch", slow)
     run = tmp_path / "r"
     runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=3, seed=0, run_dir=run,
-        overrides={"trials": 2, "recursions": 1, "duration": 0.2}, progress=None,
-    )  # fmt: skip
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=3,
+        seed=0,
+        run_dir=run,
+        overrides={"trials": 2, "recursions": 1, "duration": 0.2},
+        progress=None,
+    )
     assert len(threads) == 3 and all(t.startswith("rpgpe-bags") for t in threads)
     assert len(list_episodes(run)) == 6  # the last iteration's bags were waited for
 
@@ -154,9 +175,15 @@ def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
     real = episodes.record_batch
     overrides = {"trials": 2, "recursions": 1, "duration": 0.2}
     ref = runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=4, seed=3, run_dir=tmp_path / "ref",
-        overrides=overrides, progress=None, record=False,
-    )  # fmt: skip
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=4,
+        seed=3,
+        run_dir=tmp_path / "ref",
+        overrides=overrides,
+        progress=None,
+        record=False,
+    )
 
     def broken(run: Path, it: int, *args: object, **kwargs: object) -> object:
         if it == 1:
@@ -167,11 +194,63 @@ def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
     run = tmp_path / "r"
     with pytest.raises(RecordingError, match="No space left"):
         runner.learn(
-            task_name="cartpole", method="riwpgpe", iterations=4, seed=3, run_dir=run,
-            overrides=overrides, progress=None,
-        )  # fmt: skip
+            task_name="cartpole",
+            method="riwpgpe",
+            iterations=4,
+            seed=3,
+            run_dir=run,
+            overrides=overrides,
+            progress=None,
+        )
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) <= 3
     monkeypatch.setattr(episodes, "record_batch", real)
     assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    got = json.loads((run / "summary.json").read_text())["iterations"]
+    assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]
+
+
+def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Free space is checked before each iteration: the run stops with one line and exit 1
+    once the next iteration's bags would not fit, nothing torn; --resume finishes it."""
+    import shutil as sh
+    from collections import namedtuple
+
+    from rpgpe_learner import recording, runner
+
+    Usage = namedtuple("Usage", "total used free")
+    real = sh.disk_usage
+    calls = {"n": 0}
+
+    def filling(path: object) -> object:
+        calls["n"] += 1
+        u = real(path)  # type: ignore[arg-type]
+        free = u.free if calls["n"] <= 2 else recording.FREE_SPACE_RESERVE + 1000
+        return Usage(u.total, u.total - free, free)
+
+    monkeypatch.setattr(recording.shutil, "disk_usage", filling)
+    run = tmp_path / "r"
+    args = ["--set", "trials=2", "--set", "recursions=1", "--set", "duration=0.2", "--quiet"]
+    code = cli.main(["learn", "--iterations", "4", "--run-dir", str(run), *args])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1, err
+    assert "MiB free, expected at least" in err and "--resume" in err
+    doc = json.loads((run / "summary.json").read_text())
+    assert len(doc["iterations"]) == 2  # two iterations fitted, the third was not started
+    assert len(recording.list_episodes(run)) == 4
+    assert not [p for p in (run / "episodes").iterdir() if p.name.startswith(".")]
+    monkeypatch.setattr(recording.shutil, "disk_usage", real)
+    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    ref = runner.learn(
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=4,
+        seed=0,
+        run_dir=tmp_path / "ref",
+        overrides={"trials": 2, "recursions": 1, "duration": 0.2},
+        progress=None,
+        record=False,
+    )
     got = json.loads((run / "summary.json").read_text())["iterations"]
     assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]

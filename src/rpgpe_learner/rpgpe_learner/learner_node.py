@@ -28,8 +28,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from rpgpe_learner import runner
+from rpgpe_learner.recording import RecordingError
 from rpgpe_learner.ros_backend import (
     EXIT_ESTOP,
+    EXIT_RECORDING,
     BasketballOverRos,
     CartPoleOverRos,
     EmergencyStop,
@@ -188,6 +190,10 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.get_logger().error(f"e-stop: {exc}")
         code = EXIT_ESTOP
+    except RecordingError as exc:  # a bag could not be written, or the disk is nearly full
+        if node is not None:
+            node.get_logger().error(f"recording: {exc}")
+        code = EXIT_RECORDING
     finally:
         if node is not None:
             node.destroy_node()

@@ -430,6 +430,36 @@ class EpisodeWriter:
             self.abort()
 
 
+#: free space kept in reserve beyond the next iteration's bags (summary, rho, logs, the OS)
+FREE_SPACE_RESERVE = 64 * 2**20
+
+
+class DiskNearlyFull(RecordingError):
+    """Too little free space for the next iteration's bags: the run stops before writing."""
+
+
+def check_free_space(run_dir: str | os.PathLike[str], need_bytes: int) -> int:
+    """Raise :class:`DiskNearlyFull` unless the file system of ``run_dir`` has
+    ``need_bytes + FREE_SPACE_RESERVE`` free; return the free bytes."""
+    free = shutil.disk_usage(run_dir).free
+    want = int(need_bytes) + FREE_SPACE_RESERVE
+    if free < want:
+        raise DiskNearlyFull(
+            f"{run_dir}: {free / 2**20:.0f} MiB free, expected at least {want / 2**20:.0f} MiB "
+            f"(the next iteration's bags, about {need_bytes / 2**20:.0f} MiB, and a reserve); "
+            f"free some space and continue with rpgpe learn --resume {run_dir}"
+        )
+    return free
+
+
+def iteration_bytes(run_dir: str | os.PathLike[str], iteration: int) -> int:
+    """Bytes of the episode bags of ``iteration`` on disk (0 if none)."""
+    total = 0
+    for bag in Path(run_dir, EPISODES_DIR).glob(f"iter{iteration:04d}_trial*"):
+        total += sum(f.stat().st_size for f in bag.iterdir() if f.is_file())
+    return total
+
+
 def _serialize(msgdef: Any, message: object) -> memoryview:
     """``Typestore.serialize_cdr`` (little endian) without its per-call type lookup."""
     size = 4 + msgdef.getsize_cdr(0, message, TYPESTORE)

@@ -71,6 +71,8 @@ class EmergencyStop(RuntimeError):
 
 #: learner_node's exit code when the robot's e-stop stopped the run
 EXIT_ESTOP = 3
+#: learner_node's exit code when a bag could not be written (or the disk is nearly full)
+EXIT_RECORDING = 4
 #: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
 ESTOP_STATE_TOPIC = "/sim/estopped"
 

@@ -214,8 +214,18 @@ def learn_over_ros(
                 follower.poll()
         except NodeDied as exc:
             follower.poll()
-            from rpgpe_learner.ros_backend import EXIT_ESTOP
+            from rpgpe_learner.ros_backend import EXIT_ESTOP, EXIT_RECORDING
 
+            if exc.name == "learner_node" and exc.returncode == EXIT_RECORDING:
+                why = next(
+                    (
+                        ln.split("recording: ", 1)[1]
+                        for ln in reversed(exc.tail)
+                        if "recording: " in ln
+                    ),
+                    f"see {exc.log_path}",
+                )
+                raise RosTransportError(f"recording stopped the run: {why}") from None
             if exc.name == "learner_node" and exc.returncode == EXIT_ESTOP:
                 raise RosTransportError(
                     "the robot's e-stop is engaged (/sim/estopped true): the run stopped after "

@@ -616,6 +616,16 @@ def run_loop(
     return summary
 
 
+#: bag bytes per trial before any was written (measured: cart-pole 0.6 MB, basketball 16 MB)
+BAG_BYTES_PER_TRIAL = {"cartpole": 2**20, "basketball": 20 * 2**20}
+
+
+def learner_trials(learner: Any) -> int:
+    """Trials per iteration of a learner (N)."""
+    opt = getattr(learner, "opt", None)
+    return int(getattr(opt, "trials", None) or getattr(learner, "trials", 10) or 10)
+
+
 class _BagWriter:
     """Writes each iteration's episode bags on one background thread, so that recording
     overlaps the next iteration's trials (zstd, CRC-32, file writes and fsync release the
@@ -683,6 +693,15 @@ def _iterate(
 ) -> None:
     while learner.iteration < iterations:
         it = learner.iteration
+        if record:  # stop before writing when the next iteration's bags would not fit
+            from rpgpe_learner import recording
+
+            # the last two iterations (the last one's bags may still be being written)
+            last = max(
+                [recording.iteration_bytes(run, k) for k in (it - 1, it - 2) if k >= 0] or [0]
+            )
+            guess = BAG_BYTES_PER_TRIAL.get(task_name, 2**20) * learner_trials(learner)
+            recording.check_free_space(run, max(2 * last, guess))
         params, explorer = learner.ask()
         mean, std = learner.rho()
         todo = np.arange(params.shape[0])
