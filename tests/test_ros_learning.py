@@ -15,7 +15,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -261,40 +261,51 @@ def test_a_ros_recorded_bag_replays_its_messages(
         assert a[: len(b)] == b[: len(a)]
 
 
-def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
-    run = tmp_path / "killed"
+def _interrupted_then_resumed(
+    tmp_path: Path,
+    seed: int,
+    act: Callable[[Bringup], None],
+    expect: type[BaseException],
+    domain: int | None = None,
+) -> tuple[BaseException, float, str]:
+    """A 3-iteration cart-pole run over ROS; ``act(b)`` once the bag of iteration 1 trial 1
+    exists; the run must raise ``expect``. Then ``--resume`` over ROS must complete it with
+    the returns of an uninterrupted in-process run, no completed trial lost or re-run.
+    Returns (the exception, seconds from ``act`` to the end of the interrupted run, the
+    interrupted learner_node's log)."""
+    run = tmp_path / "interrupted"
     overrides = {"trials": 4, "duration": 0.3}
-    killed = threading.Event()
+    acted: list[float] = []
 
-    def kill_when_iteration_1_started(b: Bringup) -> None:
-        pid = b.nodes["learner_node"].pid
+    def on_started(b: Bringup) -> None:
         target = R.episode_path(run, 1, 1)
 
         def watch() -> None:
             deadline = time.monotonic() + 60
             while not target.exists() and time.monotonic() < deadline:
                 time.sleep(0.005)
-            os.kill(pid, signal.SIGKILL)
-            killed.set()
+            act(b)
+            acted.append(time.monotonic())
 
         threading.Thread(target=watch, daemon=True).start()
 
-    with pytest.raises(NodeDied) as died:
+    with pytest.raises(expect) as raised:
         learn_over_ros(
             task_name="cartpole",
             method="riwpgpe",
             iterations=3,
-            seed=5,
+            seed=seed,
             run_dir=run,
             overrides=overrides,
             progress=None,
-            domain_id=new_domain(),
-            on_started=kill_when_iteration_1_started,
+            domain_id=new_domain() if domain is None else domain,
+            on_started=on_started,
         )
-    assert killed.is_set()
-    assert died.value.name == "learner_node" and died.value.returncode == -signal.SIGKILL
+    assert acted, "the interruption never happened"
+    took = time.monotonic() - acted[0]
     before = {(r.iteration, r.trial): r for r in R.read_run(run)}
     assert (1, 1) in before and len(before) < 12
+    log = (run / "logs" / "learner_node.log").read_text()  # the resume writes a new one
     summary = resume_over_ros(run, progress=None, domain_id=new_domain())
     assert summary["transport"] == "ros"
     assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
@@ -307,61 +318,34 @@ def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
         task_name="cartpole",
         method="riwpgpe",
         iterations=3,
-        seed=5,
+        seed=seed,
         run_dir=ref,
         overrides=overrides,
         progress=None,
     )
     assert np.array_equal(returns_of(ref), returns_of(run))
+    return raised.value, took, log
+
+
+def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
+    def kill(b: Bringup) -> None:
+        os.kill(b.nodes["learner_node"].pid, signal.SIGKILL)
+
+    died, _, _ = _interrupted_then_resumed(tmp_path, 5, kill, NodeDied)
+    assert isinstance(died, NodeDied)
+    assert died.name == "learner_node" and died.returncode == -signal.SIGKILL
 
 
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
     """SIGSTOP of sim_node (alive, but every trial would wait for it): the supervisor names
     it within its grace period, and --resume completes the run with the same returns."""
-    run = tmp_path / "stopped"
-    overrides = {"trials": 4, "duration": 0.3}
-    stopped_at: list[float] = []
 
-    def stop_sim_when_iteration_1_started(b: Bringup) -> None:
-        pid = b.nodes["sim_node"].pid
-        target = R.episode_path(run, 1, 1)
+    def stop(b: Bringup) -> None:
+        os.kill(b.nodes["sim_node"].pid, signal.SIGSTOP)
 
-        def watch() -> None:
-            deadline = time.monotonic() + 60
-            while not target.exists() and time.monotonic() < deadline:
-                time.sleep(0.005)
-            os.kill(pid, signal.SIGSTOP)
-            stopped_at.append(time.monotonic())
-
-        threading.Thread(target=watch, daemon=True).start()
-
-    with pytest.raises(NodeStopped) as stopped:
-        learn_over_ros(
-            task_name="cartpole",
-            method="riwpgpe",
-            iterations=3,
-            seed=6,
-            run_dir=run,
-            overrides=overrides,
-            progress=None,
-            domain_id=new_domain(),
-            on_started=stop_sim_when_iteration_1_started,
-        )
-    assert stopped.value.name == "sim_node" and stopped_at
-    assert time.monotonic() - stopped_at[0] < 2.0 + 15.0  # grace + stopping the nodes
-    summary = resume_over_ros(run, progress=None, domain_id=new_domain())
-    assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
-    ref = tmp_path / "uninterrupted"
-    runner.learn(
-        task_name="cartpole",
-        method="riwpgpe",
-        iterations=3,
-        seed=6,
-        run_dir=ref,
-        overrides=overrides,
-        progress=None,
-    )
-    assert np.array_equal(returns_of(ref), returns_of(run))
+    stopped, took, _ = _interrupted_then_resumed(tmp_path, 6, stop, NodeStopped)
+    assert isinstance(stopped, NodeStopped) and stopped.name == "sim_node"
+    assert took < 2.0 + 15.0  # grace + stopping the nodes
 
 
 def test_an_estop_stops_the_run_at_once_and_it_resumes(tmp_path: Path) -> None:
@@ -370,51 +354,15 @@ def test_an_estop_stops_the_run_at_once_and_it_resumes(tmp_path: Path) -> None:
     from rpgpe_learner.estop import set_estop
     from rpgpe_learner.ros_transport import RosTransportError
 
-    run = tmp_path / "estop"
-    overrides = {"trials": 4, "duration": 0.3}
     domain = new_domain()
-    engaged_at: list[float] = []
 
-    def estop_when_iteration_1_started(b: Bringup) -> None:
-        target = R.episode_path(run, 1, 1)
+    def engage(_: Bringup) -> None:
+        set_estop(True, domain_id=domain)
 
-        def watch() -> None:
-            deadline = time.monotonic() + 60
-            while not target.exists() and time.monotonic() < deadline:
-                time.sleep(0.005)
-            set_estop(True, domain_id=domain)
-            engaged_at.append(time.monotonic())
-
-        threading.Thread(target=watch, daemon=True).start()
-
-    with pytest.raises(RosTransportError, match="e-stop is engaged"):
-        learn_over_ros(
-            task_name="cartpole",
-            method="riwpgpe",
-            iterations=3,
-            seed=8,
-            run_dir=run,
-            overrides=overrides,
-            progress=None,
-            domain_id=domain,
-            on_started=estop_when_iteration_1_started,
-        )
-    assert engaged_at and time.monotonic() - engaged_at[0] < 12.0  # no 5 s retries
-    log = (run / "logs" / "learner_node.log").read_text()
+    err, took, log = _interrupted_then_resumed(tmp_path, 8, engage, RosTransportError, domain)
+    assert "e-stop is engaged" in str(err)
+    assert took < 12.0  # no 5 s retries
     assert "e-stop: the robot's e-stop is engaged" in log and "running it again" not in log
-    summary = resume_over_ros(run, progress=None, domain_id=new_domain())
-    assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
-    ref = tmp_path / "uninterrupted"
-    runner.learn(
-        task_name="cartpole",
-        method="riwpgpe",
-        iterations=3,
-        seed=8,
-        run_dir=ref,
-        overrides=overrides,
-        progress=None,
-    )
-    assert np.array_equal(returns_of(ref), returns_of(run))
 
 
 # ---------------------------------------------------------------------------- basketball

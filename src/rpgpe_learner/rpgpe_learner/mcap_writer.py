@@ -423,7 +423,7 @@ class McapBag:
         (self.path / "metadata.yaml").write_text(text)
         if fsync:
             for p in (self.mcap_path, self.path / "metadata.yaml"):
-                _fsync(p)
+                fsync_path(p)
 
     def _chunk_empty(self) -> None:
         empty = np.zeros(0, dtype=np.int64)
@@ -487,7 +487,8 @@ def _deepcopy(x: Any) -> Any:
     return x
 
 
-def _fsync(path: Path) -> None:
+def fsync_path(path: Path) -> None:
+    """fsync(2) of a file or directory."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)

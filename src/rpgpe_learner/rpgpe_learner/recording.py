@@ -52,6 +52,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from .mcap_writer import CHUNK_BYTES, McapBag, bag_template, verify_crcs
+from .mcap_writer import fsync_path as _fsync
 from .trial_record import TRIAL_MSGTYPE, TRIAL_TOPIC, TrialRecord
 
 __all__ = [
@@ -469,14 +470,6 @@ def _serialize(msgdef: Any, message: object) -> memoryview:
     if pos + 4 != size:
         raise ValueError(f"serialized {pos + 4} bytes, expected {size}")
     return rawdata
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 # ---------------------------------------------------------------------------------------
