@@ -45,8 +45,13 @@ def test_profile_documents_the_drivers_and_real_time_mode() -> None:
     assert "/stereo/left/image_raw" in drivers["stereo_driver"]["publishes"]
 
 
-def test_learner_runs_against_standin_drivers(tmp_path: Path) -> None:
+def test_learner_runs_against_standin_drivers(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     domain = 91 + os.getpid() % 10  # 91..100 (see test_ros_learning.new_domain)
+    # a hardware run is not confined to this host; the stand-in driver is on it, so this
+    # test (like a lab with its drivers on the learner's machine) keeps discovery local
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env = workspace_environment(DEFAULT_INSTALL_DIR)
     env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     log = open(tmp_path / "standin.log", "wb")

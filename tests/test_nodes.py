@@ -507,3 +507,31 @@ def test_realtime_sim_node_runs_with_use_sim_time(tmp_path: Path) -> None:
             b.check_alive()
         finally:
             L.close()
+
+
+def test_a_future_frame_ack_is_dropped_and_counted(tmp_path: Path) -> None:
+    """sim_node (basketball, lockstep) accepts a ball/frame_ack only for a frame it has
+    published: a forged ack from the future is refused and counted, not obeyed."""
+    from std_msgs.msg import Header
+
+    dom = domain_id()
+    with Bringup(tmp_path, dom, env={"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"scene": "basketball"})
+        b.wait_ready(timeout=60)
+        L = Learner(dom)
+        try:
+            assert L.call("/sim/reset").success  # publishes the pair at t = 0
+            ack = L.node.create_publisher(Header, "/ball/frame_ack", QoSProfile(depth=10))
+            forged = Header()
+            forged.stamp.sec = 10  # no frame at 10 s has been published
+            assert L.spin_until(lambda: ack.get_subscription_count() > 0, 10.0)
+            ack.publish(forged)
+            assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 1, 10.0), L.dropped
+            ack.publish(Header())  # the genuine ack of the frame at t = 0: accepted
+            L.spin_until(lambda: False, 0.3)
+            assert L.dropped.get("/sim/dropped") == 1
+            b.check_alive()
+        finally:
+            L.close()
+    log = (tmp_path / "logs" / "sim_node.log").read_text()
+    assert "ball/frame_ack: expected the stamp of a published frame" in log

@@ -211,6 +211,7 @@ class SimNode(Node):
         self.plan = None
         self.flight_start = 0
         self.acked_ns = -1
+        self.last_frame_ns = -1  # stamp of the last stereo pair published since the reset
         self.waiting_frame_ns: int | None = None
         self.waiting_since = 0.0
 
@@ -274,7 +275,14 @@ class SimNode(Node):
                 self.run_plan()
 
     def on_ack(self, msg: Header) -> None:
-        self.acked_ns = max(self.acked_ns, to_ns(msg.stamp))
+        t_ns = to_ns(msg.stamp)
+        if t_ns > self.last_frame_ns:  # no such frame yet: a forged or corrupted ack
+            self.drop(
+                f"ball/frame_ack: expected the stamp of a published frame (at most "
+                f"{max(self.last_frame_ns, 0) / NS:.3f} s), got {t_ns / NS:.3f} s"
+            )
+            return
+        self.acked_ns = max(self.acked_ns, t_ns)
         if self.mode == "lockstep" and self.plan is not None:
             self.run_plan()
 
@@ -400,6 +408,7 @@ class SimNode(Node):
             info.header.stamp = stamp
             pinfo.publish(info)  # first: the tracker needs the calibration before a pair
             pub.publish(msg)
+        self.last_frame_ns = t_ns
         return t_ns
 
     # ---------------------------------------------------------------- validation
