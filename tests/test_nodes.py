@@ -535,3 +535,38 @@ def test_a_future_frame_ack_is_dropped_and_counted(tmp_path: Path) -> None:
             L.close()
     log = (tmp_path / "logs" / "sim_node.log").read_text()
     assert "ball/frame_ack: expected the stamp of a published frame" in log
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        ("ros.qos_depth:=0", "ros.qos_depth"),  # below the declared range 1..100000
+        ("ros.max_velocity:=-3.0", "ros.max_velocity"),
+        ("ros.mode:=fast", "ros.mode: expected 'lockstep' or 'realtime', got 'fast'"),
+    ],
+)
+def test_a_bad_parameter_is_one_line_and_exit_2(override: str, expected: str) -> None:
+    """Declared ranges are enforced at start-up; a value outside one, or of no meaning,
+    ends the node with one line on stderr and exit code 2, not a traceback."""
+    import subprocess
+
+    from rpgpe_learner.bringup import (
+        DEFAULT_INSTALL_DIR,
+        resolve_executable,
+        workspace_environment,
+    )
+
+    exe = resolve_executable(DEFAULT_INSTALL_DIR, "robot_sim_bridge", "sim_node")
+    env = workspace_environment(DEFAULT_INSTALL_DIR)
+    env["ROS_DOMAIN_ID"] = str(domain_id())
+    out = subprocess.run(
+        [str(exe), "--ros-args", "-p", override],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2, out.stderr[-800:]
+    assert "Traceback" not in out.stderr
+    errors = [ln for ln in out.stderr.splitlines() if ln.startswith("sim_node: error:")]
+    assert len(errors) == 1 and expected in errors[0], out.stderr[-800:]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ import rclpy
 import yaml
 from geometry_msgs.msg import PointStamped, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -234,8 +236,14 @@ def main(args: list[str] | None = None) -> None:
     from rclpy.experimental import EventsExecutor
 
     node = None
+    code = 0
     try:
-        node = TrackerNode()
+        try:
+            node = TrackerNode()
+        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
+            print(f"tracker_node: error: {exc}", file=sys.stderr)
+            code = 2
+            return
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
@@ -246,6 +254,8 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        if code:
+            sys.exit(code)
 
 
 if __name__ == "__main__":

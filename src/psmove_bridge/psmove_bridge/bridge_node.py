@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -170,8 +172,14 @@ def main(args: list[str] | None = None) -> None:
     from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
 
     node = None
+    code = 0
     try:
-        node = BridgeNode()
+        try:
+            node = BridgeNode()
+        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
+            print(f"bridge_node: error: {exc}", file=sys.stderr)
+            code = 2
+            return
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
@@ -182,6 +190,8 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        if code:
+            sys.exit(code)
 
 
 if __name__ == "__main__":

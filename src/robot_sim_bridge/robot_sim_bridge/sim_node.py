@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import bisect
 import re
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,10 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -70,10 +72,23 @@ def yaml_comments(path: Path) -> dict[str, str]:
     return out
 
 
-def read_only(description: str) -> ParameterDescriptor:
+def read_only(
+    description: str, value: Any = None, bounds: tuple[float, float] | None = None
+) -> ParameterDescriptor:
     """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
-    file; a change on the running node is refused (rclpy names the read-only parameter)."""
-    return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+    file; a change on the running node is refused (rclpy names the read-only parameter).
+    ``bounds`` (inclusive) become the descriptor's range, which ``ros2 param describe``
+    shows and rclpy enforces on the value given at start-up."""
+    d = ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+    if bounds is not None and isinstance(value, bool):
+        raise TypeError("bounds: expected a numeric parameter, got a bool")
+    if bounds is not None and isinstance(value, int):
+        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
+    elif bounds is not None:
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(bounds[0]), to_value=float(bounds[1]))
+        ]
+    return d
 
 
 class SimNode(Node):
@@ -83,25 +98,42 @@ class SimNode(Node):
         notes = yaml_comments(core.CONFIG_FILE)
         for key, value in defaults.items():  # the core's keys, defaults from config/
             self.declare_parameter(key, value, read_only(notes.get(key, "config/sim_node.yaml")))
-        for key, value, what in (  # node-level keys (docs/ros_protocol.md)
+        big = 1e9
+        for key, value, what, bounds in (  # node-level keys (docs/ros_protocol.md)
             [
-                ("mode", "lockstep", "lockstep | realtime"),
-                ("qos_depth", 1, "depth of the per-step topics (reliable)"),
-                ("image_qos_depth", 200, "depth of the image topics (reliable)"),
-                ("clock_every", 1, "publish /clock every N steps (sim time granularity)"),
-                ("flight_timeout", 2.5, "s after the trajectory end, basketball"),
-                ("plane_height", 1.0, "m, the flight ends once the ball is below it, falling"),
-                ("ack_timeout", 5.0, "s of wall time to wait for a frame ack (lockstep)"),
-                ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted"),
+                ("mode", "lockstep", "lockstep | realtime", None),
+                ("qos_depth", 1, "depth of the per-step topics (reliable)", (1, 100000)),
+                ("image_qos_depth", 200, "depth of the image topics (reliable)", (1, 100000)),
+                (
+                    "clock_every",
+                    1,
+                    "publish /clock every N steps (sim time granularity)",
+                    (1, 100000),
+                ),
+                ("flight_timeout", 2.5, "s after the trajectory end, basketball", (0.0, big)),
+                (
+                    "plane_height",
+                    1.0,
+                    "m, the flight ends once the ball is below it, falling",
+                    (-big, big),
+                ),
+                (
+                    "ack_timeout",
+                    5.0,
+                    "s of wall time to wait for a frame ack (lockstep)",
+                    (0.0, big),
+                ),
+                ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted", (0.0, 1.0)),
                 (
                     "max_velocity",
                     20.0,
                     "rad/s: commanded or implied joint speeds above it "
                     "are refused (the learner clips at 4 and 12)",
+                    (1e-9, big),
                 ),
             ]
         ):
-            self.declare_parameter(f"ros.{key}", value, read_only(what))
+            self.declare_parameter(f"ros.{key}", value, read_only(what, value, bounds))
         p = {k: self.get_parameter(k).value for k in defaults}
         self.mode = self.get_parameter("ros.mode").value
         if self.mode not in ("lockstep", "realtime"):
@@ -468,8 +500,14 @@ def main(args: list[str] | None = None) -> None:
     from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
 
     node = None
+    code = 0
     try:
-        node = SimNode()
+        try:
+            node = SimNode()
+        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
+            print(f"sim_node: error: {exc}", file=sys.stderr)
+            code = 2
+            return
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
@@ -480,6 +518,8 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        if code:
+            sys.exit(code)
 
 
 if __name__ == "__main__":
