@@ -538,14 +538,24 @@ def test_a_future_frame_ack_is_dropped_and_counted(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("override", "expected"),
+    ("pkg", "exe", "override", "expected"),
     [
-        ("ros.qos_depth:=0", "ros.qos_depth"),  # below the declared range 1..100000
-        ("ros.max_velocity:=-3.0", "ros.max_velocity"),
-        ("ros.mode:=fast", "ros.mode: expected 'lockstep' or 'realtime', got 'fast'"),
+        ("robot_sim_bridge", "sim_node", "ros.qos_depth:=0", "ros.qos_depth"),  # range 1..
+        ("robot_sim_bridge", "sim_node", "ros.max_velocity:=-3.0", "ros.max_velocity"),
+        (
+            "robot_sim_bridge",
+            "sim_node",
+            "ros.mode:=fast",
+            "ros.mode: expected 'lockstep' or 'realtime', got 'fast'",
+        ),
+        ("robot_sim_bridge", "sim_node", "settle_time:=-1.0", "settle_time: expected"),
+        ("psmove_bridge", "bridge_node", "ros.max_gap:=-1.0", "ros.max_gap: expected"),
+        ("ball_tracker", "tracker_node", "ros.image_qos_depth:=0", "ros.image_qos_depth"),
     ],
 )
-def test_a_bad_parameter_is_one_line_and_exit_2(override: str, expected: str) -> None:
+def test_a_bad_parameter_is_one_line_and_exit_2(
+    pkg: str, exe: str, override: str, expected: str
+) -> None:
     """Declared ranges are enforced at start-up; a value outside one, or of no meaning,
     ends the node with one line on stderr and exit code 2, not a traceback."""
     import subprocess
@@ -556,11 +566,11 @@ def test_a_bad_parameter_is_one_line_and_exit_2(override: str, expected: str) ->
         workspace_environment,
     )
 
-    exe = resolve_executable(DEFAULT_INSTALL_DIR, "robot_sim_bridge", "sim_node")
+    path = resolve_executable(DEFAULT_INSTALL_DIR, pkg, exe)
     env = workspace_environment(DEFAULT_INSTALL_DIR)
     env["ROS_DOMAIN_ID"] = str(domain_id())
     out = subprocess.run(
-        [str(exe), "--ros-args", "-p", override],
+        [str(path), "--ros-args", "-p", override],
         env=env,
         capture_output=True,
         text=True,
@@ -568,5 +578,5 @@ def test_a_bad_parameter_is_one_line_and_exit_2(override: str, expected: str) ->
     )
     assert out.returncode == 2, out.stderr[-800:]
     assert "Traceback" not in out.stderr
-    errors = [ln for ln in out.stderr.splitlines() if ln.startswith("sim_node: error:")]
+    errors = [ln for ln in out.stderr.splitlines() if ln.startswith(f"{exe}: error:")]
     assert len(errors) == 1 and expected in errors[0], out.stderr[-800:]

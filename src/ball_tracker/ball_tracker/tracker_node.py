@@ -103,6 +103,10 @@ class TrackerNode(Node):
             ]
         ):
             self.declare_parameter(f"ros.{key}", value, read_only(what))
+        for key in ("image_qos_depth", "max_pending"):
+            v = self.get_parameter(f"ros.{key}").value
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"ros.{key}: expected an integer >= 1, got {v!r}")
         params = {k: self.get_parameter(k).value for k in defaults}
         self.tracker = BallTracker.from_params(params)
         self.max_pending = int(self.get_parameter("ros.max_pending").value)

@@ -85,6 +85,10 @@ class BridgeNode(Node):
             ]
         ):
             self.declare_parameter(f"ros.{key}", value, read_only(what))
+        for key in ("qos_depth", "max_gap", "max_angular_velocity"):
+            v = self.get_parameter(f"ros.{key}").value
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < math.inf:
+                raise ValueError(f"ros.{key}: expected a finite number > 0, got {v!r}")
         self.params = CartPoleParams.from_dict({k: self.get_parameter(k).value for k in defaults})
         self.max_rate = float(self.get_parameter("ros.max_angular_velocity").value)
         self.cartpole = CartPole(self.params)
