@@ -17,9 +17,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 def _learn(tmp_path: Path, task: str, iterations: int, **overrides: object) -> Path:
     run = tmp_path / task
     runner.learn(
-        task_name=task, method="riwpgpe", iterations=iterations, seed=3, run_dir=run,
-        record=False, overrides=dict(overrides), progress=None,
-    )  # fmt: skip
+        task_name=task,
+        method="riwpgpe",
+        iterations=iterations,
+        seed=3,
+        run_dir=run,
+        record=False,
+        overrides=dict(overrides),
+        progress=None,
+    )
     return run
 
 
@@ -55,9 +61,15 @@ def test_evaluate_every_k_iterations_and_never(tmp_path: Path) -> None:
     assert [r["mean_policy_return"] is not None for r in rows] == [True, False, True]
     run0 = tmp_path / "never"
     runner.learn(
-        task_name="cartpole", method="pgpe", iterations=1, seed=0, run_dir=run0, record=False,
-        overrides={"trials": 2, "evaluate_every": 0}, progress=None,
-    )  # fmt: skip
+        task_name="cartpole",
+        method="pgpe",
+        iterations=1,
+        seed=0,
+        run_dir=run0,
+        record=False,
+        overrides={"trials": 2, "evaluate_every": 0},
+        progress=None,
+    )
     doc = json.loads((run0 / "summary.json").read_text())
     assert doc["iterations"][0]["mean_policy_return"] is None
     assert "final_mean_policy" not in doc
@@ -113,9 +125,15 @@ def test_basketball_test_shots_with_torque_noise_spread_and_repeat(tmp_path: Pat
 
 def test_cmaes_peer_runs_with_the_same_policy_and_budget(tmp_path: Path) -> None:
     runner.learn(
-        task_name="cartpole", method="cmaes", iterations=2, seed=1, run_dir=tmp_path / "c",
-        record=False, overrides={"trials": 4}, progress=None,
-    )  # fmt: skip
+        task_name="cartpole",
+        method="cmaes",
+        iterations=2,
+        seed=1,
+        run_dir=tmp_path / "c",
+        record=False,
+        overrides={"trials": 4},
+        progress=None,
+    )
     doc = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert [r["trials_so_far"] for r in doc["iterations"]] == [4, 8]
     assert doc["iterations"][0]["mean_policy_return"] is not None
@@ -134,3 +152,28 @@ def test_rpgpe_show_draws_the_swing_up_of_the_mean_policy(
     assert cli.main(["show", str(bb)]) == 2
     err = capsys.readouterr().err
     assert "expected a cart-pole run" in err and err.count("\n") == 1
+
+
+def test_the_saved_shots_plot_as_fig11(tmp_path: Path) -> None:
+    """plot_saved_joint_spread draws a saved basketball evaluation (no new shots), and says
+    what is missing when there is none."""
+    import json
+
+    import numpy as np
+
+    from rpgpe_learner import evaluate
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with pytest.raises(FileNotFoundError, match=r"expected evaluation\.json"):
+        evaluate.plot_saved_joint_spread(run)
+    (run / "summary.json").write_text(json.dumps({"task": "basketball", "overrides": {}}))
+    (run / "evaluation.json").write_text(
+        json.dumps({"trials": 4, "successes": 3, "torque_noise": 0.02})
+    )
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 0.5, 250)
+    q = rng.normal(size=(4, 250, 7))
+    np.savez(run / "evaluation_joints.npz", times=t, q=q, q_des=q + 0.01)
+    png = evaluate.plot_saved_joint_spread(run)
+    assert png == run / "evaluation_joints.png" and png.stat().st_size > 10_000

@@ -376,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(evaluate.format_result(res))
             print(f"rpgpe evaluate: saved {Path(args.run_dir) / 'evaluation.json'}")
+            if res["task"] == "basketball" and "_joints" in res:
+                png = evaluate.plot_saved_joint_spread(args.run_dir)
+                print(f"rpgpe evaluate: the joint angles over the shots (Fig. 11): {png}")
             return 0
         if args.command == "show":
             from rpgpe_learner.show import show_run

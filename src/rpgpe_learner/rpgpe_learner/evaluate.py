@@ -157,3 +157,28 @@ def plot_joint_spread(res: dict[str, Any], png: str | Path) -> Path:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_saved_joint_spread(run_dir: str | Path) -> Path:
+    """:func:`plot_joint_spread` of the shots an earlier ``rpgpe evaluate`` saved in
+    ``run_dir`` (``evaluation.json`` and ``evaluation_joints.npz``), as
+    ``run_dir/evaluation_joints.png`` (the paper's Fig. 11).
+
+    Raises:
+        FileNotFoundError: the run has no saved basketball evaluation.
+    """
+    run = Path(run_dir)
+    doc_path, npz_path = run / "evaluation.json", run / "evaluation_joints.npz"
+    if not (doc_path.is_file() and npz_path.is_file()):
+        raise FileNotFoundError(
+            f"{run}: expected evaluation.json and evaluation_joints.npz of rpgpe evaluate "
+            "(basketball), found none"
+        )
+    res: dict[str, Any] = json.loads(doc_path.read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    task = runner.make_task(summary["task"], summary.get("overrides") or {})
+    with np.load(npz_path) as j:
+        res["_joints"] = {k: j[k] for k in ("times", "q", "q_des")}
+    res["_joints"]["names"] = list(task.joints)
+    return plot_joint_spread(res, run / "evaluation_joints.png")
+
