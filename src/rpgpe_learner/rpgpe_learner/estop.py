@@ -4,8 +4,9 @@ Publishes ``std_msgs/Bool`` on ``/estop`` (reliable, transient local) and waits 
 robot reports the requested state on its latched ``/sim/estopped`` (sim_node; a hardware
 driver publishes or remaps it). While engaged, sim_node holds its posture and refuses every
 command, and a running learner stops after its last completed trial (``--resume`` later).
-Stopping is open to any node on the domain, as an e-stop should be; releasing is the
-deliberate act of this command.
+Stopping is open to any node on the domain, as an e-stop should be; so is releasing
+(`/estop` false): without DDS-Security nothing tells the two apart (docs/security.md), so
+on a real robot the hardware e-stop stays the one that counts.
 """
 
 from __future__ import annotations
