@@ -181,4 +181,3 @@ def plot_saved_joint_spread(run_dir: str | Path) -> Path:
         res["_joints"] = {k: j[k] for k in ("times", "q", "q_des")}
     res["_joints"]["names"] = list(task.joints)
     return plot_joint_spread(res, run / "evaluation_joints.png")
-
