@@ -597,22 +597,92 @@ def run_loop(
     trials_so_far = int(rows[-1]["trials_so_far"]) if rows else 0
     every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
     with _BagWriter() as bags:
-        _iterate(
-            learner,
-            backend,
-            task_name,
-            summary,
-            run,
-            iterations,
-            record,
-            progress,
-            done_trials,
-            t_start,
-            rows,
-            trials_so_far,
-            every,
-            bags,
-        )
+        while learner.iteration < iterations:
+            it = learner.iteration
+            if record:  # stop before writing when the next iteration's bags would not fit
+                from rpgpe_learner import recording
+
+                # the last two iterations (the last one's bags may still be being written)
+                last = max(
+                    [recording.iteration_bytes(run, k) for k in (it - 1, it - 2) if k >= 0] or [0]
+                )
+                guess = BAG_BYTES_PER_TRIAL.get(task_name, 2**20) * learner_trials(learner)
+                recording.check_free_space(run, max(2 * last, guess))
+            params, explorer = learner.ask()
+            mean, std = learner.rho()
+            todo = np.arange(params.shape[0])
+            if done_trials:
+                todo = np.array([i for i in todo if i not in done_trials], dtype=int)
+            begin = getattr(backend, "begin_iteration", None)
+            if begin is not None:  # e.g. the ROS backend: it records its own episodes
+                begin(it, mean, std, todo)
+            # the mean policy of the rho that samples this iteration, learned from the trials
+            # of the iterations before it
+            evaluation: tuple[float | None, bool | None, float, float] | None = None
+            due = every > 0 and it % every == 0
+            t_eval = time.perf_counter()
+            if (
+                due
+                and explorer is None
+                and getattr(backend, "extra_rows", False)
+                and (todo.size == params.shape[0])
+            ):  # in-process: one more row of the same batch (rows are independent)
+                both = backend.run(it, np.concatenate([params, mean[None]]))
+                batch, ev = _split_rows(both, params.shape[0])
+                # its wall time: its share of the batch (the rows cost about the same)
+                t_eval = time.perf_counter() - (time.perf_counter() - t_eval) / (
+                    params.shape[0] + 1
+                )
+                evaluation = (*_evaluation(ev), float("nan"))
+            else:
+                batch = _run_subset(backend, it, params, explorer, todo, done_trials or {})
+                if due:
+                    t_eval = time.perf_counter()
+                    evaluation = (*evaluate_mean_policy(backend, it, mean), float("nan"))
+            if evaluation is not None:
+                evaluation = (*evaluation[:3], time.perf_counter() - t_eval)
+            if record and todo.size and not getattr(backend, "records_episodes", False):
+                bags.submit(run, it, task_name, backend, params, mean, std, batch, todo)
+            done_trials = None
+            diag = learner.tell(batch)
+            ok = batch.valid
+            trials_so_far += int(np.sum(ok))
+            row = IterationSummary(
+                iteration=it,
+                trials_so_far=trials_so_far,
+                mean_return=float(np.mean(batch.returns[ok])) if ok.any() else float("nan"),
+                max_return=float(np.max(batch.returns[ok])) if ok.any() else float("nan"),
+                success_rate=float(np.mean(batch.success[ok])) if ok.any() else 0.0,
+                valid=int(np.sum(ok)),
+                elapsed_s=time.perf_counter() - t_start,
+                robot_time_s=batch.robot_time,
+                diagnostics=diag,
+                returns=[float(r) if v else None for r, v in zip(batch.returns, ok, strict=True)],
+                successes=[bool(x) for x in batch.success],
+            )
+            if evaluation is not None:
+                ret, succ, robot_s, wall_s = evaluation
+                row.mean_policy_return, row.mean_policy_success = ret, succ
+                row.evaluation_robot_time_s, row.evaluation_wall_s = robot_s, wall_s
+            rows.append(row.__dict__)
+            summary["elapsed_s"] = row.elapsed_s
+            if every > 0 and learner.iteration == iterations:  # the policy the run ends with
+                t_eval = time.perf_counter()
+                ret, succ, robot_s = evaluate_mean_policy(
+                    backend, learner.iteration, learner.rho()[0]
+                )
+                summary["final_mean_policy"] = {
+                    "after_iterations": learner.iteration,
+                    "after_trials": trials_so_far,
+                    "return": ret,
+                    "success": succ,
+                    "robot_time_s": robot_s,
+                    "wall_s": time.perf_counter() - t_eval,
+                }
+            save_rho(run, learner)
+            write_json(run / "summary.json", summary)
+            if progress is not None:
+                progress(format_progress(row, iterations))
     return summary
 
 
@@ -673,106 +743,6 @@ class _BagWriter:
         finally:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
-
-
-def _iterate(
-    learner: Learner,
-    backend: TrialBackend,
-    task_name: str,
-    summary: dict[str, Any],
-    run: Path,
-    iterations: int,
-    record: bool,
-    progress: Callable[[str], None] | None,
-    done_trials: dict[int, tuple[float, bool, bool]] | None,
-    t_start: float,
-    rows: list[dict[str, Any]],
-    trials_so_far: int,
-    every: int,
-    bags: _BagWriter,
-) -> None:
-    while learner.iteration < iterations:
-        it = learner.iteration
-        if record:  # stop before writing when the next iteration's bags would not fit
-            from rpgpe_learner import recording
-
-            # the last two iterations (the last one's bags may still be being written)
-            last = max(
-                [recording.iteration_bytes(run, k) for k in (it - 1, it - 2) if k >= 0] or [0]
-            )
-            guess = BAG_BYTES_PER_TRIAL.get(task_name, 2**20) * learner_trials(learner)
-            recording.check_free_space(run, max(2 * last, guess))
-        params, explorer = learner.ask()
-        mean, std = learner.rho()
-        todo = np.arange(params.shape[0])
-        if done_trials:
-            todo = np.array([i for i in todo if i not in done_trials], dtype=int)
-        begin = getattr(backend, "begin_iteration", None)
-        if begin is not None:  # e.g. the ROS backend: it records its own episodes
-            begin(it, mean, std, todo)
-        # the mean policy of the rho that samples this iteration, learned from the trials
-        # of the iterations before it
-        evaluation: tuple[float | None, bool | None, float, float] | None = None
-        due = every > 0 and it % every == 0
-        t_eval = time.perf_counter()
-        if (
-            due
-            and explorer is None
-            and getattr(backend, "extra_rows", False)
-            and (todo.size == params.shape[0])
-        ):  # in-process: one more row of the same batch (rows are independent)
-            both = backend.run(it, np.concatenate([params, mean[None]]))
-            batch, ev = _split_rows(both, params.shape[0])
-            # its wall time: its share of the batch (the rows cost about the same)
-            t_eval = time.perf_counter() - (time.perf_counter() - t_eval) / (params.shape[0] + 1)
-            evaluation = (*_evaluation(ev), float("nan"))
-        else:
-            batch = _run_subset(backend, it, params, explorer, todo, done_trials or {})
-            if due:
-                t_eval = time.perf_counter()
-                evaluation = (*evaluate_mean_policy(backend, it, mean), float("nan"))
-        if evaluation is not None:
-            evaluation = (*evaluation[:3], time.perf_counter() - t_eval)
-        if record and todo.size and not getattr(backend, "records_episodes", False):
-            bags.submit(run, it, task_name, backend, params, mean, std, batch, todo)
-        done_trials = None
-        diag = learner.tell(batch)
-        ok = batch.valid
-        trials_so_far += int(np.sum(ok))
-        row = IterationSummary(
-            iteration=it,
-            trials_so_far=trials_so_far,
-            mean_return=float(np.mean(batch.returns[ok])) if ok.any() else float("nan"),
-            max_return=float(np.max(batch.returns[ok])) if ok.any() else float("nan"),
-            success_rate=float(np.mean(batch.success[ok])) if ok.any() else 0.0,
-            valid=int(np.sum(ok)),
-            elapsed_s=time.perf_counter() - t_start,
-            robot_time_s=batch.robot_time,
-            diagnostics=diag,
-            returns=[float(r) if v else None for r, v in zip(batch.returns, ok, strict=True)],
-            successes=[bool(x) for x in batch.success],
-        )
-        if evaluation is not None:
-            ret, succ, robot_s, wall_s = evaluation
-            row.mean_policy_return, row.mean_policy_success = ret, succ
-            row.evaluation_robot_time_s, row.evaluation_wall_s = robot_s, wall_s
-        rows.append(row.__dict__)
-        summary["elapsed_s"] = row.elapsed_s
-        if every > 0 and learner.iteration == iterations:  # the policy the run ends with
-            t_eval = time.perf_counter()
-            ret, succ, robot_s = evaluate_mean_policy(backend, learner.iteration, learner.rho()[0])
-            summary["final_mean_policy"] = {
-                "after_iterations": learner.iteration,
-                "after_trials": trials_so_far,
-                "return": ret,
-                "success": succ,
-                "robot_time_s": robot_s,
-                "wall_s": time.perf_counter() - t_eval,
-            }
-        save_rho(run, learner)
-        write_json(run / "summary.json", summary)
-        if progress is not None:
-            progress(format_progress(row, iterations))
 
 
 def _split_rows(batch: TrialBatch, n: int) -> tuple[TrialBatch, TrialBatch]:
