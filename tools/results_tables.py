@@ -206,14 +206,20 @@ def reuse_diagnostics(d: Path) -> str:
     """Per L x S group of an ablation: how much of the update the stored older sets carry
     (median over seeds of each run's median over iterations, from ``runs/*/summary.json``)."""
     groups: dict[str, list[dict[str, float]]] = {}
-    runs = sorted((d / "runs").glob("L*_S*_seed*")) + sorted((d / "runs").glob("kl*_L*_seed*"))
+    runs = [
+        *sorted((d / "runs").glob("L*_S*_seed*")),
+        *sorted((d / "runs").glob("kl*_L*_seed*")),
+        *sorted((d / "runs").glob("pgpe_tuned_*_seed*")),
+    ]
     for run in runs:
         doc = json.loads((run / "summary.json").read_text())
         diag = [it.get("diagnostics") or {} for it in doc["iterations"]]
         keys = ("old_data_weight", "ess_total", "kl")
         per = {k: [x[k] for x in diag if x.get(k) is not None] for k in keys}
         a, b = run.name.split("_")[:2]
-        if a.startswith("kl"):  # the trust experiment: kl<bound>_L<reuse>
+        if a == "pgpe":  # the ablation's tuned PGPE: pgpe_tuned_lr<epsilon>
+            label = "PGPE tuned (" + run.name.rsplit("_seed", 1)[0].split("_")[2] + ")"
+        elif a.startswith("kl"):  # the trust experiment: kl<bound>_L<reuse>
             label = f"KL<={a[2:]} L={int(b[1:])}"
         else:
             label = f"L={int(a[1:])} S={int(b[1:])}"
@@ -236,6 +242,31 @@ def reuse_diagnostics(d: Path) -> str:
     )
 
 
+def joint_spread_table(d: Path) -> str:
+    """Per run with saved test shots (``evaluation_joints.npz``, Fig. 11): the spread of the
+    measured joint angles over the shots and the largest gap between their mean and the
+    desired trajectory, per joint (rad)."""
+    lines = []
+    for npz in sorted((d / "runs").glob("*/evaluation_joints.npz")):
+        with np.load(npz) as j:
+            q, q_des = j["q"], j["q_des"]
+        std = q.std(axis=0)
+        gap = np.abs(q.mean(axis=0) - q_des.mean(axis=0)).max(axis=0)
+        lines.append(
+            f"| {npz.parent.name} | {q.shape[0]} | {std.max():.4f} | {np.median(std):.4f} | "
+            + ", ".join(f"{g:.3f}" for g in gap)
+            + " |"
+        )
+    if not lines:
+        return ""
+    head = [
+        "| run | shots | largest std over the shots | median std | largest abs(mean - desired) "
+        "per joint |",
+        "|---|---|---|---|---|",
+    ]
+    return "\n".join(head + lines) + "\n\nRadians, from `runs/*/evaluation_joints.npz`."
+
+
 def main(argv: list[str]) -> int:
     for d in argv:
         path = Path(d) / "metrics.json"
@@ -252,6 +283,7 @@ def main(argv: list[str]) -> int:
             tuning_table(m),
             shots_table(m),
             reuse_diagnostics(Path(d)),
+            joint_spread_table(Path(d)),
             evaluations_table(Path(d)),
             all_runs_table(Path(d), m["task"]) if m["experiment"] == "ablation" else "",
         )
