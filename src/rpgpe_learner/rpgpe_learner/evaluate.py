@@ -136,6 +136,11 @@ def plot_joint_spread(res: dict[str, Any], png: str | Path) -> Path:
 
     j = res["_joints"]
     t, q, q_des = j["times"], j["q"], j["q_des"]
+    if q.ndim != 3 or q.shape[2] != len(j["names"]) or q.shape[1] != len(t):
+        raise ValueError(
+            f"joints: expected (shots, {len(t)} steps, {len(j['names'])} joints) of angles, "
+            f"got shape {q.shape}"
+        )
     fig, axes = plt.subplots(len(j["names"]), 1, figsize=(6, 9), sharex=True)
     for k, ax in enumerate(axes):
         m, sd = q[:, :, k].mean(0), q[:, :, k].std(0)
