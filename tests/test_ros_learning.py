@@ -267,18 +267,19 @@ def _interrupted_then_resumed(
     act: Callable[[Bringup], None],
     expect: type[BaseException],
     domain: int | None = None,
+    at: tuple[int, int] = (1, 1),
 ) -> tuple[BaseException, float, str]:
-    """A 3-iteration cart-pole run over ROS; ``act(b)`` once the bag of iteration 1 trial 1
-    exists; the run must raise ``expect``. Then ``--resume`` over ROS must complete it with
-    the returns of an uninterrupted in-process run, no completed trial lost or re-run.
-    Returns (the exception, seconds from ``act`` to the end of the interrupted run, the
-    interrupted learner_node's log)."""
+    """A 3-iteration cart-pole run over ROS; ``act(b)`` once the bag of trial ``at``
+    (iteration, trial) exists; the run must raise ``expect``. Then ``--resume`` over ROS
+    must complete it with the returns of an uninterrupted in-process run, no completed
+    trial lost or re-run. Returns (the exception, seconds from ``act`` to the end of the
+    interrupted run, the interrupted learner_node's log)."""
     run = tmp_path / "interrupted"
     overrides = {"trials": 4, "duration": 0.3}
     acted: list[float] = []
 
     def on_started(b: Bringup) -> None:
-        target = R.episode_path(run, 1, 1)
+        target = R.episode_path(run, *at)
 
         def watch() -> None:
             deadline = time.monotonic() + 60
@@ -304,7 +305,7 @@ def _interrupted_then_resumed(
     assert acted, "the interruption never happened"
     took = time.monotonic() - acted[0]
     before = {(r.iteration, r.trial): r for r in R.read_run(run)}
-    assert (1, 1) in before and len(before) < 12
+    assert at in before and len(before) < 12
     log = (run / "logs" / "learner_node.log").read_text()  # the resume writes a new one
     summary = resume_over_ros(run, progress=None, domain_id=new_domain())
     assert summary["transport"] == "ros"
@@ -359,7 +360,10 @@ def test_an_estop_stops_the_run_at_once_and_it_resumes(tmp_path: Path) -> None:
     def engage(_: Bringup) -> None:
         set_estop(True, domain_id=domain)
 
-    err, took, log = _interrupted_then_resumed(tmp_path, 8, engage, RosTransportError, domain)
+    # early (iteration 0): engaging takes the request's own discovery, up to seconds
+    err, took, log = _interrupted_then_resumed(
+        tmp_path, 8, engage, RosTransportError, domain, at=(0, 1)
+    )
     assert "e-stop is engaged" in str(err)
     assert took < 12.0  # no 5 s retries
     assert "e-stop: the robot's e-stop is engaged" in log and "running it again" not in log
