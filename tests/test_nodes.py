@@ -334,7 +334,12 @@ def test_bridge_integrates_by_the_imu_stamps_and_keeps_a_500hz_stream(tmp_path: 
         )
         pub = L.node.create_publisher(Imu, "/psmove/imu", deep)
         try:
-            assert L.call("/cartpole/reset").success
+            # the reset's state (stamped 0) reaches only a subscription already matched:
+            # reset again until it has (discovery can lag the service on a loaded machine)
+            for _ in range(5):
+                assert L.call("/cartpole/reset").success
+                if L.spin_until(lambda: 0 in got, 2.0):
+                    break
             p = CartPoleParams.from_dict(core_defaults())
             ref = CartPole(p)
             rates = 1.5 * np.sin(np.arange(100) / 7.0)  # rad/s about the gyro axis
