@@ -501,6 +501,15 @@ class RIWPGPE:
         ``"mis"`` only: per tell, the mean part of ``KL(rho || rho_0)``, ``||(mu - mu_0) /
         sigma_0||^2 / 2``, is kept below this many nats (radial projection of every
         application); ``inf`` (default): no bound.
+    bound_penalty : float
+        ``"mis"`` only, ``lambda`` of the data-driven stop of the recursion (P-POIS's bound,
+        Metelli et al. 2018, on the recursion's path): an application is kept only while it
+        raises ``B(rho) = sum_n w_n r_n / sum_n w_n - lambda / sqrt(ESS(rho))``, with the
+        untruncated balance-heuristic weights ``w_n`` of all stored samples under ``rho``,
+        their ``ESS = (sum w)^2 / sum w^2`` and the normalised returns ``r_n``; the first
+        application that would lower it ends the tell, unapplied.  More stored data that
+        ``rho`` still covers keeps the ESS up and lets the recursion go further.  ``0``
+        (default): off, all ``S + 1`` applications.
 
     Notes
     -----
@@ -563,6 +572,7 @@ class RIWPGPE:
         max_weight: float = 1.0,
         max_std_shift: float = 1.1,
         max_mean_kl: float = math.inf,
+        bound_penalty: float = 0.0,
     ) -> None:
         self._mean = _vector("mean", mean)
         dim = self._mean.size
@@ -602,6 +612,16 @@ class RIWPGPE:
         self.max_weight = _float_param("max_weight", max_weight, lower=0.0)
         self.max_std_shift = _float_param("max_std_shift", max_std_shift, lower=1.0)
         self.max_mean_kl = _float_param("max_mean_kl", max_mean_kl, lower=0.0)
+        self.bound_penalty = _float_param("bound_penalty", bound_penalty, lower=0.0, inclusive=True)
+        if not math.isfinite(self.bound_penalty):
+            raise ValueError(
+                f"bound_penalty: expected a finite number >= 0, got {bound_penalty!r}"
+            )
+        if self.bound_penalty > 0 and variant != "mis":
+            raise ValueError(
+                f"bound_penalty: expected 0 with variant {variant!r} (the bound is the "
+                f"\"mis\" estimator's), got {bound_penalty!r}"
+            )
         self.iteration = 0
         self._database: deque[Dataset] = deque(maxlen=self.reuse + 1)
         #: the stored sets' iterations and the (T, J) log p(w_n | rho_j) of their samples
@@ -849,6 +869,19 @@ class RIWPGPE:
                 new_mu = mu0 + (new_mu - mu0) * math.sqrt(self.max_mean_kl / kl_mean)
         return new_mu, new_s
 
+    def _bound(self, st: _Stack, mu: NDArray, s: NDArray, r: NDArray) -> float:
+        """``B(rho)``: self-normalised estimate of the normalised return minus the penalty
+        ``bound_penalty / sqrt(ESS)`` (see ``bound_penalty``); ``-inf`` where no sample has
+        weight."""
+        if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(s))):
+            return -math.inf
+        log_w = st.log_density(mu, s) - st.log_q
+        w = np.exp(log_w - np.max(log_w))
+        ess = _ess(w)
+        if not ess > 0:
+            return -math.inf
+        return float(np.dot(w, r) / np.sum(w)) - self.bound_penalty / math.sqrt(ess)
+
     def _behaviour_matrix(self, sets: Sequence[Dataset]) -> NDArray | None:
         """(T, J) ``log p(w_n | rho_j)`` of every stored sample under every stored rho_j, for
         the balance heuristic (None for ``"paper"``).  Kept across tells: the database is
@@ -913,6 +946,13 @@ class RIWPGPE:
                 first, c0 = st.per_set(c, np.exp(log_c + log_v_offset)), c
             h_mu, h_s = self._operator_h(st, mu, s, c * r)
             new_mu, new_s = self._step(mu, s, h_mu, h_s, mu0, s0)
+            if self.bound_penalty > 0:
+                if app == 0:
+                    bound = self._bound(st, mu, s, r)
+                new_bound = self._bound(st, new_mu, new_s, r)
+                if not new_bound > bound:
+                    break  # the step would lower the bound: the data do not support it
+                bound = new_bound
             d_mu, d_s = new_mu - mu, new_s - s
             mean_norms[app] = math.sqrt(float(np.dot(d_mu, d_mu)))
             std_norms[app] = math.sqrt(float(np.dot(d_s, d_s)))

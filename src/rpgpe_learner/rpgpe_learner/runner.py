@@ -373,6 +373,7 @@ class PGPELearner:
             max_weight=task.max_weight,
             max_std_shift=task.max_std_shift,
             max_mean_kl=task.max_mean_kl,
+            bound_penalty=task.bound_penalty,
         )
 
     @property

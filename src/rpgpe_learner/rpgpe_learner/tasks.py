@@ -89,6 +89,7 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "max_weight": ("float", 0.0, False, math.inf),
     "max_std_shift": ("float", 1.0, False, math.inf),
     "max_mean_kl": ("float", 0.0, False, math.inf),
+    "bound_penalty": ("float", 0.0, True, math.inf),
     "evaluate_every": ("int", 0, True, math.inf),
     "max_joint_velocity": ("float", 0.0, False, math.inf),
     "alpha": ("float", 0.0, True, math.inf),
@@ -185,6 +186,7 @@ class CartPoleTask:
     max_weight: float = 1.0  # "mis": truncation of the weights (on-policy samples)
     max_std_shift: float = 1.03  # "mis": per tell, sigma within this factor
     max_mean_kl: float = math.inf  # "mis": per tell, bound on the mean's KL (nats)
+    bound_penalty: float = 0.0  # "mis": lambda of the bound that stops the recursion (0: off)
     evaluate_every: int = 1  # run the mean policy every k iterations (0: never)
     max_joint_velocity: float = 4.0  # rad/s, desired velocities are clipped to this
     success_angle: float = 0.3  # rad: success = |psi| < this over the last success_window
@@ -306,6 +308,7 @@ class BasketballTask:
     max_weight: float = 1.0
     max_std_shift: float = 1.1
     max_mean_kl: float = math.inf
+    bound_penalty: float = 0.0
     evaluate_every: int = 1
     max_joint_velocity: float = 12.0  # rad/s
 
