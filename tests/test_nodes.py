@@ -246,6 +246,46 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     b.check_alive()
 
 
+def test_a_second_commander_is_refused_until_it_leaves(
+    system: tuple[Bringup, Learner], tmp_path: Path
+) -> None:
+    """sim_node cannot tell whose command it receives, so while two nodes publish on
+    joint_commands it refuses every command and every reset, naming both."""
+    b, L = system
+    assert L.call("/sim/reset").success
+    assert L.spin_until(lambda: 0 in L.js)
+    home = [L.js[0].position[L.js[0].name.index(n)] for n in ARM]
+    target = [home[0], home[1] + 0.3, *home[2:]]
+    other = Node("teleop", namespace="/lab", context=L.ctx)
+    other.create_publisher(JointTrajectory, "/joint_commands", 10)
+    res = L.call("/sim/reset")  # sim_node must see the second publisher (discovery)
+    for _ in range(50):
+        if not res.success:
+            break
+        L.spin_until(lambda: False, 0.1)
+        res = L.call("/sim/reset")
+    assert not res.success
+    assert "expected one publisher on /joint_commands, got 2" in res.message
+    assert "/lab/teleop" in res.message and "/test_learner" in res.message
+    L.command(0, target)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 1)
+    L.spin_until(lambda: False, 0.3)
+    assert sorted(L.js) == [0]  # nothing moved
+    other.destroy_node()
+    for _ in range(50):
+        if (res := L.call("/sim/reset")).success:
+            break
+        L.spin_until(lambda: False, 0.1)
+    assert res.success
+    L.spin_until(lambda: False, 0.3)  # the commanders' cache ages out
+    L.command(0, target)
+    assert L.spin_until(lambda: DT_NS in L.js)  # accepted again
+    log = (tmp_path / "logs" / "sim_node.log").read_text()
+    assert "2 publishers on /joint_commands (/lab/teleop, /test_learner): holding" in log
+    assert "one publisher on /joint_commands again" in log
+    b.check_alive()
+
+
 def test_tracker_drops_images_of_the_wrong_encoding_or_size(tmp_path: Path) -> None:
     """tracker_node: a pair with a bgr8/mono8 image or a size other than camera_info's is
     dropped with a log line, counted on ball/dropped, and still acknowledged (lockstep)."""

@@ -9,6 +9,7 @@ bit for bit; the others are shortened with overrides to keep the file fast.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -43,7 +44,7 @@ _offsets = iter(range(1000))
 def new_domain() -> int:
     """A ROS domain per run (41..80), apart from the other test files' domains (all within
     0..101, the domains that are safe on Linux): test_nodes 1..30, test_player 31..40,
-    test_domains 86..87, test_hardware_profile 91..100."""
+    test_domains 86..87, test_foreign_publishers 84, test_hardware_profile 91..100."""
     return 41 + (os.getpid() + next(_offsets)) % 40
 
 
@@ -268,14 +269,16 @@ def _interrupted_then_resumed(
     expect: type[BaseException],
     domain: int | None = None,
     at: tuple[int, int] = (1, 1),
+    after: Callable[[], None] | None = None,
+    duration: float = 0.3,
 ) -> tuple[BaseException, float, str]:
     """A 3-iteration cart-pole run over ROS; ``act(b)`` once the bag of trial ``at``
     (iteration, trial) exists; the run must raise ``expect``. Then ``--resume`` over ROS
-    must complete it with the returns of an uninterrupted in-process run, no completed
-    trial lost or re-run. Returns (the exception, seconds from ``act`` to the end of the
-    interrupted run, the interrupted learner_node's log)."""
+    must complete it (after ``after()``) with the returns of an uninterrupted in-process
+    run, no completed trial lost or re-run. Returns (the exception, seconds from ``act``
+    to the end of the interrupted run, the interrupted learner_node's log)."""
     run = tmp_path / "interrupted"
-    overrides = {"trials": 4, "duration": 0.3}
+    overrides = {"trials": 4, "duration": duration}
     acted: list[float] = []
 
     def on_started(b: Bringup) -> None:
@@ -302,8 +305,10 @@ def _interrupted_then_resumed(
             domain_id=new_domain() if domain is None else domain,
             on_started=on_started,
         )
+    took = time.monotonic() - acted[0] if acted else math.nan
+    if after is not None:
+        after()
     assert acted, "the interruption never happened"
-    took = time.monotonic() - acted[0]
     before = {(r.iteration, r.trial): r for r in R.read_run(run)}
     assert at in before and len(before) < 12
     log = (run / "logs" / "learner_node.log").read_text()  # the resume writes a new one
@@ -367,6 +372,42 @@ def test_an_estop_stops_the_run_at_once_and_it_resumes(tmp_path: Path) -> None:
     assert "e-stop is engaged" in str(err)
     assert took < 12.0  # no 5 s retries
     assert "e-stop: the robot's e-stop is engaged" in log and "running it again" not in log
+
+
+def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(tmp_path: Path) -> None:
+    """A stray node joins the run's domain with a publisher on a state topic mid-run: the
+    learner names it and stops after its last completed trial (its messages could not be
+    told from the run's own), and --resume completes the run once it is gone."""
+    from rpgpe_learner.ros_transport import RosTransportError
+    from sensor_msgs.msg import JointState
+
+    domain = new_domain()
+    stray: list[Any] = []
+
+    def join(_: Bringup) -> None:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        node = rclpy.create_node("stray_node", context=ctx)
+        pub = node.create_publisher(JointState, "/cartpole/joint_states", 10)
+        stray.append((ctx, node, pub))  # kept alive until after()
+        deadline = time.monotonic() + 20  # until it has discovered the run's nodes
+        while time.monotonic() < deadline and "bridge_node" not in node.get_node_names():
+            time.sleep(0.05)
+
+    err, took, log = _interrupted_then_resumed(
+        tmp_path,
+        9,
+        join,
+        RosTransportError,
+        domain,
+        at=(0, 0),
+        after=lambda: [ctx.try_shutdown() for ctx, _, _ in stray],
+        duration=1.0,  # 12 trials of about 0.5 s: seconds for the learner's discovery
+    )
+    assert "foreign publishers stopped the run" in str(err)
+    assert "/cartpole/joint_states has 2 publishers (/bridge_node, /stray_node)" in str(err)
+    assert "--resume" in str(err) and "running it again" not in log
+    assert took < 12.0
 
 
 # ---------------------------------------------------------------------------- basketball

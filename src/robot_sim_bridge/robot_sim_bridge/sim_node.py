@@ -16,6 +16,7 @@ Bad commands are dropped with one rate-limited log line; the robot holds its pos
 from __future__ import annotations
 
 import bisect
+import math
 import re
 import sys
 import time
@@ -91,6 +92,11 @@ def read_only(
     return d
 
 
+#: s: how old sim_node's count of the publishers on joint_commands may be when a command
+#: comes (the graph query costs about 0.15 ms; a reset always reads it afresh)
+COMMANDERS_MAX_AGE = 0.2
+
+
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_node", **kwargs)
@@ -162,7 +168,14 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", qos)
         self.pub_dropped = self.create_publisher(UInt32, "sim/dropped", latched)
         self.pub_done = self.create_publisher(Header, "sim/trial_done", latched)
-        self.create_subscription(JointTrajectory, "joint_commands", self.on_command, qos)
+        self.sub_cmd = self.create_subscription(
+            JointTrajectory, "joint_commands", self.on_command, qos
+        )
+        # one commander only: rclpy tells a subscriber nothing about a message's sender, so
+        # while a second node publishes on joint_commands every command is refused (the
+        # posture held) and a reset fails, naming them
+        self._commanders: list[str] = []
+        self._commanders_checked = -math.inf
         self.create_service(Trigger, "sim/reset", self.on_reset)
         # emergency stop: /estop true (from anyone: stopping is the safe direction) holds
         # the posture and refuses every command until /estop false; the state is latched
@@ -248,7 +261,44 @@ class SimNode(Node):
         self.waiting_since = 0.0
 
     # ---------------------------------------------------------------- callbacks
+    def foreign_commanders(self, max_age: float = COMMANDERS_MAX_AGE) -> list[str]:
+        """The publishers on joint_commands when there is more than one (else ``[]``); the
+        graph is read again when the last reading is older than ``max_age`` s. On the change
+        to more than one the posture is held and the commanders logged."""
+        now = time.monotonic()
+        if now - self._commanders_checked < max_age:
+            return self._commanders
+        self._commanders_checked = now
+        infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
+        found = (
+            sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+            if len(infos) > 1
+            else []
+        )
+        if found and not self._commanders:
+            self.plan = None
+            q = self.sim.qpos()
+            self.sim.command(q, np.zeros_like(q), list(core.JOINT_NAMES))
+            self.get_logger().error(
+                f"{len(found)} publishers on {self.sub_cmd.topic_name} ({', '.join(found)}): "
+                "holding the posture and refusing every command until one is left"
+            )
+        elif self._commanders and not found:
+            self.get_logger().warning(
+                f"one publisher on {self.sub_cmd.topic_name} again: commands accepted"
+            )
+        self._commanders = found
+        return found
+
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        commanders = self.foreign_commanders(max_age=0.0)
+        if commanders:
+            response.success = False
+            response.message = (
+                f"refused: expected one publisher on {self.sub_cmd.topic_name}, got "
+                f"{len(commanders)} ({', '.join(commanders)})"
+            )
+            return response
         self._reset_state()
         self.publish_state()
         response.success = True
@@ -275,6 +325,13 @@ class SimNode(Node):
     def on_command(self, msg: JointTrajectory) -> None:
         if self.estopped:
             self.drop("joint_commands: e-stop engaged; holding posture")
+            return
+        commanders = self.foreign_commanders()
+        if commanders:
+            self.drop(
+                f"joint_commands: {len(commanders)} publishers ({', '.join(commanders)}), "
+                "expected one; holding posture"
+            )
             return
         error = self.validate(msg)
         if error is not None:

@@ -31,10 +31,12 @@ from rpgpe_learner import runner
 from rpgpe_learner.recording import RecordingError
 from rpgpe_learner.ros_backend import (
     EXIT_ESTOP,
+    EXIT_FOREIGN,
     EXIT_RECORDING,
     BasketballOverRos,
     CartPoleOverRos,
     EmergencyStop,
+    ForeignPublishers,
 )
 from rpgpe_learner.tasks import BasketballTask, CartPoleTask
 
@@ -190,6 +192,10 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.get_logger().error(f"e-stop: {exc}")
         code = EXIT_ESTOP
+    except ForeignPublishers as exc:
+        if node is not None:
+            node.get_logger().error(f"foreign publishers: {exc}")
+        code = EXIT_FOREIGN
     except RecordingError as exc:  # a bag could not be written, or the disk is nearly full
         if node is not None:
             node.get_logger().error(f"recording: {exc}")

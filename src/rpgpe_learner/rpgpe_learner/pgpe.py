@@ -614,13 +614,11 @@ class RIWPGPE:
         self.max_mean_kl = _float_param("max_mean_kl", max_mean_kl, lower=0.0)
         self.bound_penalty = _float_param("bound_penalty", bound_penalty, lower=0.0, inclusive=True)
         if not math.isfinite(self.bound_penalty):
-            raise ValueError(
-                f"bound_penalty: expected a finite number >= 0, got {bound_penalty!r}"
-            )
+            raise ValueError(f"bound_penalty: expected a finite number >= 0, got {bound_penalty!r}")
         if self.bound_penalty > 0 and variant != "mis":
             raise ValueError(
                 f"bound_penalty: expected 0 with variant {variant!r} (the bound is the "
-                f"\"mis\" estimator's), got {bound_penalty!r}"
+                f'"mis" estimator\'s), got {bound_penalty!r}'
             )
         self.iteration = 0
         self._database: deque[Dataset] = deque(maxlen=self.reuse + 1)

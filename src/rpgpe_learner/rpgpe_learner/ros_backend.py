@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,10 +69,18 @@ class EmergencyStop(RuntimeError):
     without retrying the trial; what was completed is recorded and ``--resume`` continues."""
 
 
+class ForeignPublishers(RuntimeError):
+    """A topic of the run has a publisher that is not the run's own node: the run refuses to
+    start, or stops after its last completed trial (``--resume`` continues once they are
+    gone)."""
+
+
 #: learner_node's exit code when the robot's e-stop stopped the run
 EXIT_ESTOP = 3
 #: learner_node's exit code when a bag could not be written (or the disk is nearly full)
 EXIT_RECORDING = 4
+#: learner_node's exit code when foreign publishers on the run's topics stopped the run
+EXIT_FOREIGN = 5
 #: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
 ESTOP_STATE_TOPIC = "/sim/estopped"
 
@@ -149,14 +157,17 @@ class RosLink:
         #: episode bag, stamped 0, so that a replay gives a late tracker what it needs
         self.static: dict[str, bytes] = {}
         self._static_waited = False
+        #: every subscription of the run, for :meth:`check_publishers`
+        self.checked: list[Any] = []
         for topic in [t for t in record if t in STATIC_TOPICS]:
-            node.create_subscription(
+            sub = node.create_subscription(
                 message_class(record[topic]),
                 topic,
                 lambda data, t=topic: self.static.__setitem__(t, bytes(data)),
                 latched,
                 raw=True,
             )
+            self.checked.append(sub)
         for topic in dict.fromkeys([*record, *decode]):
             if topic == TRIAL_TOPIC or topic in STATIC_TOPICS:
                 continue
@@ -164,17 +175,26 @@ class RosLink:
             self.subscriptions[topic] = node.create_subscription(
                 cls, topic, self._on_raw(topic, cls if topic in decode else None), qos, raw=True
             )
+        self.checked += self.subscriptions.values()
         for topic in DROP_TOPICS:
-            node.create_subscription(
-                UInt32, topic, lambda m, t=topic: self.drops.__setitem__(t, int(m.data)), latched
+            self.checked.append(
+                node.create_subscription(
+                    UInt32,
+                    topic,
+                    lambda m, t=topic: self.drops.__setitem__(t, int(m.data)),
+                    latched,
+                )
             )
         self.estopped = False
-        node.create_subscription(Bool, ESTOP_STATE_TOPIC, self._on_estop, latched)
+        self.checked.append(
+            node.create_subscription(Bool, ESTOP_STATE_TOPIC, self._on_estop, latched)
+        )
         # the trial records stay available to late joiners (a recorder, a dashboard): the
         # last TRIAL_HISTORY of them, transient local
         history = QoSProfile(depth=TRIAL_HISTORY, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_trials = node.create_publisher(Float64MultiArray, TRIAL_TOPIC, history)
         self._clients: dict[str, Any] = {}
+        self.last_answer = ""
 
     def _on_estop(self, msg: Any) -> None:
         self.estopped = bool(msg.data)
@@ -186,6 +206,34 @@ class RosLink:
                 f"the robot's e-stop is engaged ({ESTOP_STATE_TOPIC} true): the run stops "
                 "after its last completed trial; release it (rpgpe estop --release) and "
                 "continue with --resume"
+            )
+
+    def check_publishers(self, publishers: Sequence[Any] = ()) -> None:
+        """Raise :class:`ForeignPublishers` unless every topic of the run has at most one
+        publisher: the run's own node (the robot or its simulator, the device node, this
+        learner on the topics in ``publishers`` and on the trial records).
+
+        A second publisher on a state topic would mix its messages into the trials (rclpy
+        tells a subscriber nothing about a message's sender, so they cannot be told apart);
+        one on a command topic could move the robot.  Resolved names are checked, so
+        remapped topics (the hardware profile) count under the names actually used.  A
+        publisher is seen once discovery has reached this node (normally well under 1 s).
+        """
+        found = []
+        topics = [e.topic_name for e in (*self.checked, self.pub_trials, *publishers)]
+        for topic in dict.fromkeys(topics):
+            infos = self.node.get_publishers_info_by_topic(topic)
+            if len(infos) > 1:
+                names = ", ".join(
+                    sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+                )
+                found.append(f"{topic} has {len(infos)} publishers ({names})")
+        if found:
+            raise ForeignPublishers(
+                "expected one publisher per topic of the run (its own nodes), got "
+                + "; ".join(found)
+                + " (another run or a stray node on this ROS_DOMAIN_ID: stop it, or use "
+                "another domain)"
             )
 
     def _on_raw(self, topic: str, cls: Any) -> Callable[[bytes], None]:
@@ -268,7 +316,8 @@ class RosLink:
                 return
 
     def call(self, service: str) -> bool:
-        """Call a std_srvs/Trigger service; True if it answered with success."""
+        """Call a std_srvs/Trigger service; True if it answered with success (its message is
+        kept in :attr:`last_answer`)."""
         cli = self._clients.get(service)
         if cli is None:
             cli = self._clients[service] = self.node.create_client(self._trigger, service)
@@ -285,6 +334,7 @@ class RosLink:
             self.ex.spin_once(timeout_sec=0.05)
             self.check_estop()
         res = fut.result()
+        self.last_answer = "" if res is None else str(res.message)
         return bool(res is not None and res.success)
 
     def reset(self, services: list[str]) -> None:
@@ -293,7 +343,8 @@ class RosLink:
         try:
             for s in services:
                 if not self.call(s):
-                    raise TrialStalled(f"{s}: the reset failed")
+                    why = f" ({self.last_answer})" if self.last_answer else ""
+                    raise TrialStalled(f"{s}: the reset failed{why}")
         finally:
             self.accept_stale = True
 
@@ -334,6 +385,7 @@ class _OverRos:
     #: publishes no trial record and writes no episode bag (the database never sees it)
     evaluating = False
     topics: dict[str, str]
+    pub_cmd: Any  # the command publisher of the task
 
     def __init__(self, link: RosLink, run_dir: Path, *, record: bool, mode: str, log: Any):
         if mode not in MODES:
@@ -369,9 +421,12 @@ class _OverRos:
         self._trial_ids = [int(i) for i in trials]
 
     def _wait_matched(self, publishers: list[Any]) -> None:
+        """Before a trial: discovery done once, and no foreign publisher on the run's topics
+        (:meth:`RosLink.check_publishers`)."""
         missing = self.link.wait_matched(publishers)
         if missing and self.log is not None:
             self.log(f"no peer yet on {missing}; starting anyway")
+        self.link.check_publishers(publishers)
 
     def _trial_id(self, row: int) -> int:
         return self._trial_ids[row] if row < len(self._trial_ids) else row
@@ -419,6 +474,8 @@ class _OverRos:
 
     def _check_drops(self, before: dict[str, int]) -> str | None:
         self.link.flush()
+        # a foreign publisher that joined during the trial: its messages may be in it
+        self.link.check_publishers([self.pub_cmd])
         after = self.link.drop_counts()
         changed = {t: after[t] - before.get(t, 0) for t in after if after[t] != before.get(t, 0)}
         return f"drops during the trial: {changed}" if changed else None

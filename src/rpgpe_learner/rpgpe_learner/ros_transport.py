@@ -214,18 +214,18 @@ def learn_over_ros(
                 follower.poll()
         except NodeDied as exc:
             follower.poll()
-            from rpgpe_learner.ros_backend import EXIT_ESTOP, EXIT_RECORDING
+            from rpgpe_learner.ros_backend import EXIT_ESTOP, EXIT_FOREIGN, EXIT_RECORDING
 
             if exc.name == "learner_node" and exc.returncode == EXIT_RECORDING:
-                why = next(
-                    (
-                        ln.split("recording: ", 1)[1]
-                        for ln in reversed(exc.tail)
-                        if "recording: " in ln
-                    ),
-                    f"see {exc.log_path}",
-                )
-                raise RosTransportError(f"recording stopped the run: {why}") from None
+                raise RosTransportError(
+                    f"recording stopped the run: {_logged(exc, 'recording: ')}"
+                ) from None
+            if exc.name == "learner_node" and exc.returncode == EXIT_FOREIGN:
+                raise RosTransportError(
+                    f"foreign publishers stopped the run (ROS_DOMAIN_ID {domain}): "
+                    f"{_logged(exc, 'foreign publishers: ')}; then continue with "
+                    f"rpgpe learn --resume {run}"
+                ) from None
             if exc.name == "learner_node" and exc.returncode == EXIT_ESTOP:
                 raise RosTransportError(
                     "the robot's e-stop is engaged (/sim/estopped true): the run stopped after "
@@ -265,6 +265,13 @@ def resume_over_ros(
         progress=progress,
         resume=True,
         **kwargs,
+    )
+
+
+def _logged(exc: NodeDied, tag: str) -> str:
+    """The text after ``tag`` in the last log line of a died node that has it."""
+    return next(
+        (ln.split(tag, 1)[1] for ln in reversed(exc.tail) if tag in ln), f"see {exc.log_path}"
     )
 
 
