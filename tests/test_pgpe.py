@@ -185,6 +185,21 @@ def _reference_coefficients(
     return np.array(out)
 
 
+def _reference_bound(
+    sets: list[Dataset], mu: np.ndarray, s: np.ndarray, r: np.ndarray, opt: RIWPGPE
+) -> float:
+    """B(rho) of ``bound_penalty``: untruncated balance-heuristic weights, self-normalised
+    mean of r, minus lambda / sqrt(ESS), one sample at a time."""
+    w = []
+    for d in sets:
+        for x in d.samples:
+            logs = [math.log(e.returns.size) + _log_p(x, e.mean, e.std) for e in sets]
+            w.append(math.exp(_log_p(x, mu, s)) / sum(math.exp(v) for v in logs))
+    wa = np.array(w)
+    ess = wa.sum() ** 2 / np.sum(wa * wa)
+    return float(np.sum(wa * r) / wa.sum()) - opt.bound_penalty / math.sqrt(ess)
+
+
 def _reference_tell(sets: list[Dataset], mu0: np.ndarray, s0: np.ndarray, opt: RIWPGPE) -> tuple:
     """One tell (eq. 5-7) of ``opt``'s variant and options, in plain float64 loops."""
     R = np.concatenate([d.returns for d in sets])
@@ -223,6 +238,10 @@ def _reference_tell(sets: list[Dataset], mu0: np.ndarray, s0: np.ndarray, opt: R
             kl_mean = 0.5 * float(np.sum(((new_mu - mu0) / s0) ** 2))
             if kl_mean > opt.max_mean_kl:
                 new_mu = mu0 + (new_mu - mu0) * math.sqrt(opt.max_mean_kl / kl_mean)
+        if opt.bound_penalty > 0 and not (
+            _reference_bound(sets, new_mu, new_s, r, opt) > _reference_bound(sets, mu, s, r, opt)
+        ):
+            break  # the step would lower the bound
         if np.array_equal(new_mu, mu) and np.array_equal(new_s, s):
             break
         mu, s = new_mu, new_s
@@ -240,9 +259,16 @@ REFERENCE_CASES = [
 ]
 
 
-def _reference_mismatch(variant: str, baseline: str, recursions: int, **kw: object) -> float:
+def _reference_mismatch(
+    variant: str,
+    baseline: str,
+    recursions: int,
+    applications: list[int] | None = None,
+    **kw: object,
+) -> float:
     """Largest relative difference between the learner's tells and the reference's, over
-    three tells with 2-4 stored data sets (the fourth tell drops the oldest)."""
+    three tells with 2-4 stored data sets (the fourth tell drops the oldest); each tell's
+    applications of H are appended to ``applications``."""
     dim = 5
     a = np.random.default_rng(31337).normal(0.0, 0.5, dim)  # the target: no learner seed
     opt = RIWPGPE(
@@ -260,6 +286,8 @@ def _reference_mismatch(variant: str, baseline: str, recursions: int, **kw: obje
     for k in range(4):
         mu0, s0 = opt.mean, opt.std
         info = opt.tell(quad_return(opt.ask(), a, 0.0) + 5.0)
+        if applications is not None:
+            applications.append(info.applications)
         if k == 0:
             continue
         mu, s, b = _reference_tell(list(opt.datasets), mu0, s0, opt)
@@ -282,6 +310,30 @@ def test_fast_path_matches_float64_reference_at_every_recursion(
 
 def test_fast_path_matches_reference_with_mean_kl_bound_and_raw_weights() -> None:
     assert _reference_mismatch("mis", "optimal", 4, max_mean_kl=0.05, max_weight=np.inf) < 1e-4
+
+
+@pytest.mark.parametrize("penalty", [2.0, 8.0])
+def test_fast_path_matches_reference_with_the_bound_stopping_the_recursion(penalty: float) -> None:
+    """The recursion stopped by the bound (``bound_penalty``), against the reference; the
+    stop must actually come before the last application in some tell, after the first."""
+    apps: list[int] = []
+    assert _reference_mismatch("mis", "optimal", 40, apps, bound_penalty=penalty) < 1e-4
+    assert any(1 <= a < 41 for a in apps[1:]), apps
+
+
+def test_the_bound_stops_where_the_self_normalised_estimate_stops_paying() -> None:
+    """A larger penalty never lets a tell go further (same data, same path); without the
+    penalty all S + 1 applications run."""
+    dim = 6
+    a = np.random.default_rng(4242).normal(0.0, 0.5, dim)
+    runs = {}
+    for lam in (0.0, 0.05, 0.5, 5.0):
+        opt = RIWPGPE(np.zeros(dim), np.ones(dim), reuse=3, recursions=30, seed=12,
+                      learning_rate=0.1, bound_penalty=lam)  # fmt: skip
+        runs[lam] = [opt.tell(quad_return(opt.ask(), a, 0.0)).applications for _ in range(4)]
+    assert runs[0.0] == [31] * 4
+    assert runs[5.0][0] < runs[0.05][0] <= 31
+    assert runs[5.0][0] <= runs[0.5][0] <= runs[0.05][0]
 
 
 def _mutant_h_without_mean_shift(self, st, mu, s, cr):  # type: ignore[no-untyped-def]
@@ -691,6 +743,12 @@ def test_all_trials_invalid_leaves_rho_unchanged() -> None:
         (dict(mean=np.zeros(3), std=np.ones(3), std_min=0.0), "std_min"),
         (dict(mean=np.zeros(3), std=np.ones(3), max_std_shift=1.0), "max_std_shift"),
         (dict(mean=np.zeros(3), std=np.ones(3), max_mean_kl=0.0), "max_mean_kl"),
+        (dict(mean=np.zeros(3), std=np.ones(3), bound_penalty=-1.0), "bound_penalty"),
+        (dict(mean=np.zeros(3), std=np.ones(3), bound_penalty=np.inf), "bound_penalty"),
+        (
+            dict(mean=np.zeros(3), std=np.ones(3), variant="paper", bound_penalty=0.5),
+            "bound_penalty",
+        ),
         (dict(mean=np.zeros(3), std=np.ones(3), max_weight=-1.0), "max_weight"),
         (dict(mean=np.zeros(3), std=np.ones(3), variant="bare"), "variant"),
         (dict(mean=np.zeros(3), std=np.ones(3), seed=-1), "seed"),

@@ -118,6 +118,20 @@ def test_trust_plan_compares_reuse_at_the_same_bound() -> None:
             assert a.method == b.method == "riwpgpe" and a.task == "cartpole"
 
 
+def test_bound_plan_compares_reuse_at_the_same_penalty() -> None:
+    specs = reproduce.plan("bound", seeds=5, iterations=100)
+    assert len(specs) == len(reproduce.BOUND_PENALTIES) * 2 * 5
+    for lam in reproduce.BOUND_PENALTIES:
+        lo = [s for s in specs if s.group == f"lambda={lam:g} L=0"]
+        hi = [s for s in specs if s.group == f"lambda={lam:g} L=100"]
+        assert [s.seed for s in lo] == [s.seed for s in hi] == [0, 1, 2, 3, 4]
+        for a, b in zip(lo, hi, strict=True):
+            assert a.overrides["reuse"] == 0 and b.overrides["reuse"] == 100
+            assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
+            assert b.overrides["bound_penalty"] == lam and b.overrides["recursions"] == 100
+            assert a.method == b.method == "riwpgpe" and a.task == "cartpole"
+
+
 def test_ray_engine_gives_the_local_results_and_resume_spans_engines(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

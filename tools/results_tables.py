@@ -209,18 +209,21 @@ def reuse_diagnostics(d: Path) -> str:
     runs = [
         *sorted((d / "runs").glob("L*_S*_seed*")),
         *sorted((d / "runs").glob("kl*_L*_seed*")),
+        *sorted((d / "runs").glob("lam*_L*_seed*")),
         *sorted((d / "runs").glob("pgpe_tuned_*_seed*")),
     ]
     for run in runs:
         doc = json.loads((run / "summary.json").read_text())
         diag = [it.get("diagnostics") or {} for it in doc["iterations"]]
-        keys = ("old_data_weight", "ess_total", "kl")
+        keys = ("old_data_weight", "ess_total", "kl", "recursions")
         per = {k: [x[k] for x in diag if x.get(k) is not None] for k in keys}
         a, b = run.name.split("_")[:2]
         if a == "pgpe":  # the ablation's tuned PGPE: pgpe_tuned_lr<epsilon>
             label = "PGPE tuned (" + run.name.rsplit("_seed", 1)[0].split("_")[2] + ")"
         elif a.startswith("kl"):  # the trust experiment: kl<bound>_L<reuse>
             label = f"KL<={a[2:]} L={int(b[1:])}"
+        elif a.startswith("lam"):  # the bound experiment: lam<penalty>_L<reuse>
+            label = f"lambda={a[3:]} L={int(b[1:])}"
         else:
             label = f"L={int(a[1:])} S={int(b[1:])}"
         groups.setdefault(label, []).append(
@@ -230,12 +233,17 @@ def reuse_diagnostics(d: Path) -> str:
         return ""
     lines = [
         "| group | weight share of the older sets | ESS of all stored samples "
-        "| KL(rho_new, rho_old) per tell (nats) |",
-        "|---|---|---|---|",
+        "| KL(rho_new, rho_old) per tell (nats) | recursions per tell |",
+        "|---|---|---|---|---|",
     ]
     for label, runs in groups.items():
-        cells = [np.median([r[k] for r in runs]) for k in ("old_data_weight", "ess_total", "kl")]
-        lines.append(f"| {label} | {cells[0]:.3f} | {cells[1]:.1f} | {cells[2]:.2f} |")
+        cells = [
+            np.median([r[k] for r in runs])
+            for k in ("old_data_weight", "ess_total", "kl", "recursions")
+        ]
+        lines.append(
+            f"| {label} | {cells[0]:.3f} | {cells[1]:.1f} | {cells[2]:.2f} | {cells[3]:.0f} |"
+        )
     return "\n".join(lines) + (
         "\n\nMedian over seeds of each run's median over its iterations (`diagnostics` in "
         "`runs/*/summary.json`)."

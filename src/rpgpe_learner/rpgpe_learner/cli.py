@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rpgpe_learner.reproduce import EXPERIMENTS
 from rpgpe_learner.runner import METHODS, TASKS
 
 
@@ -113,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
 
     rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
-    rep.add_argument("experiment", choices=("fig4", "fig5", "basketball", "ablation", "trust"))
+    rep.add_argument("experiment", choices=EXPERIMENTS)
     rep.add_argument(
         "--variant",
         choices=("mis", "paper"),

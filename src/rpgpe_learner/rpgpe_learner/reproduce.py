@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust")
+EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust", "bound")
 #: where the runs execute: a local process pool, or tasks on a Ray cluster
 ENGINES = ("local", "ray")
 FIG4_METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
@@ -53,6 +53,11 @@ ABLATION_GRID = {
 #: when the step is bounded, so that a better estimate can only change its direction?
 TRUST_KL = (0.5, 2.0, 8.0)
 TRUST_REUSE = (0, 100)
+#: the bound experiment (cart-pole): L = 0 and L = 100 at S = 100 with the recursion
+#: stopped by the data (``bound_penalty``: P-POIS's bound on the recursion's path, the
+#: default's epsilon and sigma bound otherwise); does more stored data let it go further?
+BOUND_PENALTIES = (0.1, 0.3, 1.0)
+BOUND_REUSE = (0, 100)
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
 #: 0 .. seeds-1): PGPE's learning rate, and the default R-IW-PGPE's learning rate and sigma
 #: bound (at the largest L and S); the same seeds and criterion for both (:func:`choose`)
@@ -108,7 +113,7 @@ def experiment_task(experiment: str, task: str | None) -> str:
         return "cartpole"
     if experiment == "ablation":
         return task or "cartpole"
-    if experiment == "trust":
+    if experiment in ("trust", "bound"):
         return "cartpole"
     raise ValueError(f"experiment: expected one of {EXPERIMENTS}, got {experiment!r}")
 
@@ -173,6 +178,21 @@ def plan(
             )
             for kl in TRUST_KL
             for L in TRUST_REUSE
+            for s in range(seeds)
+        ]
+    if experiment == "bound":
+        return [
+            RunSpec(
+                f"lam{lam:g}_L{L:03d}_seed{s}",
+                name,
+                "riwpgpe",
+                s,
+                iterations,
+                {**v, "reuse": L, "recursions": 100, "bound_penalty": lam},
+                group=f"lambda={lam:g} L={L}",
+            )
+            for lam in BOUND_PENALTIES
+            for L in BOUND_REUSE
             for s in range(seeds)
         ]
     # ablation
@@ -514,6 +534,8 @@ def run_experiment(
         png = plot_ablation(name, specs, rows, out / f"{experiment}.png")
     elif experiment == "trust":
         png = plot_trust(specs, rows, out / f"{experiment}.png")
+    elif experiment == "bound":
+        png = plot_bound(specs, rows, out / f"{experiment}.png")
     else:
         png = plot_experiment(experiment, name, specs, rows, out / f"{experiment}.png")
     print(f"rpgpe reproduce: {out / f'{experiment}.csv'}, {png}, {out / 'metrics.json'}")
@@ -688,6 +710,12 @@ def summarise(
         metrics["reuse_ratio_L0_over_Lmax"] = {
             f"KL<={kl:g}": _ratios(groups, f"KL<={kl:g} L={lo}", f"KL<={kl:g} L={hi}")
             for kl in TRUST_KL
+        }
+    if experiment == "bound":
+        lo, hi = BOUND_REUSE
+        metrics["reuse_ratio_L0_over_Lmax"] = {
+            f"lambda={lam:g}": _ratios(groups, f"lambda={lam:g} L={lo}", f"lambda={lam:g} L={hi}")
+            for lam in BOUND_PENALTIES
         }
     if experiment == "ablation":
         reuse, recursions = ABLATION_GRID[task]
@@ -869,6 +897,21 @@ def plot_trust(specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> P
     n_seeds = len({s.seed for s in specs})
     title = (
         f"Reuse at the same trust region (cart-pole; {n_seeds} seeds each: thin lines; "
+        "thick: median)"
+    )
+    return _plot_columns(columns, titles, specs, rows, title, png)
+
+
+def plot_bound(specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> Path:
+    """One column per penalty of the bound that stops the recursion, L = 0 against
+    L = 100 in each; layout as :func:`plot_ablation`."""
+    columns = [[f"lambda={lam:g} L={L}" for L in BOUND_REUSE] for lam in BOUND_PENALTIES]
+    titles = [
+        f"recursion stopped by the bound, lambda = {lam:g}, S <= 100" for lam in BOUND_PENALTIES
+    ]
+    n_seeds = len({s.seed for s in specs})
+    title = (
+        f"Reuse with a data-driven recursion (cart-pole; {n_seeds} seeds each: thin lines; "
         "thick: median)"
     )
     return _plot_columns(columns, titles, specs, rows, title, png)
