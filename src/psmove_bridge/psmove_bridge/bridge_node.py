@@ -70,6 +70,15 @@ def read_only(description: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
 
 
+#: bridge_node's node-level parameters ``ros.<key>``: (key, default, description)
+#: (docs/ros_protocol.md; launch/bridge_node.launch.xml passes some of them)
+ROS_PARAMETERS: tuple[tuple[str, Any, str], ...] = (
+    ("qos_depth", 1000, "depth of psmove/imu and cartpole/joint_states (reliable)"),
+    ("max_gap", 0.05, "s: a longer gap between Imu stamps is counted and bounded"),
+    ("max_angular_velocity", 35.0, "rad/s, the PS Move gyro range (2000 deg/s)"),
+)
+
+
 class BridgeNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("bridge_node", **kwargs)
@@ -77,13 +86,7 @@ class BridgeNode(Node):
         notes = yaml_comments(CONFIG_FILE)
         for key, value in defaults.items():
             self.declare_parameter(key, value, read_only(notes.get(key, "config/bridge_node.yaml")))
-        for key, value, what in (  # node-level keys (docs/ros_protocol.md)
-            [
-                ("qos_depth", 1000, "depth of psmove/imu and cartpole/joint_states (reliable)"),
-                ("max_gap", 0.05, "s: a longer gap between Imu stamps is counted and bounded"),
-                ("max_angular_velocity", 35.0, "rad/s, the PS Move gyro range (2000 deg/s)"),
-            ]
-        ):
+        for key, value, what in ROS_PARAMETERS:
             self.declare_parameter(f"ros.{key}", value, read_only(what))
         for key in ("qos_depth", "max_gap", "max_angular_velocity"):
             v = self.get_parameter(f"ros.{key}").value

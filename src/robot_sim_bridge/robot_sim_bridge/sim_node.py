@@ -92,6 +92,43 @@ def read_only(
     return d
 
 
+_BIG = 1e9
+#: sim_node's node-level parameters ``ros.<key>``: (key, default, description, bounds)
+#: (docs/ros_protocol.md; launch/sim_node.launch.xml passes some of them)
+ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
+    ("mode", "lockstep", "lockstep | realtime", None),
+    ("qos_depth", 1, "depth of the per-step topics (reliable)", (1, 100000)),
+    ("image_qos_depth", 200, "depth of the image topics (reliable)", (1, 100000)),
+    (
+        "clock_every",
+        1,
+        "publish /clock every N steps (sim time granularity)",
+        (1, 100000),
+    ),
+    ("flight_timeout", 2.5, "s after the trajectory end, basketball", (0.0, _BIG)),
+    (
+        "plane_height",
+        1.0,
+        "m, the flight ends once the ball is below it, falling",
+        (-_BIG, _BIG),
+    ),
+    (
+        "ack_timeout",
+        5.0,
+        "s of wall time to wait for a frame ack (lockstep)",
+        (0.0, _BIG),
+    ),
+    ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted", (0.0, 1.0)),
+    (
+        "max_velocity",
+        20.0,
+        "rad/s: commanded or implied joint speeds above it "
+        "are refused (the learner clips at 4 and 12)",
+        (1e-9, _BIG),
+    ),
+)
+
+
 #: s: how old sim_node's count of the publishers on joint_commands may be when a command
 #: comes (the graph query costs about 0.15 ms; a reset always reads it afresh)
 COMMANDERS_MAX_AGE = 0.2
@@ -104,41 +141,7 @@ class SimNode(Node):
         notes = yaml_comments(core.CONFIG_FILE)
         for key, value in defaults.items():  # the core's keys, defaults from config/
             self.declare_parameter(key, value, read_only(notes.get(key, "config/sim_node.yaml")))
-        big = 1e9
-        for key, value, what, bounds in (  # node-level keys (docs/ros_protocol.md)
-            [
-                ("mode", "lockstep", "lockstep | realtime", None),
-                ("qos_depth", 1, "depth of the per-step topics (reliable)", (1, 100000)),
-                ("image_qos_depth", 200, "depth of the image topics (reliable)", (1, 100000)),
-                (
-                    "clock_every",
-                    1,
-                    "publish /clock every N steps (sim time granularity)",
-                    (1, 100000),
-                ),
-                ("flight_timeout", 2.5, "s after the trajectory end, basketball", (0.0, big)),
-                (
-                    "plane_height",
-                    1.0,
-                    "m, the flight ends once the ball is below it, falling",
-                    (-big, big),
-                ),
-                (
-                    "ack_timeout",
-                    5.0,
-                    "s of wall time to wait for a frame ack (lockstep)",
-                    (0.0, big),
-                ),
-                ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted", (0.0, 1.0)),
-                (
-                    "max_velocity",
-                    20.0,
-                    "rad/s: commanded or implied joint speeds above it "
-                    "are refused (the learner clips at 4 and 12)",
-                    (1e-9, big),
-                ),
-            ]
-        ):
+        for key, value, what, bounds in ROS_PARAMETERS:
             self.declare_parameter(f"ros.{key}", value, read_only(what, value, bounds))
         p = {k: self.get_parameter(k).value for k in defaults}
         self.mode = self.get_parameter("ros.mode").value

@@ -34,11 +34,14 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rpgpe_learner.launch_xml import NodeSpec
 
 _LOG = logging.getLogger("rpgpe.bringup")
 
@@ -128,21 +131,27 @@ def ros_arguments(
     params: Mapping[str, Any] | None = None,
     remaps: Mapping[str, str] | None = None,
     log_level: str | None = None,
+    params_files: Sequence[str | Path] = (),
+    param_texts: Sequence[tuple[str, str]] = (),
 ) -> list[str]:
     """``--ros-args`` for a node: ``__node``/``__ns`` remaps, ``--params-file``, ``-p``, ``-r``.
 
-    Later sources win in ROS: the params file first, then each ``-p`` override.
+    Later sources win in ROS: the params files first, then each ``-p`` override (those of
+    ``param_texts``, ``(name, text)`` as a launch file gives them, before those of
+    ``params``, values formatted by :func:`format_param_value`).
     """
     args = ["--ros-args"]
     if node_name:
         args += ["-r", f"__node:={node_name}"]
     if namespace:
         args += ["-r", f"__ns:={namespace}"]
-    if params_file is not None:
-        p = Path(params_file)
+    for f in [*([params_file] if params_file is not None else []), *params_files]:
+        p = Path(f)
         if not p.is_file():
             raise FileNotFoundError(f"params_file: expected an existing YAML file, got {str(p)!r}")
         args += ["--params-file", str(p)]
+    for key, text in param_texts:
+        args += ["-p", f"{key}:={text}"]
     for key, value in (params or {}).items():
         args += ["-p", f"{key}:={format_param_value(value)}"]
     for src, dst in (remaps or {}).items():
@@ -400,6 +409,21 @@ class Bringup:
         env.update(self.extra_env)
         return env
 
+    def start_spec(self, spec: NodeSpec, *, may_exit: bool = False) -> NodeProcess:
+        """Start a node of a launch file (:class:`rpgpe_learner.launch_xml.NodeSpec`)."""
+        return self.start(
+            spec.package,
+            spec.executable,
+            node_name=spec.name,
+            namespace=spec.namespace,
+            params_files=spec.params_files,
+            param_texts=spec.params,
+            remaps=spec.remaps,
+            args=spec.args,
+            env=spec.env,
+            may_exit=may_exit,
+        )
+
     def start(
         self,
         package: str,
@@ -415,6 +439,8 @@ class Bringup:
         args: Iterable[str] = (),
         env: Mapping[str, str] | None = None,
         may_exit: bool = False,
+        params_files: Sequence[str | Path] = (),
+        param_texts: Sequence[tuple[str, str]] = (),
     ) -> NodeProcess:
         """Start ``<install>/<package>/lib/<package>/<executable>`` with ``--ros-args``.
 
@@ -444,6 +470,8 @@ class Bringup:
                 params=params,
                 remaps=remaps,
                 log_level=log_level,
+                params_files=params_files,
+                param_texts=param_texts,
             ),
         ]
         full_env = self.environment()

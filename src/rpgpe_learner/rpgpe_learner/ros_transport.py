@@ -9,8 +9,10 @@
   ``tracker_node`` and ``learner_node`` in real-time mode, against the robot, PS Move and
   stereo camera drivers, which must already run (the file lists their topics).
 
-Parameters go to the learner with ``-p`` (task, method, seed, iterations, run_dir,
-overrides as JSON); logs are ``run_dir/logs/<node>.log``. The learner's progress lines are
+Which nodes, with which parameters and remappings, comes from the task's system launch
+file, ``share/rpgpe_learner/launch/<task>.launch.xml`` (:func:`system_nodes`, read by
+:mod:`rpgpe_learner.launch_xml`), the file ``ros2 launch`` runs on a ROS 2 install; logs
+are ``run_dir/logs/<node>.log``. The learner's progress lines are
 shown through ``progress`` as it logs them. Every process is stopped (SIGINT, then SIGTERM,
 then SIGKILL) on completion, on Ctrl-C, and when any of them dies (:class:`NodeDied` names
 it). The summary is the learner's ``run_dir/summary.json`` (``"transport": "ros"``).
@@ -31,7 +33,8 @@ from typing import Any
 
 import yaml
 
-from rpgpe_learner.bringup import Bringup, NodeDied
+from rpgpe_learner.bringup import Bringup, NodeDied, format_param_value
+from rpgpe_learner.launch_xml import NodeSpec
 
 PROFILES = ("sim", "hardware")
 HARDWARE_FILE = Path(__file__).resolve().parent / "config" / "hardware.yaml"
@@ -170,24 +173,26 @@ def learn_over_ros(
     (run / ROS_RUN_FILE).write_text(
         json.dumps({"domain_id": domain, "domain_origin": origin, "profile": profile}) + "\n"
     )
-    learner_params: dict[str, Any] = {
-        "task": task_name,
-        "method": method,
-        "iterations": int(iterations),
-        "seed": int(seed),
-        "run_dir": str(run),
-        "record": bool(record),
-        "overrides": json.dumps(overrides or {}),
-        "resume": bool(resume),
-    }
-    device_params: dict[str, Any] = {}
-    sim_params: dict[str, Any] = {"scene": task_name}
-    if task_name == "basketball":  # the throw runs free: keep every joint_states
-        sim_params["ros.qos_depth"] = 2000
-    if profile == "hardware":
+    nodes = system_nodes(
+        task_name,
+        {
+            "method": method,
+            "iterations": int(iterations),
+            "seed": int(seed),
+            "run_dir": str(run),
+            "record": bool(record),
+            "overrides": json.dumps(overrides or {}),
+            "resume": bool(resume),
+            "sim": profile == "sim",
+        },
+        install_dir=install_dir,
+    )
+    if profile == "hardware":  # config/hardware.yaml's parameters win (after the file's)
         hw = hardware_profile()
-        learner_params.update(hw.get("learner_node", {}))
-        device_params.update(hw.get(_DEVICE_NODES[task_name][1], {}))
+        for spec in nodes:
+            spec.params += [
+                (k, format_param_value(v)) for k, v in hw.get(spec.name or "", {}).items()
+            ]
     if progress is not None:
         where = "simulation, lockstep" if profile == "sim" else "hardware drivers, real time"
         progress(
@@ -199,12 +204,12 @@ def learn_over_ros(
     # hardware run must reach the drivers on the network
     confined = profile == "sim"
     with Bringup(run, domain, install_dir=install_dir, env=env, localhost_only=confined) as b:
-        if profile == "sim":
-            b.start("robot_sim_bridge", "sim_node", params=sim_params)
-        pkg, exe = _DEVICE_NODES[task_name]
-        b.start(pkg, exe, params=device_params)
+        # the robot and device nodes first; the learner once they are ready
+        for spec in [n for n in nodes if n.executable != "learner_node"]:
+            b.start_spec(spec)
         b.wait_ready(timeout=ready_timeout)
-        learner = b.start("rpgpe_learner", "learner_node", params=learner_params, may_exit=True)
+        (learner_spec,) = [n for n in nodes if n.executable == "learner_node"]
+        learner = b.start_spec(learner_spec, may_exit=True)
         b.wait_ready("learner_node", timeout=ready_timeout)
         if on_started is not None:
             on_started(b)
@@ -240,6 +245,28 @@ def learn_over_ros(
     if not summary_path.is_file():
         raise RosTransportError(f"{summary_path}: expected the learner's summary, found none")
     return dict(json.loads(summary_path.read_text()))
+
+
+def system_launch_file(task_name: str, install_dir: str | Path | None = None) -> Path:
+    """``share/rpgpe_learner/launch/<task>.launch.xml`` of the install (what ``ros2 launch
+    rpgpe_learner <task>.launch.xml`` runs)."""
+    from rpgpe_learner.launch_xml import share_directory
+
+    return share_directory("rpgpe_learner", install_dir) / "launch" / f"{task_name}.launch.xml"
+
+
+def system_nodes(
+    task_name: str, arguments: dict[str, Any], *, install_dir: str | Path | None = None
+) -> list[NodeSpec]:
+    """The nodes of a task's system launch file with these launch arguments (``learner_node``
+    among them; ``sim_node`` unless ``sim`` is false)."""
+    from rpgpe_learner.launch_xml import load, share_directory
+
+    path = system_launch_file(task_name, install_dir)
+    nodes, _ = load(path, arguments, find_share=lambda p: share_directory(p, install_dir))
+    if not any(n.executable == "learner_node" for n in nodes):
+        raise RosTransportError(f"{path}: expected a learner_node, found none")
+    return nodes
 
 
 def resume_over_ros(

@@ -1,0 +1,44 @@
+<?xml version="1.0"?>
+<!-- The whole system of the basketball shot with the 7-DOF right arm, scored by the stereo ball tracker.
+     On a ROS 2 install:
+       ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run
+     With the hardware drivers instead of the simulator (config/hardware.yaml):
+       ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime reset_sim:=false step_timeout:=0.5
+     rpgpe learn over ROS (transport "ros") reads this file itself (rpgpe_learner/launch_xml.py) and
+     starts the same nodes with the same parameters under its supervisor. -->
+<launch>
+  <arg name="run_dir" description="output directory (summary.json, episodes/)"/>
+  <arg name="method" default="riwpgpe" description="reinforce | pgpe | iwpgpe | riwpgpe | cmaes"/>
+  <arg name="iterations" default="100" description="iterations of N trials"/>
+  <arg name="seed" default="0" description="seed of the run"/>
+  <arg name="record" default="true" description="write one rosbag2/MCAP bag per trial"/>
+  <arg name="overrides" default="{}" description="JSON object of task parameters (rpgpe learn --set)"/>
+  <arg name="resume" default="false" description="continue the run in run_dir from its episode bags"/>
+  <arg name="sim" default="true" description="start sim_node (false: the hardware drivers' topics)"/>
+  <arg name="mode" default="lockstep" description="lockstep (simulation) | realtime (hardware drivers)"/>
+  <arg name="reset_sim" default="true" description="the learner calls sim/reset before each trial"/>
+  <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
+  <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
+  <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
+    <arg name="scene" value="basketball"/>
+    <arg name="mode" value="$(var mode)"/>
+    <arg name="qos_depth" value="2000"/>
+  </include>
+  <include file="$(find-pkg-share ball_tracker)/launch/tracker_node.launch.xml">
+    <arg name="use_sim_time" value="$(var use_sim_time)"/>
+  </include>
+  <include file="$(find-pkg-share rpgpe_learner)/launch/learner_node.launch.xml">
+    <arg name="task" value="basketball"/>
+    <arg name="run_dir" value="$(var run_dir)"/>
+    <arg name="method" value="$(var method)"/>
+    <arg name="iterations" value="$(var iterations)"/>
+    <arg name="seed" value="$(var seed)"/>
+    <arg name="record" value="$(var record)"/>
+    <arg name="overrides" value="$(var overrides)"/>
+    <arg name="resume" value="$(var resume)"/>
+    <arg name="mode" value="$(var mode)"/>
+    <arg name="reset_sim" value="$(var reset_sim)"/>
+    <arg name="step_timeout" value="$(var step_timeout)"/>
+    <arg name="use_sim_time" value="$(var use_sim_time)"/>
+  </include>
+</launch>
