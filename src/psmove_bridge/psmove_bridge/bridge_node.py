@@ -76,6 +76,12 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str], ...] = (
     ("qos_depth", 1000, "depth of psmove/imu and cartpole/joint_states (reliable)"),
     ("max_gap", 0.05, "s: a longer gap between Imu stamps is counted and bounded"),
     ("max_angular_velocity", 35.0, "rad/s, the PS Move gyro range (2000 deg/s)"),
+    (
+        "max_future",
+        1.0,
+        "s: an Imu stamped further ahead of this node's clock is dropped (one forged "
+        "future stamp would otherwise make every genuine message after it look stale)",
+    ),
 )
 
 
@@ -88,12 +94,13 @@ class BridgeNode(Node):
             self.declare_parameter(key, value, read_only(notes.get(key, "config/bridge_node.yaml")))
         for key, value, what in ROS_PARAMETERS:
             self.declare_parameter(f"ros.{key}", value, read_only(what))
-        for key in ("qos_depth", "max_gap", "max_angular_velocity"):
+        for key in ("qos_depth", "max_gap", "max_angular_velocity", "max_future"):
             v = self.get_parameter(f"ros.{key}").value
             if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < math.inf:
                 raise ValueError(f"ros.{key}: expected a finite number > 0, got {v!r}")
         self.params = CartPoleParams.from_dict({k: self.get_parameter(k).value for k in defaults})
         self.max_rate = float(self.get_parameter("ros.max_angular_velocity").value)
+        self.max_future_ns = round(float(self.get_parameter("ros.max_future").value) * 1e9)
         self.cartpole = CartPole(self.params)
         qos = QoSProfile(depth=int(self.get_parameter("ros.qos_depth").value))
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -133,6 +140,12 @@ class BridgeNode(Node):
         if max(abs(x) for x in w) > self.max_rate:
             return self.drop(
                 f"psmove/imu: expected |angular velocity| <= {self.max_rate} rad/s, got {w}"
+            )
+        now_ns = self.get_clock().now().nanoseconds
+        if t_ns > now_ns + self.max_future_ns:
+            return self.drop(
+                f"psmove/imu: expected a stamp at most {self.max_future_ns * 1e-9:g} s after "
+                f"this node's clock ({now_ns * 1e-9:.3f} s), got {t_ns * 1e-9:.3f} s"
             )
         if t_ns <= self.last_ns:
             return self.drop(

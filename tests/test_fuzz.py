@@ -1,0 +1,269 @@
+"""Property-based fuzzing (hypothesis) of the message handlers and of the bag reader.
+
+The handlers run on real nodes built in this process (their own rclpy context, never spun:
+each generated message goes straight into the callback the subscription would call). The
+properties: no handler raises; nothing non-finite reaches the simulator, the cart-pole or a
+published state; every message is either used or dropped and counted; a mutated bag is
+either skipped with a reason or yields exactly the recorded trial. ``derandomize``: CI runs
+the same examples every time (a failure is reproducible from the seed hypothesis prints).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+hypothesis = pytest.importorskip("hypothesis")
+rclpy = pytest.importorskip("rclpy")
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+SETTINGS = settings(
+    derandomize=True,
+    deadline=None,
+    max_examples=150,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+special = st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -0.0, 35.0001])
+wild = st.one_of(floats, special)
+int32 = st.integers(-(2**31), 2**31 - 1)
+uint32 = st.integers(0, 2**32 - 1)
+
+
+@pytest.fixture(scope="module")
+def context() -> Iterator[Any]:
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=85)  # no peers: nothing is spun or discovered
+    yield ctx
+    ctx.try_shutdown()
+
+
+class _Capture:
+    """Stands in for a publisher: keeps what the node published."""
+
+    def __init__(self) -> None:
+        self.sent: list[Any] = []
+
+    def publish(self, msg: Any) -> None:
+        self.sent.append(msg)
+
+
+# ------------------------------------------------------------------------- bridge_node
+
+
+@pytest.fixture(scope="module")
+def bridge(context: Any) -> Iterator[Any]:
+    from psmove_bridge.bridge_node import BridgeNode
+
+    node = BridgeNode(context=context)
+    yield node
+    node.destroy_node()
+
+
+def _imu(sec: int, nanosec: int, w: tuple[float, float, float]) -> Any:
+    from sensor_msgs.msg import Imu
+
+    m = Imu()
+    m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+    m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = w
+    return m
+
+
+@SETTINGS
+@given(
+    st.lists(
+        st.tuples(st.one_of(int32, st.integers(0, 5)), uint32, st.tuples(wild, wild, wild)),
+        min_size=1,
+        max_size=12,
+    )
+)
+def test_bridge_never_lets_a_bad_imu_into_the_cartpole(bridge: Any, stream: list[Any]) -> None:
+    from std_srvs.srv import Trigger
+
+    bridge.on_reset(Trigger.Request(), Trigger.Response())
+    out = _Capture()
+    bridge.pub = out
+    for sec, nanosec, w in stream:
+        dropped, before = bridge.dropped, len(out.sent)
+        bridge.on_imu(_imu(sec, nanosec, w))
+        assert np.all(np.isfinite(bridge.cartpole.state))
+        used = len(out.sent) - before
+        stamp = sec * 10**9 + nanosec
+        # each message: integrated (one state published), dropped (counted) or, stamped 0,
+        # the reset's state that has no step to take
+        assert used + (bridge.dropped - dropped) == (0 if stamp == 0 else 1)
+    for m in out.sent:
+        assert all(math.isfinite(v) for v in (*m.position, *m.velocity, *m.effort))
+        assert abs(m.effort[0]) <= bridge.params.force_limit
+
+
+def test_one_future_stamp_does_not_block_the_stream(bridge: Any) -> None:
+    from std_srvs.srv import Trigger
+
+    bridge.on_reset(Trigger.Request(), Trigger.Response())
+    now = bridge.get_clock().now().nanoseconds
+    dropped = bridge.dropped
+    bridge.on_imu(_imu((now // 10**9) + 3600, 0, (0.0, 1.0, 0.0)))  # an hour ahead
+    assert bridge.dropped == dropped + 1
+    out = _Capture()
+    bridge.pub = out
+    bridge.on_imu(_imu(now // 10**9, now % 10**9, (0.0, 1.0, 0.0)))
+    assert len(out.sent) == 1 and bridge.dropped == dropped + 1
+
+
+# ------------------------------------------------------------------------- sim_node
+
+
+@pytest.fixture(scope="module")
+def sim(context: Any) -> Iterator[Any]:
+    from robot_sim_bridge.sim_node import SimNode
+
+    node = SimNode(context=context)
+    yield node
+    node.destroy_node()
+
+
+def _names() -> st.SearchStrategy[list[str]]:
+    from robot_sim_bridge.sim import JOINT_NAMES
+
+    valid = st.lists(st.sampled_from(JOINT_NAMES), min_size=1, max_size=7, unique=True)
+    anything = st.lists(st.sampled_from([*JOINT_NAMES, "bogus", ""]), max_size=8)
+    return st.one_of(valid, valid, anything)
+
+
+def _vector(n: int, sane: st.SearchStrategy[float]) -> st.SearchStrategy[list[float]]:
+    """Mostly ``n`` values (what a command of n joints needs), sometimes another length."""
+    return st.one_of(
+        st.lists(st.one_of(sane, wild), min_size=n, max_size=n),
+        st.lists(sane, min_size=n, max_size=n),
+        st.lists(st.one_of(sane, wild), max_size=9),
+    )
+
+
+def _spoilt(n: int) -> st.SearchStrategy[list[float]]:
+    """A valid vector of n positions (near home) with one value replaced by a bad one."""
+
+    def put(args: tuple[list[float], int, float]) -> list[float]:
+        q, i, bad = args
+        if q:
+            q[i % len(q)] = bad
+        return q
+
+    near = st.lists(st.floats(-0.05, 0.05), min_size=n, max_size=n)
+    return st.tuples(near, st.integers(0, 15), special).map(put)
+
+
+def _command(names: list[str]) -> st.SearchStrategy[Any]:
+    n = len(names)
+    point = st.tuples(
+        st.one_of(_vector(n, st.floats(-1.5, 1.5)), _spoilt(n)),
+        st.one_of(st.just([]), _vector(n, st.floats(-25.0, 25.0)), _spoilt(n)),
+        st.integers(0, 3),
+    )
+    return st.tuples(st.just(names), st.lists(point, max_size=3), st.booleans())
+
+
+@SETTINGS
+@given(_names().flatmap(_command))
+def test_sim_node_never_lets_a_bad_command_into_the_simulator(sim: Any, command: Any) -> None:
+    names, points, now = command
+    from builtin_interfaces.msg import Duration
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    sim.on_reset(Trigger.Request(), Trigger.Response())
+    msg = JointTrajectory(joint_names=names)
+    for q, qd, t in points:
+        msg.points.append(
+            JointTrajectoryPoint(positions=q, velocities=qd, time_from_start=Duration(sec=t))
+        )
+    if not now:
+        msg.header.stamp.sec = 7
+    dropped = sim.dropped
+    sim.on_command(msg)
+    q_des, qd_des = sim.sim.targets()
+    assert np.all(np.isfinite(q_des)) and np.all(np.isfinite(qd_des))
+    assert np.all(np.isfinite(sim.sim.qpos())) and np.all(np.isfinite(sim.sim.qvel()))
+    lo, hi = sim.sim.batch.q_min - sim.tol, sim.sim.batch.q_max + sim.tol
+    assert np.all(q_des >= lo) and np.all(q_des <= hi)
+    assert np.all(np.abs(qd_des) <= sim.max_velocity)
+    accepted = sim.dropped == dropped
+    assert accepted or sim.dropped == dropped + 1  # used, or dropped and counted once
+    values = [v for q, qd, _ in points for v in (*q, *qd)]
+    if not all(math.isfinite(v) for v in values):
+        assert not accepted  # never used, never passed on silently: dropped and counted
+    if names and all(n in sim.index for n in names):
+        idx = [sim.index[n] for n in names]
+        outside = any(
+            len(q) == len(idx) and any(not lo[j] <= v <= hi[j] for j, v in zip(idx, q, strict=True))
+            for q, _, _ in points
+        )
+        if outside:
+            assert not accepted  # a position beyond a joint's range is refused, not clamped
+
+
+# ------------------------------------------------------------------------- bag reader
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    from rpgpe_learner import recording as R
+    from rpgpe_learner import runner
+
+    run = tmp_path_factory.mktemp("bag")
+    runner.learn(
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=1,
+        seed=3,
+        run_dir=run,
+        overrides={"trials": 1, "duration": 0.05},
+        progress=None,
+    )
+    (path,) = R.list_episodes(run)
+    return path, R.read_episode(path).trial_record
+
+
+@SETTINGS
+@given(
+    st.one_of(
+        st.lists(st.tuples(st.floats(0, 1), st.integers(1, 255)), min_size=1, max_size=6),
+        st.floats(0, 1),
+    )
+)
+def test_a_mutated_bag_is_skipped_with_a_reason_or_gives_the_recorded_trial(
+    bag: tuple[Path, Any], tmp_path_factory: pytest.TempPathFactory, mutation: Any
+) -> None:
+    from rpgpe_learner import recording as R
+
+    src, record = bag
+    run = tmp_path_factory.mktemp("mutant")
+    dst = run / R.EPISODES_DIR / src.name
+    shutil.copytree(src, dst)
+    mcap = dst / f"{src.name}.mcap"
+    data = bytearray(mcap.read_bytes())
+    if isinstance(mutation, float):  # cut it off
+        data = data[: int(mutation * (len(data) - 1))]
+    else:  # flip bits
+        for where, bits in mutation:
+            data[int(where * (len(data) - 1))] ^= bits
+    mcap.write_bytes(bytes(data))
+    scan = R.scan_run(run)  # never raises on a bag
+    if scan.records:
+        assert scan.records == [record]  # accepted only if it is the recorded trial
+    else:
+        assert len(scan.skipped) == 1 and scan.skipped[0].reason
+    try:
+        ep = R.read_episode(dst)
+    except (R.RecordingError, ValueError):
+        return  # a clear error (IncompleteEpisodeError, CorruptBagError)
+    if scan.records:
+        assert ep.trial_record == record
