@@ -906,9 +906,7 @@ def plot_bound(specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> P
     """One column per penalty of the bound that stops the recursion, L = 0 against
     L = 100 in each; layout as :func:`plot_ablation`."""
     columns = [[f"lambda={lam:g} L={L}" for L in BOUND_REUSE] for lam in BOUND_PENALTIES]
-    titles = [
-        f"recursion stopped by the bound, lambda = {lam:g}, S <= 100" for lam in BOUND_PENALTIES
-    ]
+    titles = [f"bound stops the recursion, lambda = {lam:g}" for lam in BOUND_PENALTIES]
     n_seeds = len({s.seed for s in specs})
     title = (
         f"Reuse with a data-driven recursion (cart-pole; {n_seeds} seeds each: thin lines; "
