@@ -211,6 +211,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="ROS_DOMAIN_ID of the run (default: the exported ROS_DOMAIN_ID, else 0)",
     )
 
+    soak = sub.add_parser(
+        "soak",
+        help="a long cart-pole run over ROS: memory, descriptors, time per trial, lost messages",
+    )
+    soak.add_argument("--trials", type=_positive_int, default=1000, help="default: 1000")
+    soak.add_argument(
+        "--duration", type=float, default=0.5, help="s per trial (default 0.5; the paper: 2)"
+    )
+    soak.add_argument("--seed", type=_nonneg_int, default=0)
+    soak.add_argument("--interval", type=float, default=1.0, help="s between samples")
+    soak.add_argument("--out", type=Path, default=Path("results/soak"), help="run directory")
+
     replay = sub.add_parser("replay", help="publish a recorded episode (see episode_player)")
     replay.add_argument("args", nargs=argparse.REMAINDER)
     return parser
@@ -407,6 +419,28 @@ def main(argv: list[str] | None = None) -> int:
             what = "released" if args.release else "ENGAGED"
             print(f"rpgpe estop: {what} on domain {domain} (confirmed in {seconds:.2f} s)")
             return 0
+        if args.command == "soak":
+            from rpgpe_learner.soak import soak as run_soak
+
+            r = run_soak(
+                args.out,
+                trials=args.trials,
+                duration=args.duration,
+                seed=args.seed,
+                interval=args.interval,
+            )
+            lost = r["episodes_with_lost_messages"]
+            print(
+                f"rpgpe soak: {r['trials']} trials in {r['wall_s']:.0f} s; s per trial "
+                f"{r['seconds_per_trial']['first']:.3f} -> {r['seconds_per_trial']['last']:.3f}; "
+                + "; ".join(
+                    f"{n} {g['first']:.0f} -> {g['last']:.0f} MiB" for n, g in r["rss_mib"].items()
+                )
+                + f"; {len(lost)} of {r['episodes_checked']} bags with lost messages; "
+                f"{r['invalid_trials']} invalid trials -> {args.out / 'soak.json'}, "
+                f"{args.out / 'soak.png'}"
+            )
+            return 1 if lost or r["invalid_trials"] else 0
         if args.command == "replay":
             from rpgpe_learner import player
 
