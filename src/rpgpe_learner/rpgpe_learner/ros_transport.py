@@ -263,6 +263,11 @@ def system_nodes(
     from rpgpe_learner.launch_xml import load, share_directory
 
     path = system_launch_file(task_name, install_dir)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path}: expected the system launch file of an install of rpgpe_learner, found "
+            "none; build the workspace (make build) or source one that has it"
+        )
     nodes, _ = load(path, arguments, find_share=lambda p: share_directory(p, install_dir))
     if not any(n.executable == "learner_node" for n in nodes):
         raise RosTransportError(f"{path}: expected a learner_node, found none")
