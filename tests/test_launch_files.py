@@ -208,5 +208,5 @@ def test_arguments_conditions_groups_and_includes(tmp_path: Path) -> None:
 def test_an_install_without_the_launch_files_says_what_to_do(tmp_path: Path) -> None:
     from rpgpe_learner.ros_transport import system_nodes
 
-    with pytest.raises(FileNotFoundError, match=r"cartpole.launch.xml: expected .* make build"):
+    with pytest.raises(FileNotFoundError, match=r"cartpole.launch.xml: expected .* \(make build\)"):
         system_nodes("cartpole", {"run_dir": "/tmp/x"}, install_dir=tmp_path)
