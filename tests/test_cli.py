@@ -254,3 +254,45 @@ def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
     )
     got = json.loads((run / "summary.json").read_text())["iterations"]
     assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]
+
+
+def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_completes(
+    tmp_path: Path,
+) -> None:
+    """The kernel refuses the first bag (RLIMIT_FSIZE: EFBIG, the way a full disk refuses
+    with ENOSPC): one line, exit 1, nothing torn left; --resume without the limit completes
+    the run with the returns of an uninterrupted one."""
+    import resource
+    import subprocess
+    import sys
+
+    from rpgpe_learner import recording, runner
+
+    run = tmp_path / "r"
+    overrides = {"trials": 3, "duration": 1.0, "recursions": 5}
+    sets = [a for k, v in overrides.items() for a in ("--set", f"{k}={v}")]
+
+    def limit() -> None:  # a bag of a 1 s trial is about 0.3 MB
+        resource.setrlimit(resource.RLIMIT_FSIZE, (128 * 1024, 128 * 1024))
+
+    p = subprocess.run(
+        [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--iterations", "2",
+         "--run-dir", str(run), "--quiet", *sets],
+        preexec_fn=limit, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 1, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bag: [Errno 27] File too large" in lines[0], lines
+    assert recording.list_episodes(run) == []  # no torn bag left as an episode
+    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    ref = tmp_path / "ref"
+    runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=2, seed=0, run_dir=ref,
+        overrides=overrides, progress=None, record=False,
+    )  # fmt: skip
+
+    def returns(d: Path) -> list[list[float]]:
+        return [r["returns"] for r in json.loads((d / "summary.json").read_text())["iterations"]]
+
+    assert returns(run) == returns(ref)
+    assert len(recording.list_episodes(run)) == 6
