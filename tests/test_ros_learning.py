@@ -9,7 +9,6 @@ bit for bit; the others are shortened with overrides to keep the file fast.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -44,7 +43,8 @@ _offsets = iter(range(1000))
 def new_domain() -> int:
     """A ROS domain per run (41..80), apart from the other test files' domains (all within
     0..101, the domains that are safe on Linux): test_nodes 1..30, test_player 31..40,
-    test_domains 86..87, test_foreign_publishers 84, test_hardware_profile 91..100."""
+    test_liveliness 83, test_foreign_publishers 84, test_fuzz 85, test_domains 86..87,
+    test_hardware_profile 91..100."""
     return 41 + (os.getpid() + next(_offsets)) % 40
 
 
@@ -266,7 +266,7 @@ def _interrupted_then_resumed(
     tmp_path: Path,
     seed: int,
     act: Callable[[Bringup], None],
-    expect: type[BaseException],
+    expect: type[BaseException] | tuple[type[BaseException], ...],
     domain: int | None = None,
     at: tuple[int, int] = (1, 1),
     after: Callable[[], None] | None = None,
@@ -280,6 +280,7 @@ def _interrupted_then_resumed(
     run = tmp_path / "interrupted"
     overrides = {"trials": 4, "duration": duration}
     acted: list[float] = []
+    watchers: list[threading.Thread] = []
 
     def on_started(b: Bringup) -> None:
         target = R.episode_path(run, *at)
@@ -291,7 +292,8 @@ def _interrupted_then_resumed(
             act(b)
             acted.append(time.monotonic())
 
-        threading.Thread(target=watch, daemon=True).start()
+        watchers.append(threading.Thread(target=watch, daemon=True))
+        watchers[-1].start()
 
     with pytest.raises(expect) as raised:
         learn_over_ros(
@@ -305,10 +307,13 @@ def _interrupted_then_resumed(
             domain_id=new_domain() if domain is None else domain,
             on_started=on_started,
         )
-    took = time.monotonic() - acted[0] if acted else math.nan
+    ended = time.monotonic()
     if after is not None:
         after()
+    for w in watchers:  # act() may still be returning (it can outlast the run it stopped)
+        w.join(timeout=30)
     assert acted, "the interruption never happened"
+    took = ended - acted[0]
     before = {(r.iteration, r.trial): r for r in R.read_run(run)}
     assert at in before and len(before) < 12
     log = (run / "logs" / "learner_node.log").read_text()  # the resume writes a new one
@@ -343,14 +348,21 @@ def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
 
 
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
-    """SIGSTOP of sim_node (alive, but every trial would wait for it): the supervisor names
-    it within its grace period, and --resume completes the run with the same returns."""
+    """SIGSTOP of sim_node (alive, but every trial would wait for it): the learner sees its
+    heartbeat's liveliness lease (1 s) expire, or the supervisor its stopped state (2 s
+    grace), whichever first; either names sim_node, and --resume completes the run with the
+    same returns."""
+    from rpgpe_learner.ros_transport import RosTransportError
 
     def stop(b: Bringup) -> None:
         os.kill(b.nodes["sim_node"].pid, signal.SIGSTOP)
 
-    stopped, took, _ = _interrupted_then_resumed(tmp_path, 6, stop, NodeStopped)
-    assert isinstance(stopped, NodeStopped) and stopped.name == "sim_node"
+    err, took, log = _interrupted_then_resumed(tmp_path, 6, stop, (NodeStopped, RosTransportError))
+    if isinstance(err, NodeStopped):
+        assert err.name == "sim_node"
+    else:
+        assert "a node hung: sim_node: no heartbeat within its 1 s liveliness lease" in str(err)
+        assert "hung node: sim_node" in log
     assert took < 2.0 + 15.0  # grace + stopping the nodes
 
 
@@ -390,8 +402,13 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(tmp_path: Pa
         node = rclpy.create_node("stray_node", context=ctx)
         pub = node.create_publisher(JointState, "/cartpole/joint_states", 10)
         stray.append((ctx, node, pub))  # kept alive until after()
-        deadline = time.monotonic() + 20  # until it has discovered the run's nodes
-        while time.monotonic() < deadline and "bridge_node" not in node.get_node_names():
+        deadline = time.monotonic() + 20  # until it has discovered the run's nodes, or the
+        while time.monotonic() < deadline:  # run has already stopped (after() shut it down)
+            try:
+                if "bridge_node" in node.get_node_names():
+                    break
+            except Exception:  # rclpy's RCLError: the context was shut down by after()
+                break
             time.sleep(0.05)
 
     err, took, log = _interrupted_then_resumed(

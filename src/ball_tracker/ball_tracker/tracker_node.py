@@ -29,12 +29,15 @@ import rclpy
 import yaml
 from geometry_msgs.msg import PointStamped, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
-from std_msgs.msg import Header, UInt32
+from std_msgs.msg import Empty, Header, UInt32
 from std_srvs.srv import Trigger
 
 from ball_tracker.stereo import BallTracker
@@ -87,6 +90,10 @@ def read_only(description: str) -> ParameterDescriptor:
     return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
 
 
+#: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
+HEARTBEAT_LEASE = 1.0
+
+
 class TrackerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tracker_node", **kwargs)
@@ -136,6 +143,20 @@ class TrackerNode(Node):
         self.crossing_sent = False
         self.T_world_left: np.ndarray | None = None
         self.pub_dropped.publish(UInt32(data=0))
+        # liveliness (docs/ros_protocol.md): a heartbeat on ~/heartbeat from this node's own
+        # executor, MANUAL_BY_TOPIC with a HEARTBEAT_LEASE lease: a node whose callbacks hang
+        # (a deadlock, a stop) loses its liveliness at the learner within the lease
+        hb_qos = QoSProfile(
+            depth=1,
+            liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
+        )
+        self.pub_heartbeat = self.create_publisher(Empty, "~/heartbeat", hb_qos)
+        self.create_timer(
+            HEARTBEAT_LEASE / 4,
+            lambda: self.pub_heartbeat.publish(Empty()),
+            clock=RosClock(clock_type=ClockType.STEADY_TIME),
+        )
         self.get_logger().info("tracker_node ready")
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

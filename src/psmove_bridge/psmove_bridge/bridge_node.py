@@ -27,12 +27,15 @@ import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import UInt32
+from std_msgs.msg import Empty, UInt32
 from std_srvs.srv import Trigger
 
 from psmove_bridge.cartpole import CartPole, CartPoleParams, force_from_gyro
@@ -68,6 +71,10 @@ def read_only(description: str) -> ParameterDescriptor:
     """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
     file; a change on the running node is refused (rclpy names the read-only parameter)."""
     return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+
+
+#: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
+HEARTBEAT_LEASE = 1.0
 
 
 #: bridge_node's node-level parameters ``ros.<key>``: (key, default, description)
@@ -119,6 +126,20 @@ class BridgeNode(Node):
         self.pub_gaps = self.create_publisher(UInt32, "cartpole/gaps", latched)
         self.pub_gaps.publish(UInt32(data=0))
         self.pub_dropped.publish(UInt32(data=0))
+        # liveliness (docs/ros_protocol.md): a heartbeat on ~/heartbeat from this node's own
+        # executor, MANUAL_BY_TOPIC with a HEARTBEAT_LEASE lease: a node whose callbacks hang
+        # (a deadlock, a stop) loses its liveliness at the learner within the lease
+        hb_qos = QoSProfile(
+            depth=1,
+            liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
+        )
+        self.pub_heartbeat = self.create_publisher(Empty, "~/heartbeat", hb_qos)
+        self.create_timer(
+            HEARTBEAT_LEASE / 4,
+            lambda: self.pub_heartbeat.publish(Empty()),
+            clock=RosClock(clock_type=ClockType.STEADY_TIME),
+        )
         self.get_logger().info(f"bridge_node ready: gyro axis {self.params.gyro_axis}")
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

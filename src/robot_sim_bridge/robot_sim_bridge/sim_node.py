@@ -30,13 +30,20 @@ from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
-from std_msgs.msg import Bool, Header, String, UInt32
+from std_msgs.msg import Bool, Empty, Header, String, UInt32
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -134,6 +141,10 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
 COMMANDERS_MAX_AGE = 0.2
 
 
+#: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
+HEARTBEAT_LEASE = 1.0
+
+
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_node", **kwargs)
@@ -213,6 +224,20 @@ class SimNode(Node):
             self.create_timer(core.CONTROL_PERIOD, self.on_tick, clock=steady)
         elif self.rig is not None:
             self.create_timer(0.1, self.on_ack_watchdog, clock=steady)
+        # liveliness (docs/ros_protocol.md): a heartbeat on ~/heartbeat from this node's own
+        # executor, MANUAL_BY_TOPIC with a HEARTBEAT_LEASE lease: a node whose callbacks hang
+        # (a deadlock, a stop) loses its liveliness at the learner within the lease
+        hb_qos = QoSProfile(
+            depth=1,
+            liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
+        )
+        self.pub_heartbeat = self.create_publisher(Empty, "~/heartbeat", hb_qos)
+        self.create_timer(
+            HEARTBEAT_LEASE / 4,
+            lambda: self.pub_heartbeat.publish(Empty()),
+            clock=RosClock(clock_type=ClockType.STEADY_TIME),
+        )
         self.pub_dropped.publish(UInt32(data=0))
         self.get_logger().info(
             f"sim_node ready: scene {p['scene']}, mode {self.mode}, "

@@ -32,11 +32,13 @@ from rpgpe_learner.recording import RecordingError
 from rpgpe_learner.ros_backend import (
     EXIT_ESTOP,
     EXIT_FOREIGN,
+    EXIT_HUNG,
     EXIT_RECORDING,
     BasketballOverRos,
     CartPoleOverRos,
     EmergencyStop,
     ForeignPublishers,
+    NodeHung,
 )
 from rpgpe_learner.tasks import BasketballTask, CartPoleTask
 
@@ -192,6 +194,10 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.get_logger().error(f"e-stop: {exc}")
         code = EXIT_ESTOP
+    except NodeHung as exc:
+        if node is not None:
+            node.get_logger().error(f"hung node: {exc}")
+        code = EXIT_HUNG
     except ForeignPublishers as exc:
         if node is not None:
             node.get_logger().error(f"foreign publishers: {exc}")

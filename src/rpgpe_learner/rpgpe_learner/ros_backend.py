@@ -31,6 +31,7 @@ record is also published on ``/rpgpe/trials``.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import time
@@ -69,6 +70,12 @@ class EmergencyStop(RuntimeError):
     without retrying the trial; what was completed is recorded and ``--resume`` continues."""
 
 
+class NodeHung(RuntimeError):
+    """A node of the run stopped asserting its liveliness (its ``~/heartbeat`` missed the
+    lease): its callbacks hang or it is stopped. The run stops after its last completed
+    trial; ``--resume`` continues."""
+
+
 class ForeignPublishers(RuntimeError):
     """A topic of the run has a publisher that is not the run's own node: the run refuses to
     start, or stops after its last completed trial (``--resume`` continues once they are
@@ -81,6 +88,11 @@ EXIT_ESTOP = 3
 EXIT_RECORDING = 4
 #: learner_node's exit code when foreign publishers on the run's topics stopped the run
 EXIT_FOREIGN = 5
+#: learner_node's exit code when a node of the run lost its liveliness (hung)
+EXIT_HUNG = 6
+#: s: liveliness lease of the nodes' ``~/heartbeat`` (sim_node, bridge_node, tracker_node
+#: publish every quarter of it from their own executor; docs/ros_protocol.md)
+HEARTBEAT_LEASE = 1.0
 #: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
 ESTOP_STATE_TOPIC = "/sim/estopped"
 
@@ -129,6 +141,7 @@ class RosLink:
         qos_depth: int = 10,
         step_timeout: float = 5.0,
         service_timeout: float = 10.0,
+        heartbeats: Sequence[str] = (),
     ) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
@@ -189,6 +202,32 @@ class RosLink:
         self.checked.append(
             node.create_subscription(Bool, ESTOP_STATE_TOPIC, self._on_estop, latched)
         )
+        # liveliness of the run's nodes: each heartbeat's lease expiring marks its node hung
+        # (MANUAL_BY_TOPIC: asserted by the node's own executor, not by DDS's threads)
+        from rclpy.duration import Duration
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        from rclpy.qos import LivelinessPolicy
+        from std_msgs.msg import Empty
+
+        hb_qos = QoSProfile(
+            depth=1,
+            liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
+        )
+        #: nodes whose heartbeat lease expired (and has not come back), name -> when
+        self.hung: dict[str, float] = {}
+        for name in heartbeats:
+            self.checked.append(
+                node.create_subscription(
+                    Empty,
+                    f"/{name}/heartbeat",
+                    lambda _m: None,
+                    hb_qos,
+                    event_callbacks=SubscriptionEventCallbacks(
+                        liveliness=functools.partial(self._on_liveliness, name)
+                    ),
+                )
+            )
         # the trial records stay available to late joiners (a recorder, a dashboard): the
         # last TRIAL_HISTORY of them, transient local
         history = QoSProfile(depth=TRIAL_HISTORY, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -198,6 +237,22 @@ class RosLink:
 
     def _on_estop(self, msg: Any) -> None:
         self.estopped = bool(msg.data)
+
+    def _on_liveliness(self, name: str, info: Any) -> None:
+        if info.not_alive_count_change > 0:
+            self.hung.setdefault(name, time.monotonic())
+        elif info.alive_count_change > 0:
+            self.hung.pop(name, None)
+
+    def check_alive(self) -> None:
+        """Raise :class:`NodeHung` while a watched node's heartbeat lease has expired."""
+        if self.hung:
+            names = ", ".join(sorted(self.hung))
+            raise NodeHung(
+                f"{names}: no heartbeat within its {HEARTBEAT_LEASE:g} s liveliness lease "
+                "(its callbacks hang, or it is stopped); the run stops after its last "
+                "completed trial"
+            )
 
     def check_estop(self) -> None:
         """Raise :class:`EmergencyStop` while the robot reports its e-stop engaged."""
@@ -268,6 +323,7 @@ class RosLink:
         spin = self.ex.spin_once
         while not cond():
             self.check_estop()
+            self.check_alive()
             now = time.monotonic()
             if self.received != seen:  # progress: the watchdog restarts
                 seen, deadline = self.received, now + limit
@@ -327,12 +383,14 @@ class RosLink:
                 raise TrialStalled(f"{service}: no service within {self.service_timeout} s")
             self.ex.spin_once(timeout_sec=0.05)
             self.check_estop()
+            self.check_alive()
         fut = cli.call_async(self._trigger.Request())
         while not fut.done():
             if time.monotonic() > deadline:
                 raise TrialStalled(f"{service}: no answer within {self.service_timeout} s")
             self.ex.spin_once(timeout_sec=0.05)
             self.check_estop()
+            self.check_alive()
         res = fut.result()
         self.last_answer = "" if res is None else str(res.message)
         return bool(res is not None and res.success)
@@ -511,6 +569,7 @@ class CartPoleOverRos(_OverRos):
             record={t: v for t, v in recorded.items() if t != "/joint_commands"},
             decode={"/joint_states": JointState, "/cartpole/joint_states": JointState},
             step_timeout=step_timeout,
+            heartbeats=(["sim_node"] if reset_sim else []) + ["bridge_node"],
         )
         super().__init__(link, run_dir, record=record, mode=mode, log=log)
         self.task = task
@@ -722,6 +781,7 @@ class BasketballOverRos(_OverRos):
             decode=decode,
             qos_depth=2000,
             step_timeout=step_timeout,
+            heartbeats=(["sim_node"] if reset_sim else []) + ["tracker_node"],
         )
         super().__init__(link, run_dir, record=record, mode=mode, log=log)
         self.task = task

@@ -219,11 +219,21 @@ def learn_over_ros(
                 follower.poll()
         except NodeDied as exc:
             follower.poll()
-            from rpgpe_learner.ros_backend import EXIT_ESTOP, EXIT_FOREIGN, EXIT_RECORDING
+            from rpgpe_learner.ros_backend import (
+                EXIT_ESTOP,
+                EXIT_FOREIGN,
+                EXIT_HUNG,
+                EXIT_RECORDING,
+            )
 
             if exc.name == "learner_node" and exc.returncode == EXIT_RECORDING:
                 raise RosTransportError(
                     f"recording stopped the run: {_logged(exc, 'recording: ')}"
+                ) from None
+            if exc.name == "learner_node" and exc.returncode == EXIT_HUNG:
+                raise RosTransportError(
+                    f"a node hung: {_logged(exc, 'hung node: ')}; continue with rpgpe learn "
+                    f"--resume {run} once it is restarted"
                 ) from None
             if exc.name == "learner_node" and exc.returncode == EXIT_FOREIGN:
                 raise RosTransportError(
