@@ -347,6 +347,20 @@ def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
     assert died.name == "learner_node" and died.returncode == -signal.SIGKILL
 
 
+@pytest.mark.parametrize("victim", ["sim_node", "bridge_node"])
+def test_a_killed_robot_or_device_node_loses_no_trial(tmp_path: Path, victim: str) -> None:
+    """SIGKILL of sim_node or bridge_node mid-run: named with its exit code, the others
+    stopped, and --resume completes the run bit-identical to an uninterrupted one."""
+
+    def kill(b: Bringup) -> None:
+        os.kill(b.nodes[victim].pid, signal.SIGKILL)
+
+    seed = 12 if victim == "sim_node" else 13
+    died, _, _ = _interrupted_then_resumed(tmp_path, seed, kill, NodeDied)
+    assert isinstance(died, NodeDied)
+    assert died.name == victim and died.returncode == -signal.SIGKILL
+
+
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
     """SIGSTOP of sim_node (alive, but every trial would wait for it): the learner sees its
     heartbeat's liveliness lease (1 s) expire, or the supervisor its stopped state (2 s
