@@ -58,6 +58,27 @@ TRUST_REUSE = (0, 100)
 #: default's epsilon and sigma bound otherwise); does more stored data let it go further?
 BOUND_PENALTIES = (0.1, 0.3, 1.0)
 BOUND_REUSE = (0, 100)
+#: the two reuse comparisons (L = 0 against L = 100 at S = 100, one step-control setting
+#: per column): run-name prefix, the task parameter set, group label prefix, its values,
+#: the two L, and the plot's column title
+REUSE_COMPARISONS: dict[str, tuple[str, str, str, tuple[float, ...], tuple[int, int], str]] = {
+    "trust": (
+        "kl",
+        "max_mean_kl",
+        "KL<=",
+        TRUST_KL,
+        TRUST_REUSE,
+        "mean KL per tell <= {} nats, S = 100",
+    ),
+    "bound": (
+        "lam",
+        "bound_penalty",
+        "lambda=",
+        BOUND_PENALTIES,
+        BOUND_REUSE,
+        "bound stops the recursion, lambda = {}",
+    ),
+}
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
 #: 0 .. seeds-1): PGPE's learning rate, and the default R-IW-PGPE's learning rate and sigma
 #: bound (at the largest L and S); the same seeds and criterion for both (:func:`choose`)
@@ -165,34 +186,20 @@ def plan(
             RunSpec(f"riwpgpe_seed{s}", name, "riwpgpe", s, iterations, dict(v), group="riwpgpe")
             for s in range(seeds)
         ]
-    if experiment == "trust":
+    if experiment in REUSE_COMPARISONS:
+        prefix, key, label, values, reuses, _ = REUSE_COMPARISONS[experiment]
         return [
             RunSpec(
-                f"kl{kl:g}_L{L:03d}_seed{s}",
+                f"{prefix}{x:g}_L{L:03d}_seed{s}",
                 name,
                 "riwpgpe",
                 s,
                 iterations,
-                {**v, "reuse": L, "recursions": 100, "max_mean_kl": kl},
-                group=f"KL<={kl:g} L={L}",
+                {**v, "reuse": L, "recursions": 100, key: x},
+                group=f"{label}{x:g} L={L}",
             )
-            for kl in TRUST_KL
-            for L in TRUST_REUSE
-            for s in range(seeds)
-        ]
-    if experiment == "bound":
-        return [
-            RunSpec(
-                f"lam{lam:g}_L{L:03d}_seed{s}",
-                name,
-                "riwpgpe",
-                s,
-                iterations,
-                {**v, "reuse": L, "recursions": 100, "bound_penalty": lam},
-                group=f"lambda={lam:g} L={L}",
-            )
-            for lam in BOUND_PENALTIES
-            for L in BOUND_REUSE
+            for x in values
+            for L in reuses
             for s in range(seeds)
         ]
     # ablation
@@ -532,10 +539,8 @@ def run_experiment(
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1))
     if experiment == "ablation":
         png = plot_ablation(name, specs, rows, out / f"{experiment}.png")
-    elif experiment == "trust":
-        png = plot_trust(specs, rows, out / f"{experiment}.png")
-    elif experiment == "bound":
-        png = plot_bound(specs, rows, out / f"{experiment}.png")
+    elif experiment in REUSE_COMPARISONS:
+        png = plot_reuse_comparison(experiment, specs, rows, out / f"{experiment}.png")
     else:
         png = plot_experiment(experiment, name, specs, rows, out / f"{experiment}.png")
     print(f"rpgpe reproduce: {out / f'{experiment}.csv'}, {png}, {out / 'metrics.json'}")
@@ -705,17 +710,11 @@ def summarise(
     }
     if experiment == "fig4":
         metrics["ratios_pgpe_over_riwpgpe"] = _ratios(groups, "pgpe", "riwpgpe")
-    if experiment == "trust":
-        lo, hi = TRUST_REUSE
+    if experiment in REUSE_COMPARISONS:
+        _, _, label, values, (lo, hi), _ = REUSE_COMPARISONS[experiment]
         metrics["reuse_ratio_L0_over_Lmax"] = {
-            f"KL<={kl:g}": _ratios(groups, f"KL<={kl:g} L={lo}", f"KL<={kl:g} L={hi}")
-            for kl in TRUST_KL
-        }
-    if experiment == "bound":
-        lo, hi = BOUND_REUSE
-        metrics["reuse_ratio_L0_over_Lmax"] = {
-            f"lambda={lam:g}": _ratios(groups, f"lambda={lam:g} L={lo}", f"lambda={lam:g} L={hi}")
-            for lam in BOUND_PENALTIES
+            f"{label}{x:g}": _ratios(groups, f"{label}{x:g} L={lo}", f"{label}{x:g} L={hi}")
+            for x in values
         }
     if experiment == "ablation":
         reuse, recursions = ABLATION_GRID[task]
@@ -889,29 +888,17 @@ def plot_ablation(task: str, specs: list[RunSpec], rows: list[dict[str, Any]], p
     return _plot_columns(columns, titles, specs, rows, title, png)
 
 
-def plot_trust(specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> Path:
-    """One column per trust region (bound on the mean's KL per tell), L = 0 against
-    L = 100 in each; layout as :func:`plot_ablation`."""
-    columns = [[f"KL<={kl:g} L={L}" for L in TRUST_REUSE] for kl in TRUST_KL]
-    titles = [f"mean KL per tell <= {kl:g} nats, S = 100" for kl in TRUST_KL]
+def plot_reuse_comparison(
+    experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]], png: Path
+) -> Path:
+    """``trust`` or ``bound``: one column per step-control setting, L = 0 against L = 100
+    in each; layout as :func:`plot_ablation`."""
+    _, _, label, values, reuses, column = REUSE_COMPARISONS[experiment]
+    columns = [[f"{label}{x:g} L={L}" for L in reuses] for x in values]
+    titles = [column.format(f"{x:g}") for x in values]
     n_seeds = len({s.seed for s in specs})
-    title = (
-        f"Reuse at the same trust region (cart-pole; {n_seeds} seeds each: thin lines; "
-        "thick: median)"
-    )
-    return _plot_columns(columns, titles, specs, rows, title, png)
-
-
-def plot_bound(specs: list[RunSpec], rows: list[dict[str, Any]], png: Path) -> Path:
-    """One column per penalty of the bound that stops the recursion, L = 0 against
-    L = 100 in each; layout as :func:`plot_ablation`."""
-    columns = [[f"lambda={lam:g} L={L}" for L in BOUND_REUSE] for lam in BOUND_PENALTIES]
-    titles = [f"bound stops the recursion, lambda = {lam:g}" for lam in BOUND_PENALTIES]
-    n_seeds = len({s.seed for s in specs})
-    title = (
-        f"Reuse with a data-driven recursion (cart-pole; {n_seeds} seeds each: thin lines; "
-        "thick: median)"
-    )
+    what = {"trust": "at the same trust region", "bound": "with a data-driven recursion"}
+    title = f"Reuse {what[experiment]} (cart-pole; {n_seeds} seeds each: thin lines; thick: median)"
     return _plot_columns(columns, titles, specs, rows, title, png)
 
 
