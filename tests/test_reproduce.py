@@ -104,31 +104,26 @@ def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
     assert len(ev) == 20
 
 
-def test_trust_plan_compares_reuse_at_the_same_bound() -> None:
-    specs = reproduce.plan("trust", seeds=5, iterations=100)
-    assert len(specs) == len(reproduce.TRUST_KL) * 2 * 5
-    for kl in reproduce.TRUST_KL:
-        lo = [s for s in specs if s.group == f"KL<={kl:g} L=0"]
-        hi = [s for s in specs if s.group == f"KL<={kl:g} L=100"]
+@pytest.mark.parametrize(
+    ("experiment", "key", "label", "values"),
+    [
+        ("trust", "max_mean_kl", "KL<=", reproduce.TRUST_KL),
+        ("bound", "bound_penalty", "lambda=", reproduce.BOUND_PENALTIES),
+    ],
+)
+def test_reuse_comparisons_differ_only_in_l(
+    experiment: str, key: str, label: str, values: tuple[float, ...]
+) -> None:
+    specs = reproduce.plan(experiment, seeds=5, iterations=100)
+    assert len(specs) == len(values) * 2 * 5
+    for x in values:
+        lo = [s for s in specs if s.group == f"{label}{x:g} L=0"]
+        hi = [s for s in specs if s.group == f"{label}{x:g} L=100"]
         assert [s.seed for s in lo] == [s.seed for s in hi] == [0, 1, 2, 3, 4]
         for a, b in zip(lo, hi, strict=True):
             assert a.overrides["reuse"] == 0 and b.overrides["reuse"] == 100
             assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
-            assert b.overrides["max_mean_kl"] == kl and b.overrides["recursions"] == 100
-            assert a.method == b.method == "riwpgpe" and a.task == "cartpole"
-
-
-def test_bound_plan_compares_reuse_at_the_same_penalty() -> None:
-    specs = reproduce.plan("bound", seeds=5, iterations=100)
-    assert len(specs) == len(reproduce.BOUND_PENALTIES) * 2 * 5
-    for lam in reproduce.BOUND_PENALTIES:
-        lo = [s for s in specs if s.group == f"lambda={lam:g} L=0"]
-        hi = [s for s in specs if s.group == f"lambda={lam:g} L=100"]
-        assert [s.seed for s in lo] == [s.seed for s in hi] == [0, 1, 2, 3, 4]
-        for a, b in zip(lo, hi, strict=True):
-            assert a.overrides["reuse"] == 0 and b.overrides["reuse"] == 100
-            assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
-            assert b.overrides["bound_penalty"] == lam and b.overrides["recursions"] == 100
+            assert b.overrides[key] == x and b.overrides["recursions"] == 100
             assert a.method == b.method == "riwpgpe" and a.task == "cartpole"
 
 
