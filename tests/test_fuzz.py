@@ -267,3 +267,80 @@ def test_a_mutated_bag_is_skipped_with_a_reason_or_gives_the_recorded_trial(
         return  # a clear error (IncompleteEpisodeError, CorruptBagError)
     if scan.records:
         assert ep.trial_record == record
+
+
+# ------------------------------------------------------------------------- tracker_node
+
+
+@pytest.fixture(scope="module")
+def tracker(context: Any) -> Iterator[Any]:
+    from ball_tracker.tracker_node import TrackerNode
+    from sensor_msgs.msg import CameraInfo
+
+    node = TrackerNode(context=context)
+    f, cx, cy, baseline = 300.0, 160.0, 120.0, 0.1  # a rectified pair, left camera at origin
+    for i, shift in enumerate((0.0, -f * baseline)):
+        info = CameraInfo(width=320, height=240)
+        info.p = [f, 0.0, cx, shift, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+        node.on_info(i, info)
+    yield node
+    node.destroy_node()
+
+
+def _frame(spec: tuple[Any, ...]) -> Any:
+    """An Image from (size, encoding, length change, seed, ball at (u, v) or None, stamp)."""
+    from sensor_msgs.msg import Image
+
+    (w, h), encoding, extra, seed, ball, stamp = spec
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 40, (h, w, 3), dtype=np.uint8)  # dark noise
+    if ball is not None and w and h:
+        u, v = ball
+        yy, xx = np.ogrid[:h, :w]
+        img[(xx - u * w) ** 2 + (yy - v * h) ** 2 <= 36] = (255, 110, 0)  # orange (rgb8)
+    data = img.tobytes()
+    data = data[: max(0, len(data) + extra)] if extra < 0 else data + bytes(extra)
+    m = Image(width=w, height=h, encoding=encoding, step=3 * w, data=data)
+    m.header.stamp.sec, m.header.stamp.nanosec = 0, stamp
+    return m
+
+
+frames = st.tuples(
+    st.sampled_from([(320, 240), (320, 240), (320, 240), (16, 12), (0, 0), (320, 239)]),
+    st.sampled_from(["rgb8", "rgb8", "bgr8", "mono8", ""]),
+    st.sampled_from([0, 0, 0, -1, 3]),
+    st.integers(0, 2**16),
+    st.one_of(st.none(), st.tuples(st.floats(0, 1), st.floats(0, 1))),
+    st.integers(0, 5).map(lambda k: k * 16_666_667),
+)
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.integers(0, 1), frames), min_size=1, max_size=8))
+def test_tracker_never_raises_and_publishes_only_finite_positions(
+    tracker: Any, stream: list[Any]
+) -> None:
+    from std_srvs.srv import Trigger
+
+    tracker.on_reset(Trigger.Request(), Trigger.Response())
+    positions, acks = _Capture(), _Capture()
+    tracker.pub_pos, tracker.pub_ack = positions, acks
+    waiting: list[dict[int, Any]] = [{}, {}]  # the specs of the frames the node keeps
+    for side, spec in stream:
+        pending, dropped, ack = len(tracker.pending[1 - side]), tracker.dropped, len(acks.sent)
+        stamp = spec[-1]
+        matched = stamp in tracker.pending[1 - side]
+        other = waiting[1 - side].pop(stamp, None) if matched else None
+        if not matched:
+            waiting[side][stamp] = spec
+        tracker.on_image(side, _frame(spec))
+        if matched:  # a pair: acknowledged once, then used or dropped (counted)
+            assert len(acks.sent) == ack + 1 and len(tracker.pending[1 - side]) == pending - 1
+            bad = [s for s in (spec, other) if s is not None and (s[:3] != ((320, 240), "rgb8", 0))]
+            if bad:  # a frame of another size, encoding or length: never used
+                assert tracker.dropped == dropped + 1
+        else:
+            assert len(acks.sent) == ack and tracker.dropped == dropped
+        assert all(len(p) <= tracker.max_pending for p in tracker.pending)
+    for pt in positions.sent:
+        assert all(math.isfinite(v) for v in (pt.point.x, pt.point.y, pt.point.z))
