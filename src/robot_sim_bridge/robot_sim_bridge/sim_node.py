@@ -137,7 +137,7 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
 
 
 #: s: how old sim_node's count of the publishers on joint_commands may be when a command
-#: comes (the graph query costs about 0.15 ms; a reset always reads it afresh)
+#: comes (a graph query per command would be wasted at 500 Hz; a reset always reads it afresh)
 COMMANDERS_MAX_AGE = 0.2
 
 

@@ -272,7 +272,7 @@ class RosLink:
         tells a subscriber nothing about a message's sender, so they cannot be told apart);
         one on a command topic could move the robot.  Resolved names are checked, so
         remapped topics (the hardware profile) count under the names actually used.  A
-        publisher is seen once discovery has reached this node (normally well under 1 s).
+        publisher is seen once discovery has reached this node.
         """
         found = []
         topics = [e.topic_name for e in (*self.checked, self.pub_trials, *publishers)]
