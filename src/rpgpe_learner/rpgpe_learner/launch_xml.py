@@ -28,6 +28,7 @@ rules (``5`` an integer, ``true`` a bool), and ``type="str"`` keeps a text a str
 
 from __future__ import annotations
 
+import os
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping
@@ -112,8 +113,6 @@ def load(
     Raises :class:`LaunchFileError` for an unknown element, attribute, substitution or
     argument, a missing required one, or a condition that is not true/false.
     """
-    import os
-
     reader = _Reader(find_share, dict(os.environ if environ is None else environ))
     given = {k: _text(v) for k, v in (arguments or {}).items()}
     reader.file(Path(path), given, top=True)
