@@ -75,3 +75,47 @@ def test_a_second_publisher_on_a_state_or_command_topic_is_refused_and_named(con
     assert f"{TRIAL_TOPIC} has 2 publishers (/learner_node, /learner_node)" in msg
     for n in (commander, forger, device, learner):
         n.destroy_node()
+
+
+def test_a_publisher_discovered_before_its_node_name_is_reported_by_name(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """DDS discovers an endpoint before the node information that names it; meanwhile the
+    graph says _NODE_NAME_UNKNOWN_ (seen once in CI).  The report waits for the name, and
+    says so plainly when it never comes."""
+    from types import SimpleNamespace
+
+    from rpgpe_learner import ros_backend
+
+    def info(name: str) -> SimpleNamespace:
+        ns = "_NODE_NAMESPACE_UNKNOWN_" if name == ros_backend.UNKNOWN_NODE_NAME else "/"
+        return SimpleNamespace(node_name=name, node_namespace=ns)
+
+    class Graph:
+        def __init__(self, unnamed_queries: int) -> None:
+            self.unnamed_queries, self.queries = unnamed_queries, 0
+
+        def get_publishers_info_by_topic(self, topic: str) -> list[SimpleNamespace]:
+            self.queries += 1
+            late = (
+                ros_backend.UNKNOWN_NODE_NAME if self.queries <= self.unnamed_queries else "stray"
+            )
+            return [info("bridge_node"), info(late)]
+
+    def link_on(graph: Graph) -> RosLink:
+        link = RosLink.__new__(RosLink)
+        link.node = graph
+        link.checked = [SimpleNamespace(topic_name="/cartpole/joint_states")]
+        link.pub_trials = SimpleNamespace(topic_name=TRIAL_TOPIC)
+        return link
+
+    graph = Graph(unnamed_queries=3)
+    with pytest.raises(ForeignPublishers) as err:
+        link_on(graph).check_publishers()
+    assert "/cartpole/joint_states has 2 publishers (/bridge_node, /stray)" in str(err.value)
+
+    monkeypatch.setattr(ros_backend, "NAME_RESOLVE_TIMEOUT", 0.2)
+    graph = Graph(unnamed_queries=10**9)
+    started = time.monotonic()
+    with pytest.raises(ForeignPublishers) as err:
+        link_on(graph).check_publishers()
+    assert time.monotonic() - started < 2.0
+    assert "2 publishers (/bridge_node, a node not yet named by discovery)" in str(err.value)

@@ -435,9 +435,10 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(tmp_path: Pa
         after=lambda: [ctx.try_shutdown() for ctx, _, _ in stray],
         duration=1.0,  # 12 trials of about 0.5 s: seconds for the learner's discovery
     )
-    assert "foreign publishers stopped the run" in str(err)
-    assert "/cartpole/joint_states has 2 publishers (/bridge_node, /stray_node)" in str(err)
-    assert "--resume" in str(err) and "running it again" not in log
+    msg = str(err)  # shown whole on failure (pytest shortens the repr of a long string)
+    assert "foreign publishers stopped the run" in msg, msg
+    assert "/cartpole/joint_states has 2 publishers (/bridge_node, /stray_node)" in msg, msg
+    assert "--resume" in msg and "running it again" not in log
     assert took < 12.0
 
 

@@ -95,6 +95,17 @@ EXIT_HUNG = 6
 HEARTBEAT_LEASE = 1.0
 #: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
 ESTOP_STATE_TOPIC = "/sim/estopped"
+#: what the ROS graph reports as a node's name before its discovery information arrives
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+#: s: how long a foreign-publisher report waits for the publishers' node names
+NAME_RESOLVE_TIMEOUT = 2.0
+
+
+def _node_label(info: Any) -> str:
+    """``/namespace/name`` of a publisher's node, or a plain phrase while it is unnamed."""
+    if info.node_name == UNKNOWN_NODE_NAME:
+        return "a node not yet named by discovery"
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
 def cdr_stamp_ns(data: bytes | memoryview) -> int:
@@ -279,9 +290,8 @@ class RosLink:
         for topic in dict.fromkeys(topics):
             infos = self.node.get_publishers_info_by_topic(topic)
             if len(infos) > 1:
-                names = ", ".join(
-                    sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
-                )
+                infos = self._named(topic, infos)
+                names = ", ".join(sorted(_node_label(i) for i in infos))
                 found.append(f"{topic} has {len(infos)} publishers ({names})")
         if found:
             raise ForeignPublishers(
@@ -290,6 +300,18 @@ class RosLink:
                 + " (another run or a stray node on this ROS_DOMAIN_ID: stop it, or use "
                 "another domain)"
             )
+
+    def _named(self, topic: str, infos: list[Any]) -> list[Any]:
+        """``infos`` again once every publisher's node is named: DDS discovers an endpoint
+        before the node information that names it (ROS's discovery-info topic), and the graph
+        says ``_NODE_NAME_UNKNOWN_`` meanwhile; waits up to :data:`NAME_RESOLVE_TIMEOUT`."""
+        deadline = time.monotonic() + NAME_RESOLVE_TIMEOUT
+        while any(i.node_name == UNKNOWN_NODE_NAME for i in infos) and (
+            time.monotonic() < deadline
+        ):
+            time.sleep(0.05)  # the graph cache is updated by the middleware's own thread
+            infos = self.node.get_publishers_info_by_topic(topic)
+        return infos
 
     def _on_raw(self, topic: str, cls: Any) -> Callable[[bytes], None]:
         recorded = topic in self.topics
