@@ -375,6 +375,47 @@ def test_stereo_render_and_calibration(ball_sim: CBiSim) -> None:
         rig.close()
 
 
+def test_the_static_geom_cache_renders_the_full_image(ball_sim: CBiSim) -> None:
+    """StereoRig draws the world's geoms once (with their depth) and each frame only the
+    moving ones: on a scoring throw, from the ball in the hand to its fall through the goal,
+    every frame matches the full render but for exact depth ties where a moving geom
+    touches a static one (the torso on the pelvis: GL's tie-break depends on draw order)."""
+    ball_sim.reset()
+    cached = ball_sim.stereo_rig()
+    full = ball_sim.stereo_rig(cache_static=False)
+    try:
+        assert cached.caches_static and not full.caches_static
+        worst_pixels, worst_level, frames = 0, 0, 0
+        for k in range(700):
+            q, qd = throw_trajectory(k * CONTROL_PERIOD, *THROW)
+            ball_sim.command(q, qd, BASKETBALL_JOINTS)
+            ball_sim.step()
+            if k % 10:
+                continue
+            for a, b in zip(cached.render(ball_sim.data), full.render(ball_sim.data), strict=True):
+                diff = np.abs(a.astype(int) - b.astype(int))
+                worst_pixels = max(worst_pixels, int(np.count_nonzero(diff.max(axis=-1))))
+                worst_level = max(worst_level, int(diff.max()))
+                frames += 1
+        assert ball_sim.ball_position()[2] < 1.0  # the throw came down through the plane
+        assert frames == 140
+        assert worst_pixels <= 10 and worst_level <= 3, (worst_pixels, worst_level)
+    finally:
+        cached.close()
+        full.close()
+
+
+def test_a_scene_with_shadows_is_rendered_whole() -> None:
+    """A shadow or a reflection makes a static geom's colour depend on the moving ones."""
+    sim = CBiSimBatch(1, scene="basketball")
+    sim.model.light_castshadow[0] = 1
+    rig = sim.stereo_rig()
+    try:
+        assert not rig.caches_static
+    finally:
+        rig.close()
+
+
 def test_params_file_matches_constructor_and_model() -> None:
     params = load_params()
     sim = CBiSim(**params)  # every key is a keyword argument

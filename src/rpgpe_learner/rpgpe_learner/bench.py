@@ -78,6 +78,12 @@ def bench_sim() -> int:
     return 0
 
 
+def bench_tracker() -> int:
+    from rpgpe_learner.bench_inprocess import bench_tracker as run
+
+    return run()
+
+
 def bench_ros() -> int:
     from rpgpe_learner.bench_ros import bench_ros as run
 
@@ -88,6 +94,7 @@ BENCHMARKS: dict[str, Callable[[], int]] = {
     "core": bench_core,
     "sim": bench_sim,
     "inprocess": bench_inprocess,
+    "tracker": bench_tracker,
     "ros": bench_ros,
 }
 

@@ -14,6 +14,9 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 #: Targets of the issue (2-core machine).
 CARTPOLE_RTF_TARGET = 100.0
@@ -21,11 +24,14 @@ CARTPOLE_RECORDED_RTF_TARGET = 50.0
 BASKETBALL_RTF_TARGET = 10.0
 
 
-def _iterations(task_name: str, repeats: int, record: bool) -> tuple[list[float], list[float]]:
+def _iterations(
+    task_name: str, repeats: int, record: bool, workers: int = 1
+) -> tuple[list[float], list[float]]:
     """Wall and robot seconds of iterations 1..repeats of a real run (``runner.learn``, no
-    mean-policy evaluation), recording every episode or none. With recording, bags are
-    written behind the trials (``runner._BagWriter``); the wait for the last iteration's
-    bags after the loop is added to the last iteration, so no recording goes uncounted."""
+    mean-policy evaluation, trials on ``workers`` processes), recording every episode or
+    none. With recording, bags are written behind the trials (``runner._BagWriter``); the
+    wait for the last iteration's bags after the loop is added to the last iteration, so no
+    recording goes uncounted."""
     from rpgpe_learner import runner
 
     tmp = Path(tempfile.mkdtemp(prefix="rpgpe-bench-"))
@@ -34,7 +40,7 @@ def _iterations(task_name: str, repeats: int, record: bool) -> tuple[list[float]
         summary = runner.learn(
             task_name=task_name, method="riwpgpe", iterations=repeats + 1, seed=0,
             run_dir=tmp / "run", overrides={"evaluate_every": 0}, record=record,
-            progress=lambda _line: ends.append(time.perf_counter()),
+            progress=lambda _line: ends.append(time.perf_counter()), workers=workers,
         )  # fmt: skip
         done = time.perf_counter()
     finally:
@@ -50,7 +56,7 @@ def _report(name: str, walls: list[float], robot: list[float], target: float | N
     rtf = [r / w for r, w in zip(robot, walls, strict=True)]
     med = statistics.median(rtf)
     line = (
-        f"  {name:<34s} wall median {statistics.median(walls):6.2f} s  robot "
+        f"  {name:<44s} wall median {statistics.median(walls):6.2f} s  robot "
         f"{statistics.median(robot):5.1f} s  real-time factor median {med:6.1f}x "
         f"(min {min(rtf):.1f}, max {max(rtf):.1f}, n={len(rtf)})"
     )
@@ -63,19 +69,73 @@ def _report(name: str, walls: list[float], robot: list[float], target: float | N
 
 
 def bench_inprocess(repeats: int = 5) -> int:
+    """Each configuration on one process, and on the CPUs' worth of trial workers that
+    ``rpgpe learn`` uses by default (when there is more than one CPU); a target counts as
+    met by either (the line says which)."""
+    from rpgpe_learner.workers import default_workers
+
     os.environ.setdefault("MUJOCO_GL", "egl")
-    print("bench inprocess: one iteration = 10 trials as one batch (first iteration excluded)")
-    ok = _report(
-        "cart-pole, no recording", *_iterations("cartpole", repeats, False), CARTPOLE_RTF_TARGET
+    cpus = default_workers()
+    print(
+        "bench inprocess: one iteration = 10 trials as one batch (first iteration excluded); "
+        f"each on 1 process and on {cpus} trial workers (rpgpe learn's default here)"
     )
-    ok &= _report(
-        "cart-pole, recording every episode",
-        *_iterations("cartpole", repeats, True),
-        CARTPOLE_RECORDED_RTF_TARGET,
-    )
-    ok &= _report(
-        "basketball with stereo rendering",
-        *_iterations("basketball", 3, False),
-        BASKETBALL_RTF_TARGET,
-    )
+    ok = True
+    configurations = [
+        ("cart-pole, no recording", "cartpole", False, CARTPOLE_RTF_TARGET, repeats),
+        ("cart-pole, recording", "cartpole", True, CARTPOLE_RECORDED_RTF_TARGET, repeats),
+        ("basketball with stereo rendering", "basketball", False, BASKETBALL_RTF_TARGET, 3),
+    ]
+    for name, task, record, target, repeats_ in configurations:
+        met = False
+        for workers in dict.fromkeys((1, cpus)):
+            label = f"{name}, {workers} worker{'s' if workers > 1 else ''}"
+            met |= _report(label, *_iterations(task, repeats_, record, workers), target)
+        ok &= met
     return 0 if ok else 1
+
+
+def tracker_errors(cache_static: bool, shots: int = 20, seed: int = 0) -> dict[str, Any]:
+    """The stereo tracker's crossing of the goal plane against the simulator's ball, on
+    ``shots`` basketball shots drawn from the learner's initial search distribution (the
+    widest spread of flights a run meets), rendered with or without the static-geom cache
+    (``StereoRig``). Returns per-shot errors [m] (NaN: no crossing on one side) and the
+    crossings, and the render wall time."""
+    from rpgpe_learner import runner
+
+    task = runner.make_task("basketball", {})
+    backend = runner.BasketballInProcess(task, cache_static=cache_static)
+    mean, std = runner.make_learner("riwpgpe", task, seed).rho()
+    rng = np.random.default_rng([seed, 2026])
+    params = mean + std * rng.standard_normal((shots, mean.size))
+    found, truth, wall = [], [], 0.0
+    for rows in np.array_split(params, max(1, shots // 10)):
+        t0 = time.perf_counter()
+        backend.run(0, rows)
+        wall += time.perf_counter() - t0
+        found.append(backend.last_log["crossings"][:, :2])
+        truth.append(backend.last_log["true_crossings"])
+    c, t = np.concatenate(found), np.concatenate(truth)
+    return {"crossings": c, "truth": t, "errors": np.hypot(*(c - t).T), "wall_s": wall}
+
+
+def bench_tracker(shots: int = 20) -> int:
+    """Tracker accuracy on rendered flights, full render and static-geom cache."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    print(f"bench tracker: goal-plane crossing, tracker vs simulator, {shots} shots (seed 0)")
+    runs = {cache: tracker_errors(cache, shots) for cache in (False, True)}
+    for cache, r in runs.items():
+        e = r["errors"][np.isfinite(r["errors"])] * 100
+        print(
+            f"  {'static geoms cached' if cache else 'full render every frame':<24s} "
+            f"{e.size} of {shots} shots crossed: error median {np.median(e):.2f} cm, "
+            f"range {e.min():.2f}-{e.max():.2f} cm; {r['wall_s']:.1f} s"
+        )
+    moved = np.hypot(*(runs[True]["crossings"] - runs[False]["crossings"]).T)
+    moved = moved[np.isfinite(moved)] * 1000
+    speedup = runs[False]["wall_s"] / runs[True]["wall_s"]
+    print(
+        f"  the two renderers' crossings differ by at most {moved.max():.3f} mm "
+        f"(median {np.median(moved):.3f} mm); shots {speedup:.2f}x faster with the cache"
+    )
+    return 0

@@ -112,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a task parameter, e.g. --set recursions=10",
     )
     learn.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
+    learn.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="in-process: processes that run each batch's trials (the same results with any "
+        "number; default: the CPUs this process may use)",
+    )
 
     rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
     rep.add_argument("experiment", choices=EXPERIMENTS)
@@ -198,7 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("run_dir", type=Path)
 
     bench = sub.add_parser("bench", help="run benchmarks and print their figures")
-    bench.add_argument("what", nargs="?", default="all", help="core | sim | inprocess | all")
+    bench.add_argument(
+        "what", nargs="?", default="all", help="core | sim | inprocess | tracker | ros | all"
+    )
 
     estop = sub.add_parser(
         "estop", help="engage (or --release) the robot's emergency stop over ROS"
@@ -226,6 +235,15 @@ def build_parser() -> argparse.ArgumentParser:
     replay = sub.add_parser("replay", help="publish a recorded episode (see episode_player)")
     replay.add_argument("args", nargs=argparse.REMAINDER)
     return parser
+
+
+def _workers(args: argparse.Namespace) -> int:
+    """--workers, or the CPUs this process may use."""
+    if args.workers is not None:
+        return int(args.workers)
+    from rpgpe_learner.workers import default_workers
+
+    return default_workers()
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -259,6 +277,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             record=not args.no_record,
             progress=None if args.quiet else print,
             ros_options={} if args.domain_id is None else {"domain_id": args.domain_id},
+            workers=_workers(args),
         )
         run_dir = args.resume
     else:
@@ -277,6 +296,12 @@ def cmd_learn(args: argparse.Namespace) -> int:
             return 2
         if args.transport == "ros":
             from rpgpe_learner.ros_transport import learn_over_ros
+
+            if args.workers is not None:
+                raise ValueError(
+                    "--workers: expected only with --transport inprocess (over ROS each "
+                    "robot is one sim_node), got it with --transport ros"
+                )
 
             summary = learn_over_ros(
                 task_name=task,
@@ -304,6 +329,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
                 record=not args.no_record,
                 overrides=overrides,
                 progress=None if args.quiet else print,
+                workers=_workers(args),
             )
     last = summary["iterations"][-1]
     print(
@@ -468,7 +494,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 #: failures of a run (not of its arguments): reported in one line with exit code 1
-_RUN_FAILURES = {"BringupError", "RosTransportError", "RecordingError", "EstopNotConfirmed"}
+_RUN_FAILURES = {
+    "BringupError",
+    "RosTransportError",
+    "RecordingError",
+    "EstopNotConfirmed",
+    "TrialWorkersFailed",
+}
 
 
 if __name__ == "__main__":

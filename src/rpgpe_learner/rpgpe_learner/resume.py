@@ -35,9 +35,11 @@ def resume_run(
     progress: Callable[[str], None] | None = print,
     backend: runner.TrialBackend | None = None,
     ros_options: dict[str, Any] | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Continue the run in ``run_dir`` up to ``iterations`` in total (default: as before);
-    a ROS run continues over ROS, with ``ros_options`` (e.g. ``domain_id``)."""
+    a ROS run continues over ROS, with ``ros_options`` (e.g. ``domain_id``); an in-process
+    one on ``workers`` processes (the same results with any number)."""
     run = Path(run_dir)
     summary_path = run / "summary.json"
     try:
@@ -150,16 +152,21 @@ def resume_run(
             + (f", {len(partial)} trials of iteration {k} kept" if partial else "")
             + f"; continuing to {total} iterations"
         )
+    own = backend is None
     if backend is None:
-        backend = runner.make_backend(task, log=record)
-    return runner.run_loop(
-        learner,
-        backend,
-        task_name,
-        summary,
-        run,
-        total,
-        record=record,
-        progress=progress,
-        done_trials=partial or None,
-    )
+        backend = runner.make_backend(task, log=record, workers=workers)
+    try:
+        return runner.run_loop(
+            learner,
+            backend,
+            task_name,
+            summary,
+            run,
+            total,
+            record=record,
+            progress=progress,
+            done_trials=partial or None,
+        )
+    finally:
+        if own:
+            runner.close_backend(backend)

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from rpgpe_learner import config as cfg
 from rpgpe_learner.tasks import (
+    BasketballPlan,
     BasketballTask,
     CartPoleEpisode,
     CartPoleTask,
@@ -176,6 +177,16 @@ class CartPoleInProcess(_InProcessBackend):
             robot_time=b * self.task.duration,
         )
 
+    @staticmethod
+    def merge_logs(logs: list[dict[str, Any]]) -> dict[str, Any]:
+        """The ``last_log`` of consecutive row chunks of one batch, as one batch's
+        (``workers.ParallelBackend``): per-step arrays (steps, B, ...) joined on axis 1,
+        the ``initial_*`` states (B, ...) on axis 0."""
+        return {
+            k: np.concatenate([log[k] for log in logs], axis=0 if k.startswith("initial_") else 1)
+            for k in logs[0]
+        }
+
 
 class _Log:
     """Preallocated per-step arrays of a batch run (only when asked: recording, plots)."""
@@ -212,10 +223,12 @@ class BasketballInProcess(_InProcessBackend):
         sim_params: dict[str, Any] | None = None,
         tracker_params: dict[str, Any] | None = None,
         log: bool = False,
+        cache_static: bool = True,
     ) -> None:
         from robot_sim_bridge import sim
 
         super().__init__(task, "basketball", sim_params, log)
+        self.cache_static = cache_static  # StereoRig: the static geoms rendered once
         self.task = task
         self.tracker_params = dict(
             tracker_params if tracker_params is not None else default_tracker_params()
@@ -228,7 +241,7 @@ class BasketballInProcess(_InProcessBackend):
 
     def rig(self, sim: Any) -> Any:
         if self._rig is None:
-            self._rig = sim.stereo_rig()
+            self._rig = sim.stereo_rig(cache_static=self.cache_static)
             self.calibration = self._rig.calibration()
         return self._rig
 
@@ -261,6 +274,7 @@ class BasketballInProcess(_InProcessBackend):
         done = np.zeros(b, dtype=bool)
         sent = np.zeros(b, dtype=bool)
         crossings = np.full((b, 3), np.nan)
+        true_crossings = np.full((b, 2), np.nan)  # the simulator's ball, for the tracker's error
         end_time = np.zeros(b)
         frames: list[list[Any]] = [[] for _ in range(b)]
         flight_steps = round(task.flight_timeout / task.dt)
@@ -290,6 +304,7 @@ class BasketballInProcess(_InProcessBackend):
 
         frame(0)  # the pair published at reset
         k = 0
+        prev_ball = sim.ball_position()  # the ball's position one step before, in flight
         while not done.all():
             if k < k_steps:
                 q_meas[:, k] = sim.qpos()[:, idx]
@@ -309,11 +324,24 @@ class BasketballInProcess(_InProcessBackend):
                 for i in np.flatnonzero(over & ~done):
                     done[i] = True
                     end_time[i] = k * task.dt
+                    z0, z1 = prev_ball[i, 2], pos[i, 2]
+                    if z0 >= task.plane_height > z1:  # crossed down during this step
+                        a = (z0 - task.plane_height) / (z0 - z1)
+                        true_crossings[i] = (prev_ball[i] + a * (pos[i] - prev_ball[i]))[:2]
                     if not sent[i]:
                         c = trackers[i].crossing(extrapolate=True)
                         if c is not None:
                             crossings[i] = c
-        self.last_log = {"frames": frames, "crossings": crossings, "plan": plan, "q": q_meas}
+                prev_ball = pos
+            elif k == k_steps:
+                prev_ball = sim.ball_position()
+        self.last_log = {
+            "frames": frames,
+            "crossings": crossings,
+            "true_crossings": true_crossings,
+            "plan": plan,
+            "q": q_meas,
+        }
         cost = control_cost(q_meas, q_target, beta=task.beta, gamma=task.gamma)
         px, py = crossings[:, 0], crossings[:, 1]
         found = np.isfinite(px)
@@ -332,6 +360,24 @@ class BasketballInProcess(_InProcessBackend):
             extras={"crossing_x": px, "crossing_y": py, "distance": dist, "trial_time": end_time},
             robot_time=float(np.sum(end_time)),
         )
+
+    @staticmethod
+    def merge_logs(logs: list[dict[str, Any]]) -> dict[str, Any]:
+        """The ``last_log`` of consecutive row chunks of one batch, as one batch's
+        (``workers.ParallelBackend``): every per-shot entry joined in row order."""
+        plans = [log["plan"] for log in logs]
+        return {
+            "frames": [f for log in logs for f in log["frames"]],
+            "crossings": np.concatenate([log["crossings"] for log in logs]),
+            "true_crossings": np.concatenate([log["true_crossings"] for log in logs]),
+            "plan": BasketballPlan(
+                times=plans[0].times,
+                positions=np.concatenate([p.positions for p in plans]),
+                velocities=np.concatenate([p.velocities for p in plans]),
+                extras={k: np.concatenate([p.extras[k] for p in plans]) for k in plans[0].extras},
+            ),
+            "q": np.concatenate([log["q"] for log in logs]),
+        }
 
 
 # ------------------------------------------------------------------------ learners
@@ -502,8 +548,16 @@ def make_learner(
 
 
 def make_backend(
-    task: CartPoleTask | BasketballTask, *, log: bool = False
-) -> CartPoleInProcess | BasketballInProcess:
+    task: CartPoleTask | BasketballTask, *, log: bool = False, workers: int = 1
+) -> Any:
+    """The in-process backend of ``task``; with ``workers`` > 1 its batches run as row
+    chunks on that many processes (``workers.ParallelBackend``: the same results)."""
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    if workers > 1:
+        from rpgpe_learner.workers import ParallelBackend
+
+        return ParallelBackend(task, workers=workers, log=log)
     if isinstance(task, CartPoleTask):
         return CartPoleInProcess(task, log=log)
     return BasketballInProcess(task, log=log)
@@ -546,10 +600,12 @@ def learn(
     backend: TrialBackend | None = None,
     progress: Callable[[str], None] | None = print,
     transport: str = "inprocess",
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run ``iterations`` learning iterations and write ``run_dir/summary.json``.
 
-    Returns the summary document. ``progress`` receives one line per iteration.
+    Returns the summary document. ``progress`` receives one line per iteration. ``workers``
+    > 1 runs each batch's trials on that many processes (unless ``backend`` is given).
     """
     if iterations < 1:
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations}")
@@ -557,8 +613,9 @@ def learn(
     run.mkdir(parents=True, exist_ok=True)
     task = make_task(task_name, overrides)
     learner = make_learner(method, task, seed)
+    own = backend is None
     if backend is None:
-        backend = make_backend(task, log=record)
+        backend = make_backend(task, log=record, workers=workers)
     summary: dict[str, Any] = {
         "task": task_name,
         "method": method,
@@ -571,9 +628,20 @@ def learn(
     }
     # the run exists from its first moment: a failure in iteration 0 resumes like any other
     write_json(run / "summary.json", summary)
-    return run_loop(
-        learner, backend, task_name, summary, run, iterations, record=record, progress=progress
-    )
+    try:
+        return run_loop(
+            learner, backend, task_name, summary, run, iterations, record=record, progress=progress
+        )
+    finally:
+        if own:
+            close_backend(backend)
+
+
+def close_backend(backend: Any) -> None:
+    """Stop a backend's worker processes, if it has any."""
+    close = getattr(backend, "close", None)
+    if close is not None:
+        close()
 
 
 def run_loop(
@@ -714,6 +782,12 @@ class _BagWriter:
         self._pending: Future[Any] | None = None
 
     def submit(self, run: Path, it: int, task_name: str, backend: Any, *args: Any) -> None:
+        # what the writer thread imports, imported here first: an extension module loaded
+        # on that thread (dlopen, holding the GIL) deadlocks against threadpoolctl walking
+        # the loaded libraries (dl_iterate_phdr, then a Python callback) in tell (seen with
+        # the trials on worker processes, where this process had not loaded MuJoCo)
+        import robot_sim_bridge.sim  # noqa: F401
+
         from rpgpe_learner.episodes import record_batch
 
         self.wait()
