@@ -95,17 +95,28 @@ def bench_inprocess(repeats: int = 5) -> int:
     return 0 if ok else 1
 
 
-def tracker_errors(cache_static: bool, shots: int = 20, seed: int = 0) -> dict[str, Any]:
+#: a learned shot (its run's mean policy scores; results/ablation_basketball): the tracker is
+#: measured on the search distribution of a run near its end as well as at its start
+LEARNED_SHOT = "results/ablation_basketball/runs/L010_S010_lr0.2_k1.1_seed0/rho.npz"
+
+
+def tracker_errors(
+    cache_static: bool, shots: int = 20, seed: int = 0, rho: Path | None = None
+) -> dict[str, Any]:
     """The stereo tracker's crossing of the goal plane against the simulator's ball, on
     ``shots`` basketball shots drawn from the learner's initial search distribution (the
-    widest spread of flights a run meets), rendered with or without the static-geom cache
-    (``StereoRig``). Returns per-shot errors [m] (NaN: no crossing on one side) and the
-    crossings, and the render wall time."""
+    widest spread of flights: most fall near the robot) or from the (mean, std) in the
+    ``rho.npz`` file ``rho``, rendered with or without the static-geom cache
+    (``StereoRig``). Returns per-shot errors [m] (NaN: no crossing on one side), the
+    crossings, and the wall time of the shots."""
     from rpgpe_learner import runner
 
     task = runner.make_task("basketball", {})
     backend = runner.BasketballInProcess(task, cache_static=cache_static)
-    mean, std = runner.make_learner("riwpgpe", task, seed).rho()
+    if rho is None:
+        mean, std = runner.make_learner("riwpgpe", task, seed).rho()
+    else:
+        mean, std = runner.load_rho(rho.parent)
     rng = np.random.default_rng([seed, 2026])
     params = mean + std * rng.standard_normal((shots, mean.size))
     found, truth, wall = [], [], 0.0
@@ -123,19 +134,31 @@ def bench_tracker(shots: int = 20) -> int:
     """Tracker accuracy on rendered flights, full render and static-geom cache."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     print(f"bench tracker: goal-plane crossing, tracker vs simulator, {shots} shots (seed 0)")
-    runs = {cache: tracker_errors(cache, shots) for cache in (False, True)}
-    for cache, r in runs.items():
-        e = r["errors"][np.isfinite(r["errors"])] * 100
+    learned = Path(__file__).resolve().parents[3] / LEARNED_SHOT
+    sources: dict[str, Path | None] = {"initial distribution": None}
+    if learned.is_file():
+        sources["learned distribution"] = learned
+    else:
+        print(f"  ({learned} not found: the learned shots are left out)")
+    for label, rho in sources.items():
+        runs = {cache: tracker_errors(cache, shots, rho=rho) for cache in (False, True)}
+        for cache, r in runs.items():
+            e = r["errors"][np.isfinite(r["errors"])] * 100
+            d = np.hypot(r["truth"][:, 0], r["truth"][:, 1] - 2.0)  # from the goal
+            near = np.isfinite(r["errors"]) & (d < 0.5)
+            print(
+                f"  {label}, {'static geoms cached' if cache else 'full render':<19s} "
+                f"{e.size} of {shots} crossed: error median {np.median(e):.2f} cm, "
+                f"max {e.max():.2f} cm; within 0.5 m of the goal ({near.sum()}): "
+                + (f"median {np.median(r['errors'][near]) * 100:.2f} cm, max "
+                   f"{np.max(r['errors'][near]) * 100:.2f} cm" if near.any() else "none")
+                + f"; {r['wall_s']:.1f} s"
+            )  # fmt: skip
+        moved = np.hypot(*(runs[True]["crossings"] - runs[False]["crossings"]).T)
+        moved = moved[np.isfinite(moved)] * 1000
+        speedup = runs[False]["wall_s"] / runs[True]["wall_s"]
         print(
-            f"  {'static geoms cached' if cache else 'full render every frame':<24s} "
-            f"{e.size} of {shots} shots crossed: error median {np.median(e):.2f} cm, "
-            f"range {e.min():.2f}-{e.max():.2f} cm; {r['wall_s']:.1f} s"
+            f"  {label}: the two renderers' crossings differ by at most {moved.max():.3f} mm; "
+            f"shots {speedup:.2f}x faster with the cache"
         )
-    moved = np.hypot(*(runs[True]["crossings"] - runs[False]["crossings"]).T)
-    moved = moved[np.isfinite(moved)] * 1000
-    speedup = runs[False]["wall_s"] / runs[True]["wall_s"]
-    print(
-        f"  the two renderers' crossings differ by at most {moved.max():.3f} mm "
-        f"(median {np.median(moved):.3f} mm); shots {speedup:.2f}x faster with the cache"
-    )
     return 0
