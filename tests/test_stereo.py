@@ -15,6 +15,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from ball_tracker.stereo import (
     BallTracker,
+    ballistic_start,
     detect_ball,
     fit_ballistic,
     plane_crossing,
@@ -229,6 +230,60 @@ def test_tracker_crossing_within_2_cm_on_rendered_throws(rig: Rig) -> None:
         assert np.hypot(predicted[0] - truth[0], predicted[1] - truth[1]) < 0.05
     print("crossing errors [cm]:", np.round(np.array(errors) * 100, 2))
     assert max(errors) < 0.02, errors
+
+
+def test_the_ball_in_the_hand_before_the_release_is_left_out_of_the_fit(rig: Rig) -> None:
+    """A shot: the hand carries the ball for 0.4 s, accelerating it (not on a ballistic
+    path), then releases it. The crossing comes from the free flight only."""
+    params = yaml.safe_load(CONFIG.read_text())["tracker_node"]["ros__parameters"]
+    tracker = BallTracker.from_params(
+        params, P_left=rig.P_left, P_right=rig.P_right, T_world_left=rig.T_world_left
+    )
+    rng = np.random.default_rng(23)
+    errors = []
+    for _ in range(4):
+        tracker.reset()
+        t_release = 0.4
+        p_rel = np.array([rng.uniform(-0.2, 0.2), 0.25, 1.25])
+        v_rel = np.array([rng.uniform(-0.2, 0.2), rng.uniform(1.6, 2.0), rng.uniform(3.0, 3.6)])
+        a_hand = v_rel / t_release  # from rest, uniformly accelerated along the release velocity
+        tc = (v_rel[2] + np.sqrt(v_rel[2] ** 2 + 2 * 9.81 * (p_rel[2] - 1.0))) / 9.81
+        truth = p_rel + v_rel * tc + 0.5 * G * tc**2
+        release_frame = None
+        for k in range(200):
+            t = k / FPS
+            if t < t_release:
+                ball = p_rel - 0.5 * a_hand * (t_release - t) ** 2  # p(t_release) = p_rel
+            else:
+                release_frame = k if release_frame is None else release_frame
+                tau = t - t_release
+                ball = p_rel + v_rel * tau + 0.5 * G * tau**2
+            if ball[2] < 0.6:
+                break
+            tracker.add(t, *rig.render(ball))
+        c = tracker.crossing()
+        assert c is not None
+        errors.append(float(np.hypot(c[0] - truth[0], c[1] - truth[1])))
+        start = ballistic_start(
+            tracker.times, np.array(tracker.points), G, tracker.flight_tolerance, 6
+        )
+        assert abs(start - release_frame) <= 3, (start, release_frame)
+    assert max(errors) < 0.01, errors
+
+
+def test_ballistic_start_steps_over_one_stray_observation_not_two() -> None:
+    t = np.arange(30) / FPS
+    flight = np.array([0.0, 1.0, 1.2]) + np.outer(t, [0.1, 2.0, 3.0]) + 0.5 * np.outer(t**2, G)
+    hand = flight.copy()
+    hand[:10] += np.array([0.0, 0.0, 0.05])  # carried 5 cm off the path
+    assert ballistic_start(t, hand, G, 0.01, 6) == 10
+    stray = flight.copy()
+    stray[15] += 0.2  # one bad detection in the flight
+    assert ballistic_start(t, stray, G, 0.01, 6) == 0
+    two = flight.copy()
+    two[[14, 15]] += 0.2
+    assert ballistic_start(t, two, G, 0.01, 6) == 16
+    assert ballistic_start(t[:5], flight[:5], G, 0.01, 6) == 0  # fewer than min_points
 
 
 def test_no_ball_gives_none(rig: Rig) -> None:

@@ -18,6 +18,7 @@ No rclpy here.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -375,6 +376,42 @@ def fit_ballistic(
     return BallisticFit(np.asarray(p0), np.asarray(v0), t0, g.copy(), keep, r, rms)
 
 
+def ballistic_start(
+    times: ArrayLike,
+    points: ArrayLike,
+    gravity: Sequence[float] = (0.0, 0.0, -9.81),
+    tolerance: float = 0.03,
+    min_points: int = 4,
+) -> int:
+    """Index of the first observation of the free flight that ends the sequence.
+
+    Grows the flight backwards from its last ``min_points`` observations: an earlier one
+    joins while it lies within ``tolerance`` [m] of the path fitted to those after it. One
+    observation off the path (a bad detection) is stepped over when the one before it is on
+    it again; two in a row end the flight (the ball was still in the hand). With fewer than
+    ``min_points`` observations: 0.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    n = t.shape[0]
+    start = n - min_points
+    if start <= 0:
+        return 0
+    i = start - 1
+    while i >= 0:
+        f = fit_ballistic(t[start:], p[start:], gravity, tolerance, np.inf, min_points)
+        if np.linalg.norm(f.position(t[i]) - p[i]) <= tolerance:
+            start = i
+        elif i == 0 or np.linalg.norm(f.position(t[i - 1]) - p[i - 1]) > tolerance:
+            break
+        else:  # one stray observation: continue before it, leave it out
+            start, i = i - 1, i - 1
+            p = np.delete(p, i + 1, axis=0)
+            t = np.delete(t, i + 1)
+        i -= 1
+    return start
+
+
 def plane_crossing(
     fit: BallisticFit, height: float = 1.0, descending: bool = True
 ) -> tuple[float, float, float] | None:
@@ -445,6 +482,9 @@ class BallTracker:
         Gauss-Newton refinement of the triangulation.
     gravity : sequence of 3 floats
         Gravity in the world frame.
+    flight_tolerance : float
+        [m] An observation this far off the path fitted to the later ones is not part of
+        the free flight (the ball was still in the hand, :func:`ballistic_start`).
     """
 
     def __init__(
@@ -465,6 +505,7 @@ class BallTracker:
         points_below: int = 3,
         refine: bool = True,
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
+        flight_tolerance: float = 0.03,
     ) -> None:
         self.hsv_low = tuple(float(x) for x in _check_hsv(hsv_low, "hsv_low"))
         self.hsv_high = tuple(float(x) for x in _check_hsv(hsv_high, "hsv_high"))
@@ -484,6 +525,11 @@ class BallTracker:
         self.points_below = int(points_below)
         self.refine = bool(refine)
         self.gravity = tuple(float(x) for x in gravity)
+        if not (math.isfinite(flight_tolerance) and flight_tolerance > 0):
+            raise ValueError(
+                f"flight_tolerance: expected a distance > 0 [m], got {flight_tolerance!r}"
+            )
+        self.flight_tolerance = float(flight_tolerance)
         self.P_left: FloatArray | None = None
         self.P_right: FloatArray | None = None
         self.T_world_left: FloatArray = np.eye(4)
@@ -499,7 +545,7 @@ class BallTracker:
         names = {
             "hsv_low", "hsv_high", "min_area", "encoding", "plane_height", "min_points",
             "outlier_threshold", "outlier_sigma", "max_epipolar_error", "points_below",
-            "refine", "gravity",
+            "refine", "gravity", "flight_tolerance",
         }  # fmt: skip
         return cls(**kwargs, **{k: v for k, v in params.items() if k in names})
 
@@ -577,17 +623,17 @@ class BallTracker:
         return self.observe(t, ul, ur)
 
     def fit(self) -> BallisticFit | None:
-        """Ballistic fit of the current throw, ``None`` with fewer than ``min_points``."""
+        """Ballistic fit of the current throw's free flight (:func:`ballistic_start`: the
+        ball carried by the hand before the release is not on the path), ``None`` with
+        fewer than ``min_points`` points."""
         if len(self.times) < self.min_points:
             return None
+        t, p = np.asarray(self.times), np.array(self.points)
+        s = ballistic_start(t, p, self.gravity, self.flight_tolerance, self.min_points)
         return fit_ballistic(
-            self.times,
-            np.array(self.points),
-            self.gravity,
-            self.outlier_threshold,
-            self.outlier_sigma,
+            t[s:], p[s:], self.gravity, self.outlier_threshold, self.outlier_sigma,
             self.min_points,
-        )
+        )  # fmt: skip
 
     def crossing(
         self, height: float | None = None, extrapolate: bool = False

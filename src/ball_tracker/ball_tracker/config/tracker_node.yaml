@@ -14,3 +14,4 @@ tracker_node:
     points_below: 3             # observations below the plane that end a throw
     refine: true                # Gauss-Newton refinement of the DLT triangulation
     gravity: [0.0, 0.0, -9.81]  # m/s^2, world frame
+    flight_tolerance: 0.03      # m, off the fitted path: still in the hand (ballistic_start)
