@@ -91,3 +91,15 @@ def test_workers_with_the_ros_transport_is_one_line_and_exit_2(
     assert code == 2 and len(err.splitlines()) == 1
     assert "--workers: expected only with --transport inprocess" in err
     assert not (tmp_path / "r").exists()
+
+
+def test_the_default_splits_basketball_batches_only(tmp_path: Path) -> None:
+    """The cart-pole's step costs mostly per batch (README, measured): 1 process by default;
+    the basketball's rendering costs per shot: the usable CPUs."""
+    from rpgpe_learner.workers import default_workers
+
+    args = cli.build_parser().parse_args(["learn"])
+    assert cli._workers(args, "cartpole") == 1
+    assert cli._workers(args, "basketball") == default_workers()
+    args = cli.build_parser().parse_args(["learn", "--workers", "3"])
+    assert cli._workers(args, "cartpole") == 3

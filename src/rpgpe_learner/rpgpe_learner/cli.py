@@ -14,6 +14,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -117,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive_int,
         default=None,
         help="in-process: processes that run each batch's trials (the same results with any "
-        "number; default: the CPUs this process may use)",
+        "number; default: the usable CPUs for the basketball, 1 for the cart-pole)",
     )
 
     rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
@@ -237,13 +238,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _workers(args: argparse.Namespace) -> int:
-    """--workers, or the CPUs this process may use."""
+def _workers(args: argparse.Namespace, task: str) -> int:
+    """--workers, else for the basketball the CPUs this process may use and for the
+    cart-pole 1: its step costs mostly per batch, not per trial, so a split batch gained
+    nothing on 2 cores (README, "Measured performance")."""
     if args.workers is not None:
         return int(args.workers)
     from rpgpe_learner.workers import default_workers
 
-    return default_workers()
+    return default_workers() if task == "basketball" else 1
+
+
+def _run_task(run_dir: Path) -> str:
+    """The task of the run in ``run_dir`` ('' when its summary cannot be read: resume_run
+    reports that)."""
+    try:
+        return str(json.loads((Path(run_dir) / "summary.json").read_text()).get("task", ""))
+    except (OSError, ValueError, AttributeError):
+        return ""
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -277,7 +289,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             record=not args.no_record,
             progress=None if args.quiet else print,
             ros_options={} if args.domain_id is None else {"domain_id": args.domain_id},
-            workers=_workers(args),
+            workers=_workers(args, _run_task(args.resume)),
         )
         run_dir = args.resume
     else:
@@ -329,7 +341,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
                 record=not args.no_record,
                 overrides=overrides,
                 progress=None if args.quiet else print,
-                workers=_workers(args),
+                workers=_workers(args, task),
             )
     last = summary["iterations"][-1]
     print(
