@@ -1,6 +1,6 @@
 """Where the final mean policy of basketball runs really sends the ball.
 
-    .venv/bin/python tools/true_crossings.py results/ablation_basketball/runs/L010_S010_*
+    .venv/bin/python tools/true_crossings.py results/basketball/runs/riwpgpe_seed*
 
 For each run: one shot of its final mean policy (rho.npz) on the exact simulated robot,
 in-process; the goal-plane crossing as the stereo tracker of this commit measures it, and

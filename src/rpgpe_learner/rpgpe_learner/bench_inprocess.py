@@ -95,9 +95,10 @@ def bench_inprocess(repeats: int = 5) -> int:
     return 0 if ok else 1
 
 
-#: a learned shot (its run's mean policy scores; results/ablation_basketball): the tracker is
-#: measured on the search distribution of a run near its end as well as at its start
-LEARNED_SHOT = "results/ablation_basketball/runs/L010_S010_lr0.2_k1.1_seed0/rho.npz"
+#: a learned shot (a run's final search distribution, learned against the tracker before
+#: 02db0cb): the tracker is measured on the search distribution of a run near its end as well
+#: as at its start
+LEARNED_SHOT = "results/ablation_basketball_biased_tracker/runs/L010_S010_lr0.2_k1.1_seed0/rho.npz"
 
 
 def tracker_errors(
