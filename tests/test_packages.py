@@ -17,7 +17,7 @@ ROS_MODULES = {
 }  # fmt: skip
 #: Python modules with a rosdep key (rosdistro's python.yaml)
 ROSDEP_KEYS = {"numpy": "python3-numpy", "yaml": "python3-yaml", "cv2": "python3-opencv",
-               "matplotlib": "python3-matplotlib"}  # fmt: skip
+               "matplotlib": "python3-matplotlib", "PIL": "python3-pil"}  # fmt: skip
 
 
 def _imports(pkg: str) -> set[str]:

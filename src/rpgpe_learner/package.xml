@@ -21,6 +21,9 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rpgpe video: GIF through Pillow; MP4 through imageio-ffmpeg, which has no rosdep key
+       (pip install imageio-ffmpeg) -->
+  <exec_depend>python3-pil</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -202,6 +202,35 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("run_dir", type=Path)
     show.add_argument("--out", type=Path, default=None, help="default: RUN_DIR/swing_up.png")
 
+    video = sub.add_parser(
+        "video",
+        help="film a run's mean policy, or one of its recorded episodes, to MP4 or GIF",
+    )
+    video.add_argument("run_dir", type=Path)
+    video.add_argument(
+        "--iteration", type=_nonneg_int, default=None, help="film this iteration's recorded bag"
+    )
+    video.add_argument(
+        "--trial", type=_nonneg_int, default=None, help="with --iteration: which trial (0)"
+    )
+    video.add_argument(
+        "--episode", type=Path, default=None, help="film this episode bag (a bag directory)"
+    )
+    video.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="file ending in .mp4 or .gif (default: RUN_DIR/mean_policy.mp4, or the bag's "
+        "name .mp4 in RUN_DIR)",
+    )
+    video.add_argument("--fps", type=float, default=25.0, help="frames per second (25)")
+    video.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="robot seconds per video second (default 1 for the cart-pole, 0.5 for the throw)",
+    )
+
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
     plot.add_argument("run_dir", type=Path)
 
@@ -370,6 +399,13 @@ def cmd_learn(args: argparse.Namespace) -> int:
             print(f"rpgpe: the mean policy's swing-up: {show_run(run_dir)}")
     except ImportError as exc:  # matplotlib missing: the run itself is complete
         print(f"rpgpe: no plot ({exc})", file=sys.stderr)
+    if final is not None:
+        from rpgpe_learner.video import VideoError, video_run
+
+        try:
+            print(f"rpgpe: the mean policy on video: {video_run(run_dir)}")
+        except VideoError as exc:  # e.g. no MP4 encoder: the run itself is complete
+            print(f"rpgpe: no video ({exc})", file=sys.stderr)
     print(f"rpgpe: summary: {run_dir / 'summary.json'}")
     if not args.no_record:
         print(f"rpgpe: episode bags: {run_dir / 'episodes'}")
@@ -435,6 +471,20 @@ def main(argv: list[str] | None = None) -> int:
             from rpgpe_learner.show import show_run
 
             print(f"rpgpe show: {show_run(args.run_dir, args.out)}")
+            return 0
+        if args.command == "video":
+            from rpgpe_learner.video import video_run
+
+            path = video_run(
+                args.run_dir,
+                iteration=args.iteration,
+                trial=args.trial,
+                episode=args.episode,
+                out=args.out,
+                fps=args.fps,
+                speed=args.speed,
+            )
+            print(f"rpgpe video: {path}")
             return 0
         if args.command == "plot":
             from rpgpe_learner.plots import plot_run

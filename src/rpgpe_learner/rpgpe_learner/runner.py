@@ -104,6 +104,9 @@ class _InProcessBackend:
     #: execution noise for evaluations (``CBiSimBatch.set_torque_noise``); 0: exact robot
     torque_noise = 0.0
     noise_seed = 0
+    #: basketball: called as ``observer(k, sim)`` after each control step k >= 1 (the
+    #: throw and the flight; ``rpgpe video`` films with it); None: nothing is called
+    observer: Callable[[int, Any], None] | None = None
 
 
 class CartPoleInProcess(_InProcessBackend):
@@ -316,6 +319,8 @@ class BasketballInProcess(_InProcessBackend):
             sim.step()
             k += 1
             frame(k)
+            if self.observer is not None:
+                self.observer(k, sim)
             if k > k_steps:  # the flight ends when the ball falls below the plane (or timeout)
                 pos, vel = sim.ball_position(), sim.ball_velocity()
                 over = (pos[:, 2] < task.plane_height) & (vel[:, 2] < 0)
