@@ -9,14 +9,16 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["models/*.xml", "config/*.yaml", "config/*.xml"]},
+    package_data={package_name: ["models/*.xml", "config/*.yaml", "config/*.xml", "config/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         (os.path.join("share", package_name, "launch"), glob("launch/*.launch.xml")),
         (
             os.path.join("share", package_name, "config"),
-            glob(package_name + "/config/*.yaml") + glob(package_name + "/config/*.xml"),
+            glob(package_name + "/config/*.yaml")
+            + glob(package_name + "/config/*.xml")
+            + glob(package_name + "/config/*.json"),
         ),
     ],
     install_requires=["setuptools"],

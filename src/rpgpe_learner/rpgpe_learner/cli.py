@@ -1,4 +1,4 @@
-"""The ``rpgpe`` command: learn, plot, bench, replay.
+"""The ``rpgpe`` command: learn, evaluate, film, serve live, plot, bench, replay.
 
 Examples::
 
@@ -7,6 +7,8 @@ Examples::
     rpgpe learn --resume runs/cp --iterations 80
     rpgpe evaluate runs/cp
     rpgpe show runs/cp
+    rpgpe video runs/cp
+    rpgpe live runs/cp --port 8765
     rpgpe plot runs/cp
     rpgpe bench all
 """
@@ -14,8 +16,10 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +44,13 @@ def _int_at_least(minimum: int, what: str) -> Any:
 
 _positive_int = _int_at_least(1, "a positive integer")
 _nonneg_int = _int_at_least(0, "an integer >= 0")
+
+
+def _port(text: str) -> int:
+    value = _nonneg_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {value}")
+    return int(value)
 
 
 def _fraction(text: str) -> float:
@@ -119,6 +130,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="in-process: processes that run each batch's trials (the same results with any "
         "number; default: the usable CPUs for the basketball, 1 for the cart-pole)",
+    )
+    learn.add_argument(
+        "--live",
+        type=_port,
+        default=None,
+        metavar="PORT",
+        help="serve the run to Foxglove on ws://127.0.0.1:PORT while it learns (rpgpe live)",
     )
 
     rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
@@ -231,6 +249,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="robot seconds per video second (default 1 for the cart-pole, 0.5 for the throw)",
     )
 
+    live = sub.add_parser(
+        "live", help="serve a running (or finished) run to Foxglove over WebSocket"
+    )
+    live.add_argument("run_dir", type=Path)
+    live.add_argument("--host", default="127.0.0.1", help="interface to serve on (127.0.0.1)")
+    live.add_argument("--port", type=_port, default=8765, help="WebSocket port (8765; 0: any)")
+    live.add_argument(
+        "--no-episodes", action="store_true", help="progress only: do not replay episodes"
+    )
+    live.add_argument(
+        "--until-done", action="store_true", help="stop once the run has all its iterations"
+    )
+
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
     plot.add_argument("run_dir", type=Path)
 
@@ -287,6 +318,45 @@ def _run_task(run_dir: Path) -> str:
         return ""
 
 
+def cmd_live(args: argparse.Namespace) -> int:
+    from rpgpe_learner.live import LAYOUT_DIR, LiveView
+
+    view = LiveView(args.run_dir, host=args.host, port=args.port, episodes=not args.no_episodes)
+    print(
+        f"rpgpe live: {args.run_dir} on ws://{args.host}:{view.port} (Foxglove: open a "
+        f"connection to it, import the layout {LAYOUT_DIR}/foxglove_<task>.json); Ctrl-C stops"
+    )
+    if not (args.run_dir / "summary.json").exists():
+        print(f"rpgpe live: waiting for {args.run_dir / 'summary.json'}")
+    try:
+        view.serve(until_done=args.until_done, progress=print)
+    except KeyboardInterrupt:
+        pass  # the normal way to stop a server
+    finally:
+        view.close()
+    return 0
+
+
+@contextlib.contextmanager
+def _live_view(port: int | None, run_dir: Path) -> Iterator[None]:
+    """``rpgpe learn --live PORT``: the run served to Foxglove while it learns."""
+    if port is None:
+        yield
+        return
+    from rpgpe_learner.live import LAYOUT_DIR, start_in_thread
+
+    view, stop = start_in_thread(run_dir, port)
+    print(
+        f"rpgpe: live view of {run_dir} on {view.url} until the run ends (layouts: "
+        f"{LAYOUT_DIR}/foxglove_<task>.json)"
+    )
+    try:
+        yield
+    finally:
+        stop.set()
+        view.close()
+
+
 def cmd_learn(args: argparse.Namespace) -> int:
     from rpgpe_learner import runner
 
@@ -312,14 +382,15 @@ def cmd_learn(args: argparse.Namespace) -> int:
                 f"(the total to reach), got {args.iterations}"
             )
 
-        summary = resume_run(
-            args.resume,
-            iterations=args.iterations,
-            record=not args.no_record,
-            progress=None if args.quiet else print,
-            ros_options={} if args.domain_id is None else {"domain_id": args.domain_id},
-            workers=_workers(args, _run_task(args.resume)),
-        )
+        with _live_view(args.live, args.resume):
+            summary = resume_run(
+                args.resume,
+                iterations=args.iterations,
+                record=not args.no_record,
+                progress=None if args.quiet else print,
+                ros_options={} if args.domain_id is None else {"domain_id": args.domain_id},
+                workers=_workers(args, _run_task(args.resume)),
+            )
         run_dir = args.resume
     else:
         defaults = runner.learner_defaults()
@@ -344,34 +415,36 @@ def cmd_learn(args: argparse.Namespace) -> int:
                     "robot is one sim_node), got it with --transport ros"
                 )
 
-            summary = learn_over_ros(
-                task_name=task,
-                method=method,
-                iterations=iterations,
-                seed=seed,
-                run_dir=run_dir,
-                record=not args.no_record,
-                overrides=overrides,
-                progress=None if args.quiet else print,
-                profile=args.profile,
-                domain_id=args.domain_id,
-            )
+            with _live_view(args.live, run_dir):
+                summary = learn_over_ros(
+                    task_name=task,
+                    method=method,
+                    iterations=iterations,
+                    seed=seed,
+                    run_dir=run_dir,
+                    record=not args.no_record,
+                    overrides=overrides,
+                    progress=None if args.quiet else print,
+                    profile=args.profile,
+                    domain_id=args.domain_id,
+                )
         else:
             print(
                 f"rpgpe: {task} / {method} / seed {seed}: {iterations} iterations "
                 f"in-process -> {run_dir}"
             )
-            summary = runner.learn(
-                task_name=task,
-                method=method,
-                iterations=iterations,
-                seed=seed,
-                run_dir=run_dir,
-                record=not args.no_record,
-                overrides=overrides,
-                progress=None if args.quiet else print,
-                workers=_workers(args, task),
-            )
+            with _live_view(args.live, run_dir):
+                summary = runner.learn(
+                    task_name=task,
+                    method=method,
+                    iterations=iterations,
+                    seed=seed,
+                    run_dir=run_dir,
+                    record=not args.no_record,
+                    overrides=overrides,
+                    progress=None if args.quiet else print,
+                    workers=_workers(args, task),
+                )
     last = summary["iterations"][-1]
     print(
         f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
@@ -486,6 +559,8 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"rpgpe video: {path}")
             return 0
+        if args.command == "live":
+            return cmd_live(args)
         if args.command == "plot":
             from rpgpe_learner.plots import plot_run
 
