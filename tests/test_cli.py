@@ -296,3 +296,80 @@ def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_complete
 
     assert returns(run) == returns(ref)
     assert len(recording.list_episodes(run)) == 6
+
+
+def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A real ENOSPC from the kernel while the bags are written: a tmpfs too small for the
+    run, the free-space check before each iteration disabled (as when another process
+    fills the disk in between). One line, exit 1, nothing torn, nothing completed lost;
+    once the filesystem is larger, --resume completes the run with the returns of an
+    uninterrupted one."""
+    import os
+    import subprocess
+
+    from rpgpe_learner import recording, runner
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    mount = ["mount", "-t", "tmpfs", "-o", "size=600k", "tmpfs", str(mnt)]
+    if os.geteuid() != 0 or subprocess.run(mount, capture_output=True).returncode != 0:
+        pytest.skip("needs to mount a small tmpfs (root)")
+    try:
+        monkeypatch.setattr(recording, "check_free_space", lambda *a, **k: 0)
+        run = mnt / "r"
+        sets = ["--set", "trials=2", "--set", "duration=0.5", "--set", "recursions=1"]
+        code = cli.main(["learn", "--iterations", "4", "--run-dir", str(run), "--quiet", *sets])
+        err = capsys.readouterr().err
+        assert code == 1 and err.count("\n") == 1, err
+        assert "No space left on device" in err, err
+        scan = recording.scan_run(run)
+        assert scan.skipped == []  # every bag left is whole
+        assert not [p for p in (run / "episodes").iterdir() if p.name.startswith(".")]
+        done = json.loads((run / "summary.json").read_text())["iterations"]
+        assert len(done) < 4
+        remount = ["mount", "-o", "remount,size=64m", str(mnt)]
+        subprocess.run(remount, check=True, capture_output=True)
+        assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+        got = json.loads((run / "summary.json").read_text())["iterations"]
+        assert len(recording.list_episodes(run)) == 8
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+    ref = runner.learn(
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=4,
+        seed=0,
+        run_dir=tmp_path / "ref",
+        overrides={"trials": 2, "duration": 0.5, "recursions": 1},
+        progress=None,
+        record=False,
+    )
+    assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]
+
+
+def test_a_full_disk_while_the_summary_is_written_is_one_line_and_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import errno
+
+    from rpgpe_learner import runner
+
+    real, calls = runner.write_json, {"n": 0}
+
+    def full(path: Path, doc: dict[str, object]) -> None:
+        calls["n"] += 1
+        if calls["n"] == 3:  # the summary after iteration 1 (the first is the run's start)
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, doc)
+
+    monkeypatch.setattr(runner, "write_json", full)
+    run = tmp_path / "r"
+    sets = ["--set", "trials=2", "--set", "duration=0.2", "--set", "recursions=1", "--quiet"]
+    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err and "--resume" in err
+    monkeypatch.setattr(runner, "write_json", real)
+    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3

@@ -84,14 +84,14 @@ def _cartpole_batch() -> tuple[Any, Any, Any]:
     return backend, params, learner.rho(), batch
 
 
-def _per_message_cartpole(path: Path, backend: Any, i: int, record: Any) -> None:
+def _per_message_cartpole(path: Path, backend: Any, i: int, record: Any, start: int) -> None:
     """The reference: one ``write`` per message, in the order of a control step."""
     from robot_sim_bridge.sim import JOINT_NAMES
 
     log, task = backend.last_log, backend.task
     joints = list(JOINT_NAMES)
     ns = E._ns
-    with R.EpisodeWriter(path, topics=E.CARTPOLE_TOPICS) as bag:
+    with R.EpisodeWriter(path, topics=E.CARTPOLE_TOPICS, start_ns=start) as bag:
         q0, qd0, c0 = log["initial_q"][i], log["initial_qd"][i], log["initial_cartpole"][i]
         bag.write("/clock", 0, R.clock(0))
         bag.write("/joint_states", 0, R.joint_state(0, joints, q0, qd0, np.zeros(len(joints))))
@@ -134,13 +134,18 @@ def _stream(mcap_file: Path) -> list[tuple[str, int, bytes]]:
 def test_cartpole_blocks_equal_one_write_per_message(tmp_path: Path) -> None:
     backend, params, (mean, std), batch = _cartpole_batch()
     records = E.trial_records(0, params, mean, std, batch)
-    for i in (0, 3):
+    # the second on a run's clock: its log times start 1.8e18 ns after the epoch
+    for i, start in ((0, 0), (3, 1_800_000_000_123_456_789)):
         fast, ref = tmp_path / f"fast{i}", tmp_path / f"ref{i}"
-        E._write_cartpole(fast, backend, i, records[i])
-        _per_message_cartpole(ref, backend, i, records[i])
+        E._write_cartpole(fast, backend, i, records[i], start)
+        _per_message_cartpole(ref, backend, i, records[i], start)
         got, want = _stream(fast / f"{fast.name}.mcap"), _stream(ref / f"{ref.name}.mcap")
         assert len(got) == 5 * backend.task.steps + 4
         assert got == want  # same bytes, stamps and order in the file
+        assert got[0][1] == start and got[-1][1] == start + E._ns(backend.task.duration)
+        episode = R.read_episode(fast)  # the reader gives robot time, and the start
+        assert episode.start_ns == start == R.episode_start(fast)
+        assert episode.messages["/joint_states"][0][0] == 0
         meta = [yaml.safe_load((p / "metadata.yaml").read_text()) for p in (fast, ref)]
         for m in meta:
             info = m["rosbag2_bagfile_information"]

@@ -596,6 +596,10 @@ def test_a_future_frame_ack_is_dropped_and_counted(tmp_path: Path) -> None:
         ("robot_sim_bridge", "sim_node", "settle_time:=-1.0", "settle_time: expected"),
         ("psmove_bridge", "bridge_node", "ros.max_gap:=-1.0", "ros.max_gap: expected"),
         ("ball_tracker", "tracker_node", "ros.image_qos_depth:=0", "ros.image_qos_depth"),
+        ("rpgpe_learner", "learner_node", "run_dir:=''", "run_dir: expected a directory"),
+        ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x overrides:=notjson", "overrides:"),
+        ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x cartpole.trials:=-3", "trials"),
+        ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x method:=sgd", "method: expected"),
     ],
 )
 def test_a_bad_parameter_is_one_line_and_exit_2(
@@ -615,7 +619,7 @@ def test_a_bad_parameter_is_one_line_and_exit_2(
     env = workspace_environment(DEFAULT_INSTALL_DIR)
     env["ROS_DOMAIN_ID"] = str(domain_id())
     out = subprocess.run(
-        [str(path), "--ros-args", "-p", override],
+        [str(path), "--ros-args", *(a for o in override.split() for a in ("-p", o))],
         env=env,
         capture_output=True,
         text=True,

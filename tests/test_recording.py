@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+import json
 import shutil
 import signal
 import subprocess
@@ -461,3 +463,45 @@ def test_trial_record_rejects_other_messages_and_bad_fields() -> None:
         TrialRecord(1.0, 0, True, 1.0, np.zeros(2), np.ones(2), np.zeros(2))  # type: ignore[arg-type]
     # an invalid trial may carry a NaN return
     assert not TrialRecord(0, 0, False, float("nan"), np.zeros(2), np.ones(2), np.zeros(2)).valid
+
+
+def test_a_runs_episodes_follow_one_another_on_its_clock(tmp_path: Path) -> None:
+    """Episode (i, j) starts at origin + (i N + j) slot; the log times of the bags (what
+    Foxglove orders by) are disjoint and in (iteration, trial) order; header stamps and
+    the reader keep the robot time; resume keeps the run's clock."""
+    from mcap.reader import make_reader
+
+    from rpgpe_learner import resume, runner
+
+    origin = 1_765_432_100_000_000_000
+    kw = {"task_name": "cartpole", "method": "riwpgpe", "seed": 21, "progress": None}
+    over = {"trials": 3, "recursions": 0, "duration": 0.5}
+    run = tmp_path / "run"
+    runner.learn(iterations=2, run_dir=run, overrides=over, clock_origin_ns=origin, **kw)
+    clock = json.loads((run / "summary.json").read_text())["episode_clock"]
+    assert clock == {"origin_ns": origin, "slot_ns": 1_000_000_000 * 2, "trials": 3}
+    spans = []
+    for path in R.list_episodes(run):
+        i, j = (int(x) for x in path.name.removeprefix("iter").split("_trial"))
+        with open(next(path.glob("*.mcap")), "rb") as f:
+            msgs = list(make_reader(f).iter_messages(log_time_order=True))
+        times = [m.log_time for _, _, m in msgs]
+        start = origin + (3 * i + j) * 2_000_000_000
+        assert times[0] == start and R.episode_start(path) == start
+        spans.append((times[0], times[-1]))
+        js = [m for _, c, m in msgs if c.topic == "/joint_states"]
+        stamp = R.TYPESTORE.deserialize_cdr(js[-1].data, "sensor_msgs/msg/JointState")
+        header_ns = stamp.header.stamp.sec * 1_000_000_000 + stamp.header.stamp.nanosec
+        assert header_ns == js[-1].log_time - start == 500_000_000  # robot time
+        ep = R.read_episode(path)
+        assert ep.messages["/joint_states"][-1][0] == 500_000_000
+    assert len(spans) == 6
+    assert all(a[1] < b[0] for a, b in itertools.pairwise(spans))
+    # --resume continues on the same clock
+    resume.resume_run(run, iterations=3, progress=None)
+    last = R.episode_path(run, 2, 2)
+    assert R.episode_start(last) == origin + 8 * 2_000_000_000
+    # a run without a clock (older summaries) and a damaged entry
+    assert R.EpisodeClock.from_dict(None).start_ns(5, 2) == 0
+    with pytest.raises(ValueError, match=r"episode_clock\.slot_ns: expected an integer >= 0"):
+        R.EpisodeClock.from_dict({"origin_ns": 1, "slot_ns": -2, "trials": 3})

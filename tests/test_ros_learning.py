@@ -204,6 +204,11 @@ def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, A
     assert stamps == [k * 2_000_000 for k in range(steps + 1)]
     for t, msg in ep.messages["/joint_states"]:
         assert R.stamp(t) == msg.header.stamp  # bag time = stamp (sim time)
+    # on the run's clock (log times): episode (0, 3) starts three slots after the origin
+    clock = R.EpisodeClock.from_dict(cartpole_run["summary"]["episode_clock"])
+    assert clock.origin_ns > 1_700_000_000 * 10**9 and clock.trials == 10
+    assert ep.start_ns == R.episode_start(paths[3]) == clock.start_ns(0, 3)
+    assert clock.start_ns(0, 3) == clock.origin_ns + 3 * 3_000_000_000
     record = ep.trial_record
     assert (record.iteration, record.trial, record.valid) == (0, 3, True)
     # the same record was published on /rpgpe/trials

@@ -20,8 +20,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 def _learn(tmp: Path, task: str, workers: int, **kw: Any) -> tuple[dict[str, Any], Path]:
     run = tmp / f"{task}_w{workers}"
-    summary = runner.learn(
-        task_name=task, run_dir=run, progress=None, workers=workers, **kw
+    summary = runner.learn(  # one clock origin: bags comparable byte for byte
+        task_name=task, run_dir=run, progress=None, workers=workers,
+        clock_origin_ns=1_765_000_000_000_000_000, **kw
     )  # fmt: skip
     return summary, run
 

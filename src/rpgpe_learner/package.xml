@@ -21,9 +21,14 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- rpgpe video: GIF through Pillow; MP4 through imageio-ffmpeg, which has no rosdep key
-       (pip install imageio-ffmpeg) -->
   <exec_depend>python3-pil</exec_depend>
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <!-- no rosdep key in rosdistro for these (pip install -r requirements.txt pins them):
+       mcap and mcap_ros2 (mcap, mcap-ros2-support), zstandard, cma, foxglove (foxglove-sdk),
+       imageio_ffmpeg (imageio-ffmpeg), threadpoolctl, ray (only for rpgpe reproduce on a Ray cluster)
+  -->
   <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

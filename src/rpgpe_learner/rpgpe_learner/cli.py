@@ -615,6 +615,15 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, ImportError, FloatingPointError) as exc:
         print(f"rpgpe: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        import errno
+
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            raise
+        # the disk filled while the summary or rho was written (atomically: the old one
+        # stays): what was completed is kept, --resume continues once there is space
+        print(f"rpgpe: error: {exc}; free space, then --resume the run", file=sys.stderr)
+        return 1
     except Exception as exc:
         names = {c.__name__ for c in type(exc).__mro__}
         if "RenderingUnavailable" in names:  # no GL backend: what to install, one line

@@ -79,21 +79,24 @@ def record_batch(
     std: FloatArray,
     batch: Any,
     trials: Any = None,
+    clock: rec.EpisodeClock | None = None,
 ) -> list[Path]:
     """Write one bag per trial of this iteration; returns their paths.
 
     ``trials`` (default all) are the trial indices that ran; row ``j`` of the backend's log
-    belongs to trial ``trials[j]``.
+    belongs to trial ``trials[j]``. ``clock``: the run's (default: every episode from 0).
     """
+    clock = clock or rec.EpisodeClock()
     records = trial_records(iteration, params, mean, std, batch)
     ran = list(range(params.shape[0])) if trials is None else [int(i) for i in trials]
     paths = []
     for row, i in enumerate(ran):
         path = rec.episode_path(run_dir, iteration, i)
+        start = clock.start_ns(iteration, i)
         if task_name == "cartpole":
-            _write_cartpole(path, backend, row, records[i])
+            _write_cartpole(path, backend, row, records[i], start)
         else:
-            _write_basketball(path, backend, row, records[i])
+            _write_basketball(path, backend, row, records[i], start)
         paths.append(path)
     return paths
 
@@ -140,7 +143,7 @@ def cartpole_layouts(joints: tuple[str, ...], task_joints: tuple[str, ...]) -> d
     }
 
 
-def _write_cartpole(path: Path, backend: Any, i: int, record: TrialRecord) -> None:
+def _write_cartpole(path: Path, backend: Any, i: int, record: TrialRecord, start: int) -> None:
     """One cart-pole episode: the per-step topics as whole blocks (the same messages, stamps
     and order as one ``write`` per message, see ``tests/test_recording.py``)."""
     from robot_sim_bridge.sim import JOINT_NAMES
@@ -157,7 +160,7 @@ def _write_cartpole(path: Path, backend: Any, i: int, record: TrialRecord) -> No
     c = log["cartpole"][:, i]
     force = np.zeros((steps, 2))
     force[:, 0] = log["force"][:, i]
-    with rec.EpisodeWriter(path, topics=CARTPOLE_TOPICS) as bag:
+    with rec.EpisodeWriter(path, topics=CARTPOLE_TOPICS, start_ns=start) as bag:
         q0, qd0, c0 = log["initial_q"][i], log["initial_qd"][i], log["initial_cartpole"][i]
         bag.write("/clock", 0, rec.clock(0))
         bag.write("/joint_states", 0, rec.joint_state(0, joints, q0, qd0, np.zeros(len(joints))))
@@ -209,7 +212,7 @@ def _f64(a: Any) -> FloatArray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
-def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord) -> None:
+def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord, start: int) -> None:
     from robot_sim_bridge.cameras import rotation_to_quaternion
 
     log = backend.last_log
@@ -218,7 +221,7 @@ def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord) -> 
     calib = backend.calibration
     P_l, P_r = calib.projection_matrices()
     T = calib.T_world_left()
-    with rec.EpisodeWriter(path, topics=BASKETBALL_TOPICS) as bag:
+    with rec.EpisodeWriter(path, topics=BASKETBALL_TOPICS, start_ns=start) as bag:
         # the left camera's pose (latched by sim_node; the tracker needs it on replay)
         bag.write(
             "/stereo/left/pose",

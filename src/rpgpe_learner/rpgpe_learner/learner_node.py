@@ -24,6 +24,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -119,11 +120,20 @@ class LearnerNode(Node):
         self.overrides: dict[str, Any] = {**nested.get(p["task"], {}), **overrides}
         self.run_dir = Path(p["run_dir"]).resolve()
         if p["resume"]:  # the run's own task, method and seed
-            summary = json.loads((self.run_dir / "summary.json").read_text())
+            summary_path = self.run_dir / "summary.json"
+            try:
+                summary = json.loads(summary_path.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ValueError(
+                    f"resume: expected the summary of a run at {summary_path}: {exc}"
+                ) from None
             self.task_name = summary["task"]
             self.overrides = summary.get("overrides") or {}
         else:
             self.task_name = p["task"]
+            if p["method"] not in runner.METHODS:
+                raise ValueError(f"method: expected one of {runner.METHODS}, got {p['method']!r}")
+        runner.make_task(self.task_name, self.overrides)  # every value checked before a trial
 
     def backend(self, executor: Any) -> CartPoleOverRos | BasketballOverRos:
         task = runner.make_task(self.task_name, self.overrides)
@@ -179,7 +189,12 @@ def main(args: list[str] | None = None) -> None:
     node = None
     code = 0
     try:
-        node = LearnerNode()
+        try:
+            node = LearnerNode()
+        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
+            print(f"learner_node: error: {exc}", file=sys.stderr)
+            code = 2
+            return
         executor = EventsExecutor()
         executor.add_node(node)
         summary = node.run(executor)
@@ -210,7 +225,8 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    sys.exit(code)
+        if code:  # 0: return normally (an unexpected exception keeps its traceback)
+            sys.exit(code)
 
 
 if __name__ == "__main__":

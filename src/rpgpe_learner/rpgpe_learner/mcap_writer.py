@@ -196,9 +196,13 @@ class McapBag:
     is to see one time-ordered stream per chunk; within what is pending, any order is fine.
     """
 
-    def __init__(self, path: Path, template: BagTemplate) -> None:
+    def __init__(
+        self, path: Path, template: BagTemplate, custom_data: Mapping[str, str] | None = None
+    ) -> None:
         self.path = path
         self.template = template
+        #: ``custom_data`` of ``metadata.yaml`` (rosbag2: string -> string), None: none
+        self.custom_data = dict(custom_data) if custom_data else None
         self.mcap_path = path / f"{path.name}.mcap"
         path.mkdir()
         self._file: BinaryIO = self.mcap_path.open("xb")
@@ -346,6 +350,8 @@ class McapBag:
         start = self.start if total else 0
         duration = max(0, self.end - self.start) if total else 0
         info["message_count"] = total
+        if self.custom_data:
+            info["custom_data"] = dict(self.custom_data)
         info["duration"] = {"nanoseconds": duration}
         info["starting_time"] = {"nanoseconds_since_epoch": start}
         name = self.mcap_path.name

@@ -202,6 +202,71 @@ def list_episodes(run_dir: str | os.PathLike[str]) -> list[Path]:
 
 
 # ---------------------------------------------------------------------------------------
+# The run's clock
+
+#: ``metadata.yaml`` custom_data key: where the episode starts on its run's clock (ns)
+EPISODE_START_KEY = "rpgpe.episode_start_ns"
+
+
+@dataclass(frozen=True)
+class EpisodeClock:
+    """Where a run's episodes lie on one time axis, so that they follow one another.
+
+    Episode (i, j) (iteration i, trial j) starts at ``origin_ns + (i * trials + j) *
+    slot_ns``: ``origin_ns`` is the wall-clock time the run began (``summary.json``,
+    kept by ``--resume``), ``slot_ns`` a whole number of seconds longer than any episode of
+    the task. A bag's log times are its episode's start plus the robot time of each message
+    since the trial's reset; the messages' header stamps keep the robot time (the trials
+    of an in-process batch ran at once, so this is the run's clock, not when each trial
+    was computed). The default (all zero) is the clock of bags before it existed: every
+    episode from 0.
+    """
+
+    origin_ns: int = 0
+    slot_ns: int = 0
+    trials: int = 0
+
+    def start_ns(self, iteration: int, trial: int) -> int:
+        """Start of episode (``iteration``, ``trial``) on the run's clock (ns)."""
+        return self.origin_ns + (int(iteration) * self.trials + int(trial)) * self.slot_ns
+
+    def to_dict(self) -> dict[str, int]:
+        return {"origin_ns": self.origin_ns, "slot_ns": self.slot_ns, "trials": self.trials}
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any] | None) -> EpisodeClock:
+        """The clock of a ``summary.json`` entry (None or absent: the zero clock).
+
+        Raises:
+            ValueError: an entry that is not three integers >= 0.
+        """
+        if not doc:
+            return cls()
+        try:
+            values = {k: doc[k] for k in ("origin_ns", "slot_ns", "trials")}
+        except (KeyError, TypeError):
+            raise ValueError(
+                f"episode_clock: expected origin_ns, slot_ns and trials, got {doc!r}"
+            ) from None
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"episode_clock.{k}: expected an integer >= 0, got {v!r}")
+        return cls(**values)
+
+
+def episode_start(path: str | os.PathLike[str]) -> int:
+    """The episode's start on its run's clock (``metadata.yaml``; 0 for older bags)."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((Path(path) / "metadata.yaml").read_text()) or {}
+        custom = meta["rosbag2_bagfile_information"].get("custom_data") or {}
+        return int(custom.get(EPISODE_START_KEY, 0))
+    except (OSError, KeyError, TypeError, ValueError, AttributeError, yaml.YAMLError):
+        return 0
+
+
+# ---------------------------------------------------------------------------------------
 # Writing
 
 
@@ -226,8 +291,13 @@ class EpisodeWriter:
         topics: Mapping[str, str],
         fsync: bool = True,
         qos: Mapping[str, Qos] | None = None,
+        start_ns: int = 0,
     ) -> None:
         """Open a new bag for ``topics`` (topic name -> ROS 2 type, e.g. ``sensor_msgs/msg/Imu``).
+
+        ``start_ns``: the episode's start on its run's clock (:class:`EpisodeClock`): added
+        to every timestamp given to :meth:`write` and :meth:`write_rows` (which stay the
+        robot time since the trial's reset) and kept in ``metadata.yaml``.
 
         With ``fsync`` (default) the finished files are flushed to disk before the rename,
         so a completed episode also survives a power cut (costs ~25 ms per episode here).
@@ -258,6 +328,9 @@ class EpisodeWriter:
                 )
         if self.path.exists():
             raise EpisodeExistsError(f"{self.path} exists already, not overwriting")
+        if isinstance(start_ns, bool) or not isinstance(start_ns, int | np.integer) or start_ns < 0:
+            raise ValueError(f"start_ns: expected an int >= 0, got {start_ns!r}")
+        self.start_ns = int(start_ns)
         self.topics: dict[str, str] = topics
         self.counts: dict[str, int] = dict.fromkeys(topics, 0)
         self._closed = False
@@ -270,7 +343,8 @@ class EpisodeWriter:
             # zstd per MCAP chunk (rosbag2's storage-level compression): about 3x smaller,
             # read by rosbags, the mcap reader and ros2 bag without extra settings
             offered = {t: (qos or TOPIC_QOS).get(t, _DEFAULT_QOS) for t in topics}
-            self._bag = McapBag(self._partial_bag, bag_template(topics, offered))
+            custom = {EPISODE_START_KEY: str(self.start_ns)} if self.start_ns else None
+            self._bag = McapBag(self._partial_bag, bag_template(topics, offered), custom)
         except (OSError, WriterError) as exc:
             self._discard()
             raise RecordingError(f"{self.path}: cannot create bag: {exc}") from exc
@@ -289,7 +363,8 @@ class EpisodeWriter:
 
         Args:
             topic: one of the writer's topics.
-            timestamp_ns: the bag timestamp (receive/log time), integer nanoseconds >= 0.
+            timestamp_ns: the robot time since the trial's reset (integer ns >= 0); the
+                bag's log time is ``start_ns + timestamp_ns``.
             msg: a rosbags typestore message of the topic's type, or its CDR bytes
                 (``bytes``/``bytearray``/``memoryview``, e.g. from a raw subscription).
 
@@ -328,7 +403,7 @@ class EpisodeWriter:
                 struct.error,
             ) as exc:
                 raise RecordingError(f"{topic}: cannot serialize {msgtype}: {exc}") from exc
-        self._bag.add(topic, int(timestamp_ns), data)
+        self._bag.add(topic, self.start_ns + int(timestamp_ns), data)
         self.counts[topic] += 1
         if self._bag.pending_bytes > CHUNK_BYTES:  # streamed recording: chunks reach the disk
             self._flush()
@@ -355,7 +430,7 @@ class EpisodeWriter:
             )
         if not isinstance(rows, np.ndarray) or rows.dtype != np.uint8 or rows.ndim != 2:
             raise ValueError(f"rows: expected an (n, size) uint8 array, got {rows!r:.80}")
-        self._bag.add_rows(topic, t, rows)
+        self._bag.add_rows(topic, t + self.start_ns if self.start_ns else t, rows)
         self.counts[topic] += int(t.size)
 
     def _flush(self) -> None:
@@ -386,7 +461,12 @@ class EpisodeWriter:
         self._closed = True
         try:
             self._bag.close(fsync=self._fsync)
-        except OSError as exc:
+        except OSError as exc:  # e.g. ENOSPC: the unfinished bag is removed, nothing torn
+            try:
+                self._bag.abort()
+            except OSError:
+                pass
+            self._discard()
             raise RecordingError(f"{self.path}: cannot finish bag: {exc}") from exc
         if self.path.exists():
             raise EpisodeExistsError(
@@ -724,11 +804,14 @@ def camera_info(
 
 @dataclass
 class Episode:
-    """One episode read back: topic -> type and topic -> [(t_ns, message)] in time order."""
+    """One episode read back: topic -> type and topic -> [(t_ns, message)] in time order
+    (``t_ns``: robot time since the trial's reset; ``start_ns``: the episode's start on its
+    run's clock)."""
 
     path: Path
     topics: dict[str, str]
     messages: dict[str, list[tuple[int, Any]]]
+    start_ns: int = 0
 
     def count(self, topic: str) -> int:
         """Number of messages on ``topic`` (0 if absent)."""
@@ -770,9 +853,15 @@ class EpisodeReader:
         try:
             self._reader = Reader(self.path)
             self._reader.open()
-        except (ReaderError, OSError, ValueError, KeyError, TypeError) as exc:
+        except (ReaderError, OSError, ValueError, KeyError, TypeError, OverflowError) as exc:
             raise IncompleteEpisodeError(f"{self.path}: cannot open bag: {exc}") from exc
+        except MemoryError:  # a damaged length field: rosbags tried to read exabytes
+            raise IncompleteEpisodeError(
+                f"{self.path}: cannot open bag: a record length beyond the file (damaged)"
+            ) from None
         self._open = True
+        #: the episode's start on its run's clock (:class:`EpisodeClock`; 0 for older bags)
+        self.start_ns = episode_start(self.path)
 
     @property
     def topics(self) -> dict[str, str]:
@@ -795,7 +884,8 @@ class EpisodeReader:
     def messages(
         self, topics: Iterable[str] | None = None, *, raw: bool = False
     ) -> Iterator[tuple[str, str, int, Any]]:
-        """Yield ``(topic, msgtype, t_ns, message)`` in timestamp order.
+        """Yield ``(topic, msgtype, t_ns, message)`` in timestamp order; ``t_ns`` is the
+        robot time since the trial's reset (the log time less :attr:`start_ns`).
 
         Args:
             topics: only these topics (None: all).
@@ -809,11 +899,16 @@ class EpisodeReader:
         if not connections:
             return
         try:
+            start = self.start_ns
             for conn, t_ns, data in self._reader.messages(connections=connections):
                 msg = data if raw else TYPESTORE.deserialize_cdr(data, conn.msgtype)
-                yield conn.topic, conn.msgtype, t_ns, msg
-        except (ReaderError, SerdeError, OSError, ValueError, KeyError) as exc:
+                yield conn.topic, conn.msgtype, t_ns - start, msg
+        except (ReaderError, SerdeError, OSError, ValueError, KeyError, OverflowError) as exc:
             raise IncompleteEpisodeError(f"{self.path}: cannot read messages: {exc}") from exc
+        except MemoryError:
+            raise IncompleteEpisodeError(
+                f"{self.path}: cannot read messages: a record length beyond the file (damaged)"
+            ) from None
 
     def close(self) -> None:
         """Close the bag (idempotent)."""
@@ -852,7 +947,8 @@ def read_episode(
         }
         for topic, _, t_ns, msg in reader.messages(wanted, raw=raw):
             messages[topic].append((t_ns, msg))
-    return Episode(path=Path(path), topics=types, messages=messages)
+        start = reader.start_ns
+    return Episode(path=Path(path), topics=types, messages=messages, start_ns=start)
 
 
 @dataclass(frozen=True)

@@ -464,6 +464,8 @@ class _OverRos:
     #: set by ``runner.evaluate_mean_policy``: the trial evaluates the mean policy, so it
     #: publishes no trial record and writes no episode bag (the database never sees it)
     evaluating = False
+    #: set by ``runner.run_loop``: where each episode bag lies on the run's clock
+    episode_clock = rec.EpisodeClock()
     topics: dict[str, str]
     pub_cmd: Any  # the command publisher of the task
 
@@ -547,7 +549,8 @@ class _OverRos:
         if not self.record:
             return
         path = rec.episode_path(self.run_dir, self._iteration, trial)
-        with rec.EpisodeWriter(path, topics=self.topics) as bag:
+        start = self.episode_clock.start_ns(self._iteration, trial)
+        with rec.EpisodeWriter(path, topics=self.topics, start_ns=start) as bag:
             for topic, t_ns, data in messages:
                 bag.write(topic, t_ns, data)
             bag.write_trial_record(max(t_end, 0), record)

@@ -606,11 +606,14 @@ def learn(
     progress: Callable[[str], None] | None = print,
     transport: str = "inprocess",
     workers: int = 1,
+    clock_origin_ns: int | None = None,
 ) -> dict[str, Any]:
     """Run ``iterations`` learning iterations and write ``run_dir/summary.json``.
 
     Returns the summary document. ``progress`` receives one line per iteration. ``workers``
     > 1 runs each batch's trials on that many processes (unless ``backend`` is given).
+    ``clock_origin_ns``: where the run's episodes begin on the wall clock (default: now;
+    ``recording.EpisodeClock``); give it to make two runs' bags byte-identical.
     """
     if iterations < 1:
         raise ValueError(f"iterations: expected an integer >= 1, got {iterations}")
@@ -629,6 +632,11 @@ def learn(
         "overrides": dict(overrides or {}),
         "task_parameters": _task_dict(task),
         "requested_iterations": iterations,
+        "episode_clock": {
+            "origin_ns": time.time_ns() if clock_origin_ns is None else int(clock_origin_ns),
+            "slot_ns": episode_slot_ns(task),
+            "trials": learner_trials(learner),
+        },
         "iterations": [],
     }
     # the run exists from its first moment: a failure in iteration 0 resumes like any other
@@ -670,6 +678,11 @@ def run_loop(
     rows = summary["iterations"]
     trials_so_far = int(rows[-1]["trials_so_far"]) if rows else 0
     every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
+    from rpgpe_learner.recording import EpisodeClock
+
+    clock = EpisodeClock.from_dict(summary.get("episode_clock"))
+    if hasattr(backend, "episode_clock"):  # a backend that writes its own bags (ROS)
+        backend.episode_clock = clock  # type: ignore[attr-defined]
     with _BagWriter() as bags:
         while learner.iteration < iterations:
             it = learner.iteration
@@ -716,7 +729,7 @@ def run_loop(
             if evaluation is not None:
                 evaluation = (*evaluation[:3], time.perf_counter() - t_eval)
             if record and todo.size and not getattr(backend, "records_episodes", False):
-                bags.submit(run, it, task_name, backend, params, mean, std, batch, todo)
+                bags.submit(run, it, task_name, backend, params, mean, std, batch, todo, clock)
             done_trials = None
             diag = learner.tell(batch)
             ok = batch.valid
@@ -764,6 +777,13 @@ def run_loop(
 BAG_BYTES_PER_TRIAL = {"cartpole": 2**20, "basketball": 20 * 2**20}
 
 
+def episode_slot_ns(task: CartPoleTask | BasketballTask) -> int:
+    """Whole seconds, at least 1 s more than the longest episode of ``task`` (its
+    trial, and for the basketball the longest flight), in ns (``EpisodeClock.slot_ns``)."""
+    longest = task.duration + float(getattr(task, "flight_timeout", 0.0))
+    return (math.ceil(longest - 1e-9) + 1) * 1_000_000_000
+
+
 def learner_trials(learner: Any) -> int:
     """Trials per iteration of a learner (N)."""
     opt = getattr(learner, "opt", None)
@@ -804,9 +824,19 @@ class _BagWriter:
             task=backend.task,
             calibration=getattr(backend, "calibration", None),
         )
-        params, mean, std, batch, todo = args
+        params, mean, std, batch, todo, clock = args
         self._pending = self._pool.submit(
-            record_batch, run, it, task_name, snapshot, params, mean, std, batch, trials=todo
+            record_batch,
+            run,
+            it,
+            task_name,
+            snapshot,
+            params,
+            mean,
+            std,
+            batch,
+            trials=todo,
+            clock=clock,
         )
 
     def wait(self) -> None:
