@@ -535,6 +535,70 @@ def _trajectory_timing(b: Bringup, L: Learner) -> None:
     b.check_alive()
 
 
+def test_in_real_time_a_trajectory_keeps_its_times_and_a_new_one_replaces_it(
+    tmp_path: Path,
+) -> None:
+    """Real time (the hardware contract): points at their time_from_start from reception
+    (the issue measured the arm at its end after 0.09 s instead of 1.0 s), and, as in
+    joint_trajectory_controller, a new trajectory replaces the rest of the running one.
+    Times are read from the joint states' stamps (sim time), so load does not matter."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"ros.mode": "realtime"})
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            js: dict[int, JointState] = {}
+            L.node.create_subscription(
+                JointState,
+                "/joint_states",
+                lambda m: js.update({ns(m.header.stamp): m}),
+                QoSProfile(depth=2000),
+            )
+            assert L.spin_until(lambda: len(js) > 50, 20.0)
+
+            def q(k: int) -> np.ndarray:
+                m = js[min(js, key=lambda t: abs(t - k))]
+                return np.array([m.position[m.name.index(n)] for n in ARM])
+
+            def traj(points: list[tuple[float, np.ndarray]]) -> JointTrajectory:
+                msg = JointTrajectory(joint_names=ARM)
+                for t, p in points:
+                    pt = JointTrajectoryPoint(positions=p.tolist())
+                    pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(
+                        round(t * 1e9), 1_000_000_000
+                    )
+                    msg.points.append(pt)
+                return msg
+
+            home = q(max(js))
+            a, c, d = home.copy(), home.copy(), home.copy()
+            a[1] += 0.15  # l_shoulder_pitch
+            c[1] += 0.30
+            c[4] += 0.20  # l_elbow, only in the last point of the first trajectory
+            d[4] -= 0.20
+            k_a = max(js)
+            L.cmd.publish(traj([(0.5, a), (1.0, c)]))
+            assert L.spin_until(lambda: max(js) >= k_a + 300 * DT_NS, 20.0)  # 0.6 s
+            # a quarter of the way in, the pitch is about halfway to its first point (a
+            # few ms of delivery aside), far from the end of the trajectory
+            assert abs(q(k_a + 125 * DT_NS)[1] - (home[1] + a[1]) / 2) < 0.04
+            assert abs(q(k_a + 250 * DT_NS)[1] - a[1]) < 0.04
+            k_b = max(js)
+            L.cmd.publish(traj([(0.4, d)]))  # one point, due in 0.4 s
+            assert L.spin_until(lambda: max(js) >= k_b + 600 * DT_NS, 20.0)  # 1.2 s
+            # from the posture at reception (the elbow still at home) to d in 0.4 s
+            assert abs(q(k_b + 100 * DT_NS)[4] - (home[4] + d[4]) / 2) < 0.05
+            after = [t for t in js if t > k_b + 300 * DT_NS]
+            for t in after:  # the replacement's end, held: never the first one's
+                assert np.allclose(q(t), d, atol=0.03), (t - k_b) / 1e9
+            elbow = [q(t)[4] for t in js if t > k_a]
+            assert max(elbow) < home[4] + 0.03  # c's elbow was never approached
+            b.check_alive()
+        finally:
+            L.close()
+
+
 def test_realtime_sim_node_runs_with_use_sim_time(tmp_path: Path) -> None:
     """use_sim_time:=true on the real-time sim: its tick runs on the steady clock (it is the
     source of /clock), so it steps and publishes instead of waiting for itself."""

@@ -365,7 +365,12 @@ class SimNode(Node):
         if error is not None:
             self.drop(f"joint_commands: {error}; holding posture")
             return
-        if len(msg.points) == 1:
+        # real time (joint_trajectory_controller): a new command replaces the rest of a
+        # trajectory being executed, from the posture at its reception; one point due
+        # later than now is reached at its time_from_start, like a trajectory
+        later = self.mode == "realtime" and to_ns(msg.points[0].time_from_start) > 0
+        if len(msg.points) == 1 and not later:
+            self.plan = None
             pt = msg.points[0]
             if self.mode == "lockstep" and to_ns(msg.header.stamp) != self.k * DT_NS:
                 self.drop(
@@ -537,7 +542,7 @@ class SimNode(Node):
             return f"expected distinct names from {list(core.JOINT_NAMES)}, got {names}"
         if not msg.points:
             return "expected at least one trajectory point, got none"
-        if self.plan is not None:
+        if self.plan is not None and self.mode == "lockstep":  # real time: it replaces
             return "a trajectory is being executed; expected no command until sim/trial_done"
         idx = [self.index[n] for n in names]
         lo = self.sim.batch.q_min[idx] - self.tol
