@@ -83,6 +83,10 @@ def test_the_systems_start_their_nodes_and_leave_sim_node_out_for_hardware() -> 
     assert list(_params("cartpole")) == ["sim_node", "bridge_node", "learner_node"]
     assert list(_params("basketball")) == ["sim_node", "tracker_node", "learner_node"]
     assert list(_params("cartpole", sim=False)) == ["bridge_node", "learner_node"]
+    for task in ("cartpole", "basketball"):  # lockstep: every node on sim_node's /clock
+        assert all(n["use_sim_time"] is True for n in _params(task).values()), task
+        drivers = _params(task, sim=False, mode="realtime", use_sim_time=False)
+        assert all(n["use_sim_time"] is False for n in drivers.values()), task
     p = _params("basketball", overrides='{"trials": 3}', iterations=7, seed=4)
     assert p["sim_node"]["scene"] == "basketball" and p["sim_node"]["ros.qos_depth"] == 2000
     learner = p["learner_node"]
@@ -117,8 +121,9 @@ def test_defaults_passed_by_the_files_are_the_nodes_own() -> None:
                 value = yaml.safe_load(text)
                 if key in ("task", "run_dir", "scene") or (path.name, n.name, key) in deliberate:
                     continue
-                if key == "use_sim_time":
-                    assert value is False, (path.name, n.name)  # ROS's default
+                if key == "use_sim_time":  # the systems' lockstep: every node on /clock
+                    system = path.name in ("cartpole.launch.xml", "basketball.launch.xml")
+                    assert value is system, (path.name, n.name)  # alone: ROS's default
                 else:
                     assert key in own[n.name or ""], (path.name, n.name, key)
                     assert value == own[n.name or ""][key], (path.name, n.name, key)
@@ -132,7 +137,7 @@ def test_the_hardware_arguments_give_the_hardware_profile() -> None:
     from rpgpe_learner.ros_transport import hardware_profile
 
     hw = hardware_profile()
-    args = dict(sim=False, mode="realtime", reset_sim=False, step_timeout=0.5)
+    args = dict(sim=False, mode="realtime", reset_sim=False, step_timeout=0.5, use_sim_time=False)
     for task, extra in (("cartpole", {"bridge_qos_depth": 10}), ("basketball", {})):
         params = _params(task, **args, **extra)
         assert "sim_node" not in params

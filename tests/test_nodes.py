@@ -480,6 +480,42 @@ def test_parameters_are_described_and_refuse_changes_on_a_running_node(
     assert got[0].lstrip().startswith("<?xml") and 'name="l_shoulder_pitch"' in got[0]
 
 
+def test_nested_keys_of_a_params_file_reach_every_device_node(tmp_path: Path) -> None:
+    """A params file may nest ``ros:`` (and any other group) as YAML mappings: each node
+    then has the dotted parameter with the file's value, not its own default."""
+    import yaml
+    from rcl_interfaces.srv import GetParameters
+
+    files = {
+        "sim_node": {"ros": {"max_velocity": 15.0, "ack_timeout": 3.0}},
+        "bridge_node": {"ros": {"max_gap": 0.07, "max_future": 2.0}},
+        "tracker_node": {"ros": {"max_pending": 33}},
+    }
+    pkgs = {"sim_node": "robot_sim_bridge", "bridge_node": "psmove_bridge"}
+    pkgs["tracker_node"] = "ball_tracker"
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        for node, params in files.items():
+            path = tmp_path / f"{node}.yaml"
+            path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}))
+            b.start(pkgs[node], node, params_file=path)
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            for node, params in files.items():
+                names = [f"ros.{k}" for k in params["ros"]]
+                cli = L.node.create_client(GetParameters, f"/{node}/get_parameters")
+                assert cli.wait_for_service(timeout_sec=10.0), node
+                fut = cli.call_async(GetParameters.Request(names=names))
+                L.ex.spin_until_future_complete(fut, timeout_sec=10.0)
+                values = fut.result().values
+                got = [v.double_value if v.type == 3 else v.integer_value for v in values]
+                assert got == list(params["ros"].values()), (node, got)
+            b.check_alive()
+        finally:
+            L.close()
+
+
 def test_a_trajectory_is_executed_at_its_time_from_start(tmp_path: Path) -> None:
     """Two points at 0.5 s and 1.0 s: sim_node interpolates from the posture at reception,
     reaches each point at its time_from_start (within the PD's tracking lag) and holds the

@@ -190,3 +190,32 @@ def test_bad_arguments_are_one_line_and_exit_2(
         err = capsys.readouterr().err
         assert want in err and len(err.strip().splitlines()) == 1, (args, err)
     assert not list(tmp_path.glob("*.avi"))
+
+
+def test_a_plain_headless_shell_renders_without_mujoco_gl(tmp_path: Path) -> None:
+    """No MUJOCO_GL and no display (a plain shell on a headless machine): rendering picks
+    EGL by itself (robot_sim_bridge), so rpgpe video works as the README writes it."""
+    import subprocess
+    import sys
+
+    run = tmp_path / "cartpole"
+    runner.learn(
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=1,
+        seed=11,
+        run_dir=run,
+        record=False,
+        overrides={"trials": 2, "recursions": 0, "duration": 0.4},
+        progress=None,
+    )
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")
+    }
+    out = tmp_path / "v.gif"
+    p = subprocess.run(
+        [sys.executable, "-m", "rpgpe_learner.cli", "video", str(run), "--out", str(out)],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-800:]
+    assert out.stat().st_size > 10_000

@@ -10,7 +10,10 @@
        description="lockstep: one control step per command (the learner drives it) | realtime: 500 Hz by the wall clock"/>
   <arg name="qos_depth" default="1"
        description="depth of the per-step topics (sim_node's default; the basketball's free-running throw keeps 2000)"/>
+  <arg name="use_sim_time" default="false"
+       description="its own log times from its /clock (its timers run on the steady clock either way)"/>
   <node pkg="robot_sim_bridge" exec="sim_node" name="sim_node" output="screen">
+    <param name="use_sim_time" value="$(var use_sim_time)"/>
     <param name="scene" value="$(var scene)"/>
     <param name="ros.mode" value="$(var mode)"/>
     <param name="ros.qos_depth" value="$(var qos_depth)"/>

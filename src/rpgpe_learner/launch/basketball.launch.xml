@@ -3,7 +3,7 @@
      On a ROS 2 install:
        ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run
      With the hardware drivers instead of the simulator (config/hardware.yaml):
-       ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime reset_sim:=false step_timeout:=0.5
+       ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5
      rpgpe learn over ROS (transport "ros") reads this file itself (rpgpe_learner/launch_xml.py) and
      starts the same nodes with the same parameters under its supervisor. -->
 <launch>
@@ -18,11 +18,12 @@
   <arg name="mode" default="lockstep" description="lockstep (simulation) | realtime (hardware drivers)"/>
   <arg name="reset_sim" default="true" description="the learner calls sim/reset before each trial"/>
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
-  <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
+  <arg name="use_sim_time" default="true" description="every node on sim_node's /clock (lockstep); false with mode:=realtime (the drivers' wall clock)"/>
   <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
     <arg name="scene" value="basketball"/>
     <arg name="mode" value="$(var mode)"/>
     <arg name="qos_depth" value="2000"/>
+    <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
   <include file="$(find-pkg-share ball_tracker)/launch/tracker_node.launch.xml">
     <arg name="use_sim_time" value="$(var use_sim_time)"/>

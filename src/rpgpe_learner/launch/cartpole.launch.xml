@@ -3,7 +3,7 @@
      On a ROS 2 install:
        ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run
      With the hardware drivers instead of the simulator (config/hardware.yaml):
-       ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime reset_sim:=false step_timeout:=0.5 bridge_qos_depth:=10
+       ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5 bridge_qos_depth:=10
      rpgpe learn over ROS (transport "ros") reads this file itself (rpgpe_learner/launch_xml.py) and
      starts the same nodes with the same parameters under its supervisor. -->
 <launch>
@@ -18,12 +18,13 @@
   <arg name="mode" default="lockstep" description="lockstep (simulation) | realtime (hardware drivers)"/>
   <arg name="reset_sim" default="true" description="the learner calls sim/reset before each trial"/>
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
-  <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
+  <arg name="use_sim_time" default="true" description="every node on sim_node's /clock (lockstep); false with mode:=realtime (the drivers' wall clock)"/>
   <arg name="bridge_qos_depth" default="1000" description="bridge_node's queue depth (hardware.yaml: 10)"/>
   <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
     <arg name="scene" value="cartpole"/>
     <arg name="mode" value="$(var mode)"/>
     <arg name="qos_depth" value="1"/>
+    <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
   <include file="$(find-pkg-share psmove_bridge)/launch/bridge_node.launch.xml">
     <arg name="qos_depth" value="$(var bridge_qos_depth)"/>

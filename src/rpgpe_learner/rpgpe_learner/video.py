@@ -278,9 +278,9 @@ def _basketball_from_bag(ep: Any, title: str) -> Film:
 
 
 def _camera(task: str) -> Any:
-    import mujoco
+    from robot_sim_bridge import sim
 
-    cam = mujoco.MjvCamera()
+    cam = sim.mujoco.MjvCamera()
     if task == "cartpole":  # in front of the robot, a little to its left
         cam.lookat[:] = (0.1, 0.15, 1.15)
         cam.distance, cam.azimuth, cam.elevation = 1.7, 200.0, -10.0
@@ -291,9 +291,9 @@ def _camera(task: str) -> Any:
 
 
 def _robot_images(film: Film, picks: Sequence[int]) -> list[Image]:
-    import mujoco
+    from robot_sim_bridge import sim  # first: it chooses EGL on a headless machine
 
-    from robot_sim_bridge import sim
+    mujoco = sim.mujoco
 
     model = sim.load_model(sim.model_path(film.task))
     assert film.qpos is not None
