@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -24,6 +25,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
         ("variant=bare", "variant: expected one of ('paper', 'mis'), got 'bare'"),
         ("duration=1.0011", "duration: expected a whole number of control periods"),
         ("recursion=3", "unknown keys ['recursion']"),
+        ("joints=[l_elbow, l_elbow]", "joints: expected distinct names from"),
+        ("joints=[knee]", "joints: expected distinct names from"),
     ],
 )
 def test_bad_task_parameters_are_one_line_and_exit_2(
@@ -47,6 +50,21 @@ def test_bad_task_parameters_are_one_line_and_exit_2(
     assert err.startswith("rpgpe: error: cartpole task parameters: ") and err.count("\n") == 1
     assert message in err
     assert not (tmp_path / "r" / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"goal_y": float("nan")}, "goal_y: expected a number (finite), got nan"),
+        ({"plane_height": float("inf")}, "plane_height: expected a number > 0, got inf"),
+        ({"plane_height": 0.0}, "plane_height: expected a number > 0, got 0.0"),
+    ],
+)
+def test_bad_basketball_geometry_is_refused(override: dict[str, float], message: str) -> None:
+    from rpgpe_learner import runner
+
+    with pytest.raises(ValueError, match=re.escape(message)):
+        runner.make_task("basketball", override)
 
 
 def test_resume_refuses_conflicting_options_and_fewer_iterations(

@@ -19,6 +19,13 @@ def test_exported_ros_domain_id_is_honoured(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setenv("ROS_DOMAIN_ID", "forty")
     with pytest.raises(ValueError, match="ROS_DOMAIN_ID: expected an integer, got 'forty'"):
         choose_domain_id()
+    monkeypatch.setenv("ROS_DOMAIN_ID", "150")  # honoured, with the risk said
+    domain, origin = choose_domain_id(probe=lambda d: pytest.fail("no probing"))
+    assert domain == 150 and "ephemeral ports" in origin
+    for bad in ("233", "-1"):
+        monkeypatch.setenv("ROS_DOMAIN_ID", bad)
+        with pytest.raises(ValueError, match=f"ROS_DOMAIN_ID: expected 0..232, got {bad}"):
+            choose_domain_id()
 
 
 def test_busy_domains_are_skipped(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -344,3 +344,122 @@ def test_tracker_never_raises_and_publishes_only_finite_positions(
         assert all(len(p) <= tracker.max_pending for p in tracker.pending)
     for pt in positions.sent:
         assert all(math.isfinite(v) for v in (pt.point.x, pt.point.y, pt.point.z))
+
+
+# ------------------------------------------------------------------------- the learner
+
+
+@pytest.fixture(scope="module")
+def link(context: Any) -> Iterator[Any]:
+    """The learner's RosLink (real subscriptions on a node of its own, never spun)."""
+    from geometry_msgs.msg import PointStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rpgpe_learner.ros_backend import RosLink
+    from sensor_msgs.msg import JointState
+
+    node = Node("fuzz_learner", context=context)
+    ex = SingleThreadedExecutor(context=context)
+    decode = {
+        "/joint_states": JointState,
+        "/cartpole/joint_states": JointState,
+        "/ball/crossing": PointStamped,
+    }
+    yield RosLink(node, ex, record={}, decode=decode)
+    node.destroy_node()
+
+
+def _joint_state(names: list[str], p: list[float], v: list[float], e: list[float]) -> Any:
+    from sensor_msgs.msg import JointState
+
+    m = JointState(name=names, position=p, velocity=v, effort=e)
+    m.header.stamp.sec = 1
+    return m
+
+
+def _usable(topic: str, m: Any) -> bool:
+    """The property the learner relies on, stated independently of check_message."""
+    if topic == "/ball/crossing":
+        return not any(math.isinf(x) for x in (m.point.x, m.point.y, m.point.z))
+    n = len(m.name)
+    if topic == "/cartpole/joint_states" and (list(m.name) != ["cart", "pole"] or
+                                              len(m.velocity) != 2):  # fmt: skip
+        return False
+    return (
+        len(m.position) == n
+        and len(m.velocity) in (0, n)
+        and len(m.effort) in (0, n)
+        and all(math.isfinite(x) for x in (*m.position, *m.velocity, *m.effort))
+    )
+
+
+names_st = st.one_of(
+    st.just(["cart", "pole"]),
+    st.lists(st.sampled_from(["cart", "pole", "torso_yaw", "l_elbow", ""]), max_size=4),
+)
+
+
+def _fields(names: list[str]) -> st.SearchStrategy[tuple[Any, ...]]:
+    """Mostly as many values as names (sound, or one bad value), sometimes another count."""
+    n = len(names)
+    sane = st.floats(-3.0, 3.0)
+
+    def vec() -> st.SearchStrategy[list[float]]:
+        return st.one_of(
+            st.lists(sane, min_size=n, max_size=n),
+            st.lists(st.one_of(sane, special), min_size=n, max_size=n),
+            st.lists(st.one_of(sane, wild), max_size=4),
+        )
+
+    return st.tuples(
+        st.just(names), vec(), st.one_of(st.just([]), vec()), st.one_of(st.just([]), vec())
+    )
+
+
+@settings(SETTINGS, max_examples=500)
+@given(
+    st.sampled_from(["/joint_states", "/cartpole/joint_states", "/ball/crossing"]),
+    names_st.flatmap(_fields),
+    st.one_of(st.none(), st.none(), st.binary(max_size=40), st.integers(0, 60)),
+)
+def test_the_learner_uses_only_sound_messages_and_counts_the_others(
+    link: Any, topic: str, fields: tuple[Any, ...], garbage: Any
+) -> None:
+    """Any bytes on the learner's decoded topics (valid CDR with any values, random bytes,
+    a message cut short): the handler never raises; a message reaches the learner's inbox
+    only if it is sound (finite, consistent lengths, [cart, pole]); every other one is
+    refused and counted, and the trial waiting on it stops as invalid (run again)."""
+    from geometry_msgs.msg import PointStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rpgpe_learner.ros_backend import TrialStalled
+
+    names, p, v, e = fields
+    if topic == "/ball/crossing":
+        msg: Any = PointStamped()
+        msg.header.stamp.sec = 1
+        msg.point.x, msg.point.y, msg.point.z = ([*p, 0.0, 0.0, 0.0])[:3]
+    else:
+        msg = _joint_state(names, p, v, e)
+    data = serialize_message(msg)
+    if isinstance(garbage, bytes):
+        data = garbage  # not CDR at all
+    elif isinstance(garbage, int):
+        data = data[:garbage]  # cut short
+    cls = type(msg)
+    try:
+        decoded = deserialize_message(data, cls)
+        sound = len(data) >= 12 and _usable(topic, decoded)
+    except Exception:
+        sound = False
+    link.rejected, link.rejected_total = [], 0
+    for box in link.inbox.values():
+        box.clear()
+    link._on_raw(topic, cls)(data)  # what the raw subscription calls
+    got = list(link.inbox[topic].values())
+    if sound:
+        assert len(got) == 1 and not link.rejected, link.rejected
+        assert _usable(topic, got[0])
+    else:
+        assert got == [] and link.rejected_total == 1 and link.rejected[0][1]
+        with pytest.raises(TrialStalled, match="input rejected"):
+            link.spin_until(lambda: False, timeout=0.01)

@@ -276,14 +276,19 @@ def _interrupted_then_resumed(
     at: tuple[int, int] = (1, 1),
     after: Callable[[], None] | None = None,
     duration: float = 0.3,
+    task: str = "cartpole",
 ) -> tuple[BaseException, float, str]:
-    """A 3-iteration cart-pole run over ROS; ``act(b)`` once the bag of trial ``at``
+    """A 3-iteration cart-pole run over ROS (basketball: 2 iterations of 2 shots);
+    ``act(b)`` once the bag of trial ``at``
     (iteration, trial) exists; the run must raise ``expect``. Then ``--resume`` over ROS
     must complete it (after ``after()``) with the returns of an uninterrupted in-process
     run, no completed trial lost or re-run. Returns (the exception, seconds from ``act``
     to the end of the interrupted run, the interrupted learner_node's log)."""
     run = tmp_path / "interrupted"
-    overrides = {"trials": 4, "duration": duration}
+    iterations, trials = (3, 4) if task == "cartpole" else (2, 2)
+    overrides: dict[str, Any] = {"trials": trials}
+    if task == "cartpole":
+        overrides["duration"] = duration
     acted: list[float] = []
     watchers: list[threading.Thread] = []
 
@@ -302,9 +307,9 @@ def _interrupted_then_resumed(
 
     with pytest.raises(expect) as raised:
         learn_over_ros(
-            task_name="cartpole",
+            task_name=task,
             method="riwpgpe",
-            iterations=3,
+            iterations=iterations,
             seed=seed,
             run_dir=run,
             overrides=overrides,
@@ -320,20 +325,20 @@ def _interrupted_then_resumed(
     assert acted, "the interruption never happened"
     took = ended - acted[0]
     before = {(r.iteration, r.trial): r for r in R.read_run(run)}
-    assert at in before and len(before) < 12
+    assert at in before and len(before) < iterations * trials
     log = (run / "logs" / "learner_node.log").read_text()  # the resume writes a new one
     summary = resume_over_ros(run, progress=None, domain_id=new_domain())
     assert summary["transport"] == "ros"
-    assert [row["iteration"] for row in summary["iterations"]] == [0, 1, 2]
+    assert [row["iteration"] for row in summary["iterations"]] == list(range(iterations))
     after = {(r.iteration, r.trial): r for r in R.read_run(run)}
-    assert len(after) == 12
+    assert len(after) == iterations * trials
     for key, record in before.items():  # no completed trial lost or re-run
         assert after[key] == record
     ref = tmp_path / "uninterrupted"
     runner.learn(
-        task_name="cartpole",
+        task_name=task,
         method="riwpgpe",
-        iterations=3,
+        iterations=iterations,
         seed=seed,
         run_dir=ref,
         overrides=overrides,
@@ -364,6 +369,21 @@ def test_a_killed_robot_or_device_node_loses_no_trial(tmp_path: Path, victim: st
     died, _, _ = _interrupted_then_resumed(tmp_path, seed, kill, NodeDied)
     assert isinstance(died, NodeDied)
     assert died.name == victim and died.returncode == -signal.SIGKILL
+
+
+def test_a_killed_tracker_node_loses_no_shot(tmp_path: Path) -> None:
+    """SIGKILL of tracker_node (the stereo ball tracker) mid-run of the basketball: named
+    with its exit code, and --resume completes the run bit-identical to an uninterrupted
+    one (the shots it had scored are kept, none is run twice)."""
+
+    def kill(b: Bringup) -> None:
+        os.kill(b.nodes["tracker_node"].pid, signal.SIGKILL)
+
+    died, _, _ = _interrupted_then_resumed(
+        tmp_path, 14, kill, NodeDied, at=(0, 1), task="basketball"
+    )
+    assert isinstance(died, NodeDied)
+    assert died.name == "tracker_node" and died.returncode == -signal.SIGKILL
 
 
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:

@@ -118,6 +118,39 @@ def cdr_stamp_ns(data: bytes | memoryview) -> int:
     return int(sec) * NS + int(nsec)
 
 
+#: the smallest CDR message with a leading stamp: encapsulation (4) + sec + nanosec
+MIN_STAMPED_CDR = 12
+
+
+def check_message(topic: str, msg: Any) -> str | None:
+    """None if a decoded message the learner uses is usable, else what is wrong with it.
+
+    ``joint_states``: as many positions as names, 0 or as many velocities and efforts, all
+    finite; ``cartpole/joint_states`` also exactly the joints ``[cart, pole]``;
+    ``ball/crossing``: each coordinate finite or NaN (NaN: the tracker saw no crossing).
+    """
+    if topic in ("/joint_states", "/cartpole/joint_states"):
+        n = len(msg.name)
+        p, v, e = list(msg.position), list(msg.velocity), list(msg.effort)
+        if topic == "/cartpole/joint_states" and list(msg.name) != ["cart", "pole"]:
+            return f"expected the joints ['cart', 'pole'], got {list(msg.name)[:4]}"
+        if len(p) != n or len(v) not in (0, n) or len(e) not in (0, n):
+            return (
+                f"expected {n} positions and 0 or {n} velocities and efforts, got "
+                f"{len(p)}, {len(v)} and {len(e)}"
+            )
+        if topic == "/cartpole/joint_states" and len(v) != n:
+            return f"expected {n} velocities, got {len(v)}"
+        if not all(math.isfinite(x) for x in (*p, *v, *e)):
+            return "expected finite positions, velocities and efforts, got NaN or inf"
+        return None
+    if topic == "/ball/crossing":
+        xyz = (msg.point.x, msg.point.y, msg.point.z)
+        if any(math.isinf(x) for x in xyz):
+            return f"expected finite coordinates (or NaN: no crossing), got {xyz}"
+    return None
+
+
 def set_stamp(stamp: Any, t_ns: int) -> None:
     stamp.sec, stamp.nanosec = divmod(int(t_ns), NS)
 
@@ -173,6 +206,9 @@ class RosLink:
         self.accept_stale = True  # False between a reset request and its answer
         self.drops: dict[str, int] = {}
         self.received = 0  # messages so far (the watchdog's sign of life)
+        #: messages refused by :func:`check_message` in this trial (topic, why), and in all
+        self.rejected: list[tuple[str, str]] = []
+        self.rejected_total = 0
         qos = QoSProfile(depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.subscriptions: dict[str, Any] = {}
         self.matched = False
@@ -318,15 +354,29 @@ class RosLink:
         box = self.inbox.get(topic)
         handler_key = topic
 
+        def reject(why: str) -> None:
+            self.rejected.append((topic, why))
+            self.rejected_total += 1
+
         def on_message(data: bytes) -> None:
             self.received += 1
+            if len(data) < MIN_STAMPED_CDR:
+                return reject(f"expected a CDR message with a stamp, got {len(data)} bytes")
             t_ns = cdr_stamp_ns(data)
             if not self.accept_stale and t_ns != 0:
                 return  # a straggler of the previous trial
+            msg = None
+            if cls is not None:
+                try:
+                    msg = self._deserialize(data, cls)
+                except Exception as exc:  # rclpy raises its own types for bad CDR
+                    return reject(f"cannot decode {cls.__name__}: {exc}")
+                why = check_message(topic, msg)
+                if why is not None:
+                    return reject(why)
             if recorded and self.buffer is not None:
                 self.buffer.append((topic, t_ns, data))
-            if cls is not None:
-                msg = self._deserialize(data, cls)
+            if msg is not None:
                 if box is not None:
                     box[t_ns] = msg
                 handler = self.handlers.get(handler_key)
@@ -344,6 +394,9 @@ class RosLink:
         deadline = time.monotonic() + limit
         spin = self.ex.spin_once
         while not cond():
+            if self.rejected:  # a bad input: this trial is invalid (and run again)
+                topic, why = self.rejected[0]
+                raise TrialStalled(f"{topic}: input rejected: {why}")
             self.check_estop()
             self.check_alive()
             now = time.monotonic()
@@ -419,6 +472,7 @@ class RosLink:
 
     def reset(self, services: list[str]) -> None:
         """Call the reset services in order; stragglers of the last trial are ignored."""
+        self.rejected = []  # a new trial: what was refused in the last one stays counted
         self.accept_stale = False
         try:
             for s in services:
@@ -561,7 +615,12 @@ class _OverRos:
         self.link.check_publishers([self.pub_cmd])
         after = self.link.drop_counts()
         changed = {t: after[t] - before.get(t, 0) for t in after if after[t] != before.get(t, 0)}
-        return f"drops during the trial: {changed}" if changed else None
+        if changed:
+            return f"drops during the trial: {changed}"
+        if self.link.rejected:  # refused after the last awaited message
+            topic, why = self.link.rejected[0]
+            return f"{topic}: input rejected: {why}"
+        return None
 
 
 class CartPoleOverRos(_OverRos):

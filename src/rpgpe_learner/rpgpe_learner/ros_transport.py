@@ -59,6 +59,8 @@ def hardware_profile(path: str | Path = HARDWARE_FILE) -> dict[str, Any]:
 #: The domains that are safe on Linux: for ROS_DOMAIN_ID > 101 the DDS ports can fall in
 #: the ephemeral port range (32768-60999), as the ROS 2 documentation warns.
 MAX_SAFE_DOMAIN_ID = 101
+#: the largest domain ROS 2 accepts with Fast DDS's default port mapping (docs: 0..232)
+MAX_DOMAIN_ID = 232
 #: What a run records about its ROS set-up, beside summary.json (``--resume`` reads it).
 ROS_RUN_FILE = "ros_run.json"
 
@@ -120,6 +122,13 @@ def choose_domain_id(
             value = int(exported)
         except ValueError:
             raise ValueError(f"ROS_DOMAIN_ID: expected an integer, got {exported!r}") from None
+        if not 0 <= value <= MAX_DOMAIN_ID:
+            raise ValueError(f"ROS_DOMAIN_ID: expected 0..{MAX_DOMAIN_ID}, got {value}")
+        if value > MAX_SAFE_DOMAIN_ID:  # the user's choice, with the risk said
+            return value, (
+                f"ROS_DOMAIN_ID, above {MAX_SAFE_DOMAIN_ID}: its ports can collide with "
+                "Linux's ephemeral ports"
+            )
         return value, "ROS_DOMAIN_ID"
     first = default_domain_id()
     for k in range(tries):

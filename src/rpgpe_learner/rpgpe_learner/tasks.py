@@ -102,6 +102,8 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "alpha1": ("float", 0.0, False, math.inf),
     "ring_radius": ("float", 0.0, False, math.inf),
     "flight_timeout": ("float", 0.0, False, math.inf),
+    "goal_y": ("float", -math.inf, False, math.inf),  # any finite distance
+    "plane_height": ("float", 0.0, False, math.inf),
 }
 _UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl"}  # inf switches them off
 
@@ -116,6 +118,7 @@ def _validate(task: Any, where: str) -> None:
         bound = f"{'>=' if inclusive else '>'} {lo:g}" + (
             f" and <= {hi:g}" if hi < math.inf else ""
         )
+        bound = "(finite)" if lo == -math.inf else bound
         what = "an integer" if kind == "int" else "a number"
         ok = x is not None and not math.isnan(x)
         ok = ok and (x >= lo if inclusive else x > lo) and x <= hi  # type: ignore[operator]
@@ -130,8 +133,15 @@ def _validate(task: Any, where: str) -> None:
             f"{where}: duration: expected a whole number of control periods dt={task.dt}, "
             f"got {task.duration}"
         )
+    from robot_sim_bridge.sim import JOINT_NAMES
+
     from rpgpe_learner.pgpe import VARIANTS
 
+    joints = list(getattr(task, "joints", ()))
+    if not joints or len(set(joints)) != len(joints) or not set(joints) <= set(JOINT_NAMES):
+        raise ValueError(
+            f"{where}: joints: expected distinct names from {list(JOINT_NAMES)}, got {joints}"
+        )
     if task.variant not in VARIANTS:
         raise ValueError(f"{where}: variant: expected one of {VARIANTS}, got {task.variant!r}")
 
