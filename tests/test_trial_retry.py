@@ -55,3 +55,73 @@ def test_a_trial_that_fails_every_try_is_given_up() -> None:
     assert batch.valid.tolist() == [True, True, False]
     assert np.isnan(batch.returns[2])
     assert be.retried == be.attempts - 1 and [t for t, _ in be.last_invalid] == [2]
+
+
+def test_a_trial_that_stays_invalid_stops_the_run_and_resume_completes_it(
+    tmp_path: Any, monkeypatch: Any, capsys: Any
+) -> None:
+    """An iteration that cannot keep its N valid trials is neither told to the learner nor
+    recorded: the run stops with one line (exit 1) naming the trial and why; --resume runs
+    the rest, and the run equals an uninterrupted one (every iteration N valid trials)."""
+    import json
+
+    from rpgpe_learner import cli, recording, runner
+
+    real = runner.make_backend
+
+    class Flaky(runner.CartPoleInProcess):
+        def run(self, iteration: int, params: Any, explorer: Any = None) -> Any:
+            batch = super().run(iteration, params, explorer)
+            if iteration == 1 and params.shape[0] > 1:  # the learning batch (+ evaluation)
+                batch.valid[1], batch.returns[1] = False, np.nan
+                self.last_invalid = [(1, "step 3: no joint_states within 5.0 s")]
+            return batch
+
+    def flaky(task: Any, **kw: Any) -> Any:
+        return Flaky(task, log=kw.get("log", False))
+
+    monkeypatch.setattr(runner, "make_backend", flaky)
+    run = tmp_path / "r"
+    sets = ["--set", "trials=2", "--set", "duration=0.2", "--set", "recursions=1", "--quiet"]
+    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert "iteration 1: trial(s) [1] still invalid after their retries" in err
+    assert "no joint_states" in err and "--resume" in err
+    doc = json.loads((run / "summary.json").read_text())
+    assert [r["iteration"] for r in doc["iterations"]] == [0]  # iteration 1 never told
+    assert len(recording.list_episodes(run)) == 2  # nor recorded
+    monkeypatch.setattr(runner, "make_backend", real)
+    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    ref = runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=3, seed=0, run_dir=tmp_path / "ref",
+        overrides={"trials": 2, "duration": 0.2, "recursions": 1}, progress=None, record=False,
+    )  # fmt: skip
+    got = json.loads((run / "summary.json").read_text())["iterations"]
+    assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]
+    assert all(r["valid"] == 2 for r in got) and len(recording.list_episodes(run)) == 6
+
+
+def test_resume_runs_again_the_invalid_trials_of_the_last_iteration(tmp_path: Any) -> None:
+    """Over ROS the given-up trial's bag is written (valid false) before the run stops:
+    --resume moves it aside and runs the trial again."""
+    import dataclasses
+
+    from rpgpe_learner import recording, resume, runner
+
+    run = tmp_path / "r"
+    over = {"trials": 2, "duration": 0.2, "recursions": 1}
+    kw = {"task_name": "cartpole", "method": "riwpgpe", "seed": 4, "overrides": over}
+    runner.learn(iterations=2, run_dir=run, progress=None, **kw)
+    bag = recording.episode_path(run, 1, 0)
+    record = recording.read_episode(bag).trial_record
+    import shutil
+
+    shutil.rmtree(bag)  # as the ROS backend leaves it: the trial recorded as invalid
+    with recording.EpisodeWriter(bag, topics={}) as b:
+        b.write_trial_record(0, dataclasses.replace(record, valid=False, ret=float("nan")))
+    shutil.rmtree(recording.episode_path(run, 1, 1))  # and the iteration unfinished
+    resume.resume_run(run, iterations=2, progress=None)
+    assert (run / "quarantine" / bag.name).is_dir()
+    again = recording.read_episode(bag).trial_record
+    assert again.valid and again.ret == record.ret

@@ -646,6 +646,7 @@ _RUN_FAILURES = {
     "RecordingError",
     "EstopNotConfirmed",
     "TrialWorkersFailed",
+    "IterationIncomplete",
 }
 
 

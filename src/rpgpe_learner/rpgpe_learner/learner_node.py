@@ -34,6 +34,7 @@ from rpgpe_learner.ros_backend import (
     EXIT_ESTOP,
     EXIT_FOREIGN,
     EXIT_HUNG,
+    EXIT_INCOMPLETE,
     EXIT_RECORDING,
     BasketballOverRos,
     CartPoleOverRos,
@@ -217,6 +218,10 @@ def main(args: list[str] | None = None) -> None:
         if node is not None:
             node.get_logger().error(f"foreign publishers: {exc}")
         code = EXIT_FOREIGN
+    except runner.IterationIncomplete as exc:  # a trial stayed invalid after its retries
+        if node is not None:
+            node.get_logger().error(f"incomplete iteration: {exc}")
+        code = EXIT_INCOMPLETE
     except RecordingError as exc:  # a bag could not be written, or the disk is nearly full
         if node is not None:
             node.get_logger().error(f"recording: {exc}")

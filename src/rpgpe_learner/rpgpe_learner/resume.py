@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from rpgpe_learner import runner
-from rpgpe_learner.recording import scan_run
+from rpgpe_learner.recording import episode_path, scan_run
 
 
 class ResumeError(ValueError):
@@ -68,18 +68,27 @@ def resume_run(
         )
     scan = scan_run(run)
     quarantine = run / "quarantine"
-    for skipped in scan.skipped:
+
+    def move_aside(path: Path, reason: str) -> None:
         # moved aside (not deleted: a person may want to look at it); its trial runs again
         quarantine.mkdir(exist_ok=True)
-        target = quarantine / skipped.path.name
+        target = quarantine / path.name
         k = 1
         while target.exists():
-            target, k = quarantine / f"{skipped.path.name}.{k}", k + 1
-        skipped.path.rename(target)
+            target, k = quarantine / f"{path.name}.{k}", k + 1
+        path.rename(target)
         if progress is not None:
-            progress(
-                f"resume: moved {skipped.path.name} to {target.relative_to(run)}: {skipped.reason}"
-            )
+            progress(f"resume: moved {path.name} to {target.relative_to(run)}: {reason}")
+
+    for skipped in scan.skipped:
+        move_aside(skipped.path, skipped.reason)
+    # the invalid trials of the last recorded iteration (the run stopped there because they
+    # stayed invalid: runner.IterationIncomplete) run again; invalid trials of earlier
+    # iterations (runs before that rule) were told to the learner and stay
+    last_it = max((r.iteration for r in scan.records), default=-1)
+    for r in [r for r in scan.records if r.iteration == last_it and not r.valid]:
+        move_aside(episode_path(run, r.iteration, r.trial), "an invalid trial: run again")
+        scan.records.remove(r)
     task = runner.make_task(task_name, summary.get("overrides") or {})
     learner = runner.make_learner(method, task, seed)
     assert isinstance(learner, runner.PGPELearner)

@@ -232,8 +232,12 @@ def learn_over_ros(
                 EXIT_ESTOP,
                 EXIT_FOREIGN,
                 EXIT_HUNG,
+                EXIT_INCOMPLETE,
                 EXIT_RECORDING,
             )
+
+            if exc.name == "learner_node" and exc.returncode == EXIT_INCOMPLETE:
+                raise RosTransportError(_logged(exc, "incomplete iteration: ")) from None
 
             if exc.name == "learner_node" and exc.returncode == EXIT_RECORDING:
                 raise RosTransportError(

@@ -52,6 +52,12 @@ class TrialBatch:
     robot_time: float = 0.0  # simulated seconds of this batch (all trials together)
 
 
+class IterationIncomplete(RuntimeError):
+    """A trial of the iteration stayed invalid after its retries: the run stops before
+    the iteration is told to the learner or recorded (so no iteration ever has fewer than
+    N valid trials); what was completed is kept and ``--resume`` runs the rest."""
+
+
 class Explorer(Protocol):
     """Per-step action exploration (REINFORCE): actions from features and mean actions."""
 
@@ -728,6 +734,17 @@ def run_loop(
                     evaluation = (*evaluate_mean_policy(backend, it, mean), float("nan"))
             if evaluation is not None:
                 evaluation = (*evaluation[:3], time.perf_counter() - t_eval)
+            ran = np.zeros(params.shape[0], dtype=bool)
+            ran[todo] = True
+            if not batch.valid[ran].all():
+                why = dict(getattr(backend, "last_invalid", []) or [])
+                bad = [int(i) for i in np.flatnonzero(ran & ~batch.valid)]
+                raise IterationIncomplete(
+                    f"iteration {it}: trial(s) {bad} still invalid after their retries ("
+                    + "; ".join(f"{i}: {why.get(i, 'invalid')}" for i in bad)
+                    + f"); the run stopped after its last completed trial; fix the cause and "
+                    f"continue with rpgpe learn --resume {run}"
+                )
             if record and todo.size and not getattr(backend, "records_episodes", False):
                 bags.submit(run, it, task_name, backend, params, mean, std, batch, todo, clock)
             done_trials = None
