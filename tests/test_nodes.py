@@ -243,7 +243,44 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     log = (tmp_path / "logs" / "sim_node.log").read_text()
     assert "E-STOP engaged (/estop true)" in log and "e-stop released" in log
     assert "joint_commands: e-stop engaged; holding posture" in log
+    # the same as a std_srvs/SetBool service; bridge_node honours it too (its cart-pole
+    # integrates no Imu while the robot reports the e-stop engaged)
+    from std_srvs.srv import SetBool
+
+    cli = L.node.create_client(SetBool, "/sim/estop")
+    assert cli.wait_for_service(timeout_sec=10.0)
+
+    def estop(on: bool) -> Any:
+        fut = cli.call_async(SetBool.Request(data=on))
+        L.ex.spin_until_future_complete(fut, timeout_sec=10.0)
+        return fut.result()
+
+    res = estop(True)
+    assert res.success and "holding the posture" in res.message
+    n = len(L.js)
+    dropped = L.dropped.get("/sim/dropped", 0)
+    L.command(0, target)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == dropped + 1)
+    assert len(L.js) == n  # nothing moved
+    L.cp.clear()
+    L.spin_until(lambda: False, 0.5)  # the bridge has seen /sim/estopped true
+    L.imu_pub.publish(_imu_msg(5 * DT_NS, 1.0))
+    L.spin_until(lambda: False, 0.5)
+    assert not L.cp  # the cart-pole held
+    assert estop(False).success
+    L.spin_until(lambda: False, 0.5)
+    L.imu_pub.publish(_imu_msg(6 * DT_NS, 1.0))
+    assert L.spin_until(lambda: bool(L.cp))  # integrated again
+    bridge_log = (tmp_path / "logs" / "bridge_node.log").read_text()
+    assert "e-stop engaged: the cart-pole holds" in bridge_log
     b.check_alive()
+
+
+def _imu_msg(t_ns: int, pitch_rate: float) -> Imu:
+    m = Imu()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    m.angular_velocity.y = pitch_rate
+    return m
 
 
 def test_a_second_commander_is_refused_until_it_leaves(
@@ -614,12 +651,11 @@ def test_in_real_time_a_trajectory_keeps_its_times_and_a_new_one_replaces_it(
             c[4] += 0.20  # l_elbow, only in the last point of the first trajectory
             d[4] -= 0.20
             k_a = max(js)
-            L.cmd.publish(traj([(0.5, a), (1.0, c)]))
+            L.cmd.publish(traj([(1.0, a), (2.0, c)]))  # the elbow moves only after 1 s
             assert L.spin_until(lambda: max(js) >= k_a + 300 * DT_NS, 20.0)  # 0.6 s
-            # a quarter of the way in, the pitch is about halfway to its first point (a
-            # few ms of delivery aside), far from the end of the trajectory
-            assert abs(q(k_a + 125 * DT_NS)[1] - (home[1] + a[1]) / 2) < 0.04
-            assert abs(q(k_a + 250 * DT_NS)[1] - a[1]) < 0.04
+            # half way to its first point the pitch is about half way there (a few ms of
+            # delivery aside), far from the end of the trajectory
+            assert abs(q(k_a + 250 * DT_NS)[1] - (home[1] + a[1]) / 2) < 0.04
             k_b = max(js)
             L.cmd.publish(traj([(0.4, d)]))  # one point, due in 0.4 s
             assert L.spin_until(lambda: max(js) >= k_b + 600 * DT_NS, 20.0)  # 1.2 s

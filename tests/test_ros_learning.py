@@ -405,24 +405,56 @@ def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Pat
     assert took < 2.0 + 15.0  # grace + stopping the nodes
 
 
-def test_an_estop_stops_the_run_at_once_and_it_resumes(tmp_path: Path) -> None:
-    """`rpgpe estop` mid-run: sim_node holds and refuses commands, the learner stops without
-    retrying (one clear error), and --resume completes the run with the same returns."""
+def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -> None:
+    """`rpgpe estop` mid-run: sim_node holds and refuses commands, the learner pauses (no
+    trial runs, nothing new is recorded while it is engaged) and says so; once released it
+    runs the interrupted trial again from a reset and completes the run, without --resume,
+    with the returns of an uninterrupted run."""
     from rpgpe_learner.estop import set_estop
-    from rpgpe_learner.ros_transport import RosTransportError
 
     domain = new_domain()
+    run = tmp_path / "paused"
+    overrides = {"trials": 4, "duration": 0.3}
+    seen: dict[str, Any] = {}
+    lines: list[str] = []
 
-    def engage(_: Bringup) -> None:
-        set_estop(True, domain_id=domain)
+    def on_started(b: Bringup) -> None:
+        def act() -> None:
+            target = R.episode_path(run, 0, 1)
+            deadline = time.monotonic() + 60
+            while not target.exists() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            set_estop(True, domain_id=domain)
+            before = len(R.list_episodes(run))
+            time.sleep(3.0)
+            seen["during"] = len(R.list_episodes(run)) - before
+            set_estop(False, domain_id=domain)
+            seen["released"] = True
 
-    # early (iteration 0): engaging takes the request's own discovery, up to seconds
-    err, took, log = _interrupted_then_resumed(
-        tmp_path, 8, engage, RosTransportError, domain, at=(0, 1)
+        threading.Thread(target=act, daemon=True).start()
+
+    summary = learn_over_ros(
+        task_name="cartpole",
+        method="riwpgpe",
+        iterations=2,
+        seed=8,
+        run_dir=run,
+        overrides=overrides,
+        progress=lines.append,
+        domain_id=domain,
+        on_started=on_started,
     )
-    assert "e-stop is engaged" in str(err)
-    assert took < 12.0  # no 5 s retries
-    assert "e-stop: the robot's e-stop is engaged" in log and "running it again" not in log
+    assert seen.get("released"), "the e-stop was never engaged and released"
+    assert seen["during"] <= 1  # at most the bag being finished when it was engaged
+    assert sum("learning paused" in ln for ln in lines) == 1, lines  # one pause, waited
+    assert any("the interrupted trial runs again" in ln for ln in lines), lines
+    assert [row["valid"] for row in summary["iterations"]] == [4, 4]
+    ref = tmp_path / "uninterrupted"
+    runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=2, seed=8, run_dir=ref,
+        overrides=overrides, progress=None,
+    )  # fmt: skip
+    assert np.array_equal(returns_of(ref), returns_of(run))
 
 
 def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(tmp_path: Path) -> None:

@@ -35,7 +35,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Empty, UInt32
+from std_msgs.msg import Bool, Empty, UInt32
 from std_srvs.srv import Trigger
 
 from psmove_bridge.cartpole import CartPole, CartPoleParams, force_from_gyro
@@ -114,6 +114,10 @@ class BridgeNode(Node):
         self.pub = self.create_publisher(JointState, "cartpole/joint_states", qos)
         self.pub_dropped = self.create_publisher(UInt32, "cartpole/dropped", latched)
         self.create_subscription(Imu, "psmove/imu", self.on_imu, qos)
+        # the robot's e-stop (its latched state): while engaged the virtual cart-pole holds
+        # its state (no Imu is integrated; not counted as drops: nothing is wrong with them)
+        self.estopped = False
+        self.create_subscription(Bool, "/sim/estopped", self.on_estopped, latched)
         self.create_service(Trigger, "cartpole/reset", self.on_reset)
         self.msg = JointState(name=["cart", "pole"])
         self.dropped = 0
@@ -150,7 +154,18 @@ class BridgeNode(Node):
         response.message = "reset: hanging at rest, t = 0"
         return response
 
+    def on_estopped(self, msg: Bool) -> None:
+        if bool(msg.data) != self.estopped:
+            self.estopped = bool(msg.data)
+            self.get_logger().warning(
+                "e-stop engaged: the cart-pole holds, no Imu integrated"
+                if self.estopped
+                else "e-stop released: integrating the Imu again"
+            )
+
     def on_imu(self, msg: Imu) -> None:
+        if self.estopped:
+            return
         av = msg.angular_velocity
         w = (av.x, av.y, av.z)
         t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)

@@ -44,7 +44,7 @@ from rclpy.qos import (
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
 from std_msgs.msg import Bool, Empty, Header, String, UInt32
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_sim_bridge import sim as core
@@ -198,6 +198,9 @@ class SimNode(Node):
         self.pub_estopped = self.create_publisher(Bool, "sim/estopped", latched)
         self.pub_estopped.publish(Bool(data=False))
         self.create_subscription(Bool, "/estop", self.on_estop, latched)
+        # the same as a std_srvs service (ros2 service call /sim/estop std_srvs/srv/SetBool
+        # "{data: true}"): answered once the posture is held
+        self.create_service(SetBool, "sim/estop", self.on_estop_service)
         # the robot description, generated from the MJCF: robot_state_publisher (its
         # robot_description parameter) + RViz or Foxglove draw the arm from joint_states
         self.create_publisher(String, "robot_description", latched).publish(
@@ -349,6 +352,18 @@ class SimNode(Node):
         else:
             self.get_logger().warning("e-stop released (/estop false): commands accepted again")
         self.pub_estopped.publish(Bool(data=engage))
+
+    def on_estop_service(
+        self, request: SetBool.Request, response: SetBool.Response
+    ) -> SetBool.Response:
+        self.on_estop(Bool(data=bool(request.data)))
+        response.success = True
+        response.message = (
+            "e-stop engaged: holding the posture, refusing every command"
+            if request.data
+            else "e-stop released: commands accepted again"
+        )
+        return response
 
     def on_command(self, msg: JointTrajectory) -> None:
         if self.estopped:

@@ -3,7 +3,8 @@
 Publishes ``std_msgs/Bool`` on ``/estop`` (reliable, transient local) and waits until the
 robot reports the requested state on its latched ``/sim/estopped`` (sim_node; a hardware
 driver publishes or remaps it). While engaged, sim_node holds its posture and refuses every
-command, and a running learner stops after its last completed trial (``--resume`` later).
+command, and a running learner pauses; on the release it runs the interrupted trial again
+and goes on.
 Stopping is open to any node on the domain, as an e-stop should be; so is releasing
 (`/estop` false): without DDS-Security nothing tells the two apart (docs/security.md), so
 on a real robot the hardware e-stop stays the one that counts.

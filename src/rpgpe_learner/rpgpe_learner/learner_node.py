@@ -31,14 +31,12 @@ from rclpy.node import Node
 from rpgpe_learner import runner
 from rpgpe_learner.recording import RecordingError
 from rpgpe_learner.ros_backend import (
-    EXIT_ESTOP,
     EXIT_FOREIGN,
     EXIT_HUNG,
     EXIT_INCOMPLETE,
     EXIT_RECORDING,
     BasketballOverRos,
     CartPoleOverRos,
-    EmergencyStop,
     ForeignPublishers,
     NodeHung,
 )
@@ -145,9 +143,13 @@ class LearnerNode(Node):
             step_timeout=float(self.params["ros.step_timeout"]),
             log=self.get_logger().warning,
         )
+        backend: CartPoleOverRos | BasketballOverRos
         if isinstance(task, runner.CartPoleTask):
-            return CartPoleOverRos(task, self, executor, self.run_dir, **kwargs)
-        return BasketballOverRos(task, self, executor, self.run_dir, **kwargs)
+            backend = CartPoleOverRos(task, self, executor, self.run_dir, **kwargs)
+        else:
+            backend = BasketballOverRos(task, self, executor, self.run_dir, **kwargs)
+        backend.link.log = self.progress  # an e-stop pause is shown where rpgpe learn runs
+        return backend
 
     def progress(self, line: str) -> None:
         self.get_logger().info(f"progress: {line}")
@@ -206,10 +208,6 @@ def main(args: list[str] | None = None) -> None:
         )
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 130
-    except EmergencyStop as exc:
-        if node is not None:
-            node.get_logger().error(f"e-stop: {exc}")
-        code = EXIT_ESTOP
     except NodeHung as exc:
         if node is not None:
             node.get_logger().error(f"hung node: {exc}")

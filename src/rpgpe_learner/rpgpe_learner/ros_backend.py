@@ -65,11 +65,6 @@ class TrialStalled(Exception):
     """An awaited message did not come within the watchdog timeout."""
 
 
-class EmergencyStop(RuntimeError):
-    """The robot reports its e-stop engaged (``/sim/estopped`` true): the run stops at once,
-    without retrying the trial; what was completed is recorded and ``--resume`` continues."""
-
-
 class NodeHung(RuntimeError):
     """A node of the run stopped asserting its liveliness (its ``~/heartbeat`` missed the
     lease): its callbacks hang or it is stopped. The run stops after its last completed
@@ -82,8 +77,6 @@ class ForeignPublishers(RuntimeError):
     gone)."""
 
 
-#: learner_node's exit code when the robot's e-stop stopped the run
-EXIT_ESTOP = 3
 #: learner_node's exit code when a bag could not be written (or the disk is nearly full)
 EXIT_RECORDING = 4
 #: learner_node's exit code when foreign publishers on the run's topics stopped the run
@@ -249,6 +242,9 @@ class RosLink:
                 )
             )
         self.estopped = False
+        self.paused_trial = False
+        #: where the pause is reported (the backend sets its log)
+        self.log: Callable[[str], None] | None = None
         self.checked.append(
             node.create_subscription(Bool, ESTOP_STATE_TOPIC, self._on_estop, latched)
         )
@@ -305,13 +301,31 @@ class RosLink:
             )
 
     def check_estop(self) -> None:
-        """Raise :class:`EmergencyStop` while the robot reports its e-stop engaged."""
-        if self.estopped:
-            raise EmergencyStop(
-                f"the robot's e-stop is engaged ({ESTOP_STATE_TOPIC} true): the run stops "
-                "after its last completed trial; release it (rpgpe estop --release) and "
-                "continue with --resume"
-            )
+        """While the robot reports its e-stop engaged: pause (the robot holds; nothing is
+        sent) until it is released, then end the trial it interrupted as invalid
+        (:class:`TrialStalled`; :meth:`take_paused` says it was a pause, so the trial runs
+        again from a reset without using up one of its tries)."""
+        if not self.estopped:
+            return
+        say = self.log or (lambda _m: None)
+        say(
+            f"e-stop engaged ({ESTOP_STATE_TOPIC} true): the robot holds, learning paused; "
+            "release it with rpgpe estop --release"
+        )
+        t0 = time.monotonic()
+        while self.estopped:
+            self.ex.spin_once(timeout_sec=0.05)
+            self.check_alive()  # a node that dies or hangs meanwhile still stops the run
+        say(
+            f"e-stop released after {time.monotonic() - t0:.1f} s: the interrupted trial runs again"
+        )
+        self.paused_trial = True
+        raise TrialStalled("the e-stop was engaged during the trial")
+
+    def take_paused(self) -> bool:
+        """Whether the last trial was ended by an e-stop pause (and forget it)."""
+        paused, self.paused_trial = self.paused_trial, False
+        return paused
 
     def check_publishers(self, publishers: Sequence[Any] = ()) -> None:
         """Raise :class:`ForeignPublishers` unless every topic of the run has at most one
@@ -531,6 +545,7 @@ class _OverRos:
             raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
         self.link, self.run_dir, self.record, self.mode = link, Path(run_dir), record, mode
         self.log = log
+        link.log = log
         self._iteration = 0
         self._rho: tuple[FloatArray, FloatArray] | None = None
         self._trial_ids: list[int] = []
@@ -706,9 +721,14 @@ class CartPoleOverRos(_OverRos):
         psi_window = np.full(b, np.nan)
         self.last_invalid = []
         for i in range(b):
-            for attempt in range(1, self.attempts + 1):
+            attempt = 0
+            while attempt < self.attempts:
+                attempt += 1
                 ep, why, messages = self._trial(params[i : i + 1], explorer)
                 ok = why is None
+                if not ok and self.link.take_paused():  # an e-stop pause: not a failed try
+                    attempt -= 1
+                    continue
                 if ok or attempt == self.attempts:
                     break
                 self._retry_note(iteration, i, why, attempt)
@@ -903,7 +923,9 @@ class BasketballOverRos(_OverRos):
         robot_time = 0.0
         self.last_invalid = []
         for i in range(b):
-            for attempt in range(1, self.attempts + 1):
+            attempt = 0
+            while attempt < self.attempts:
+                attempt += 1
                 why: str | None = None
                 messages: list[tuple[str, int, Any]] = []
                 t_end = 0
@@ -995,6 +1017,9 @@ class BasketballOverRos(_OverRos):
                     why = str(exc)
                 messages += link.stop_recording()
                 ok = why is None
+                if not ok and link.take_paused():  # an e-stop pause: not a failed try
+                    attempt -= 1
+                    continue
                 if ok or attempt == self.attempts:
                     break
                 self._retry_note(iteration, i, why, attempt)

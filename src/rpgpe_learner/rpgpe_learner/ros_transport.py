@@ -229,7 +229,6 @@ def learn_over_ros(
         except NodeDied as exc:
             follower.poll()
             from rpgpe_learner.ros_backend import (
-                EXIT_ESTOP,
                 EXIT_FOREIGN,
                 EXIT_HUNG,
                 EXIT_INCOMPLETE,
@@ -253,12 +252,6 @@ def learn_over_ros(
                     f"foreign publishers stopped the run (ROS_DOMAIN_ID {domain}): "
                     f"{_logged(exc, 'foreign publishers: ')}; then continue with "
                     f"rpgpe learn --resume {run}"
-                ) from None
-            if exc.name == "learner_node" and exc.returncode == EXIT_ESTOP:
-                raise RosTransportError(
-                    "the robot's e-stop is engaged (/sim/estopped true): the run stopped after "
-                    f"its last completed trial; release it (rpgpe estop --release --domain-id "
-                    f"{domain}) and continue with rpgpe learn --resume {run}"
                 ) from None
             if progress is not None:
                 progress(f"rpgpe: node {exc.name!r} died ({exc.returncode}); stopping the others")
