@@ -12,12 +12,22 @@ from rpgpe_learner.runner import make_task
 from rpgpe_learner import ros_backend
 
 
-def _backend(failures: dict[int, int]) -> tuple[Any, list[tuple[int, float, bool]], list[str]]:
-    """A CartPoleOverRos whose trials fail the first ``failures[row]`` times."""
+def _backend(
+    failures: dict[int, int], pauses: dict[int, int] | None = None
+) -> tuple[Any, list[tuple[int, float, bool]], list[str]]:
+    """A CartPoleOverRos whose trials fail the first ``failures[row]`` times (after being
+    interrupted ``pauses[row]`` times by an e-stop pause)."""
     be = object.__new__(ros_backend.CartPoleOverRos)
     finished: list[tuple[int, float, bool]] = []
     logs: list[str] = []
-    ros_backend._OverRos.__init__(be, None, "/tmp", record=False, mode="lockstep", log=logs.append)
+    paused = {"flag": False}
+
+    def take_paused() -> bool:
+        was, paused["flag"] = paused["flag"], False
+        return was
+
+    link = SimpleNamespace(log=None, take_paused=take_paused)
+    ros_backend._OverRos.__init__(be, link, "/tmp", record=False, mode="lockstep", log=logs.append)
     be.task = make_task("cartpole", {"trials": 3})
     tries: dict[float, int] = {}
 
@@ -29,7 +39,11 @@ def _backend(failures: dict[int, int]) -> tuple[Any, list[tuple[int, float, bool
             components=lambda: {"pole": np.array([1.0]), "tracking": np.array([0.0])},
             max_abs_psi_window=np.array([0.1]), k=10,
         )  # fmt: skip
-        stalled = tries[key] <= failures.get(int(key), 0)
+        n_pauses = (pauses or {}).get(int(key), 0)
+        if tries[key] <= n_pauses:  # as RosLink.check_estop ends a trial after a pause
+            paused["flag"] = True
+            return ep, "the e-stop was engaged during the trial", []
+        stalled = tries[key] - n_pauses <= failures.get(int(key), 0)
         return ep, ("step 3: no joint_states within 5.0 s" if stalled else None), []
 
     be._trial = trial
@@ -46,6 +60,17 @@ def test_a_stalled_trial_is_run_again_with_the_same_parameters() -> None:
     assert [f[0] for f in finished] == [0, 1, 2]  # one record and bag per trial
     assert be.retried == 1 and be.last_invalid == []
     assert any("running it again with the same parameters (try 2 of 3)" in m for m in logs)
+
+
+def test_an_estop_pause_does_not_use_up_a_try() -> None:
+    """Two e-stop pauses, then two stalls: the trial still gets its three tries (valid at
+    the third); the pauses are not retries."""
+    be, finished, _ = _backend({1: 2}, pauses={1: 2})
+    params = np.arange(3, dtype=float)[:, None] * np.ones((3, 4))
+    batch = be.run(0, params)
+    assert batch.valid.tolist() == [True, True, True]
+    assert be.retried == 2 and be.last_invalid == []
+    assert [f[0] for f in finished] == [0, 1, 2]  # one record and bag per trial
 
 
 def test_a_trial_that_fails_every_try_is_given_up() -> None:

@@ -20,7 +20,7 @@ from rpgpe_learner import cli, evaluate, recording, runner, video
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def _learn(tmp_path: Path, task: str, **overrides: object) -> Path:
+def _learn(tmp_path: Path, task: str, record: bool = True, **overrides: object) -> Path:
     run = tmp_path / task
     runner.learn(
         task_name=task,
@@ -28,7 +28,7 @@ def _learn(tmp_path: Path, task: str, **overrides: object) -> Path:
         iterations=1,
         seed=11,
         run_dir=run,
-        record=True,
+        record=record,
         overrides=dict(overrides),
         progress=None,
     )
@@ -166,17 +166,7 @@ def test_bad_arguments_are_one_line_and_exit_2(
 ) -> None:
     assert cli.main(["video", str(tmp_path / "missing")]) == 2
     assert "expected the summary of a run" in capsys.readouterr().err
-    run = tmp_path / "cartpole"
-    runner.learn(
-        task_name="cartpole",
-        method="riwpgpe",
-        iterations=1,
-        seed=11,
-        run_dir=run,
-        record=False,
-        overrides={"trials": 2, "recursions": 0},
-        progress=None,
-    )
+    run = _learn(tmp_path, "cartpole", record=False, trials=2, recursions=0)
     cases = [
         (["--out", str(tmp_path / "x.avi")], "ending in .mp4 or .gif"),
         (["--trial", "1"], "--trial: expected with --iteration"),
@@ -198,17 +188,7 @@ def test_a_plain_headless_shell_renders_without_mujoco_gl(tmp_path: Path) -> Non
     import subprocess
     import sys
 
-    run = tmp_path / "cartpole"
-    runner.learn(
-        task_name="cartpole",
-        method="riwpgpe",
-        iterations=1,
-        seed=11,
-        run_dir=run,
-        record=False,
-        overrides={"trials": 2, "recursions": 0, "duration": 0.4},
-        progress=None,
-    )
+    run = _learn(tmp_path, "cartpole", record=False, trials=2, recursions=0, duration=0.4)
     env = {
         k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")
     }
