@@ -123,8 +123,9 @@ def test_a_run_that_fails_in_iteration_0_resumes(
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 2
 
 
+@pytest.mark.parametrize("damage", ["cut in half", "64 bytes flipped", "no metadata.yaml"])
 def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str
 ) -> None:
     run = tmp_path / "r"
     args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
@@ -133,7 +134,15 @@ def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
     episodes = run / "episodes"
     (episodes / ".iter0002_trial00.partial-1-ab" / "iter0002_trial00").mkdir(parents=True)
     bag = episodes / "iter0001_trial01" / "iter0001_trial01.mcap"
-    bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])  # cut in half
+    data = bytearray(bag.read_bytes())
+    if damage == "cut in half":
+        bag.write_bytes(data[: len(data) // 2])
+    elif damage == "64 bytes flipped":  # inside the data section: only the CRCs can tell
+        mid = len(data) // 2
+        data[mid : mid + 64] = bytes(b ^ 0xFF for b in data[mid : mid + 64])
+        bag.write_bytes(bytes(data))
+    else:
+        (bag.parent / "metadata.yaml").unlink()
     capsys.readouterr()
     assert cli.main(["learn", "--resume", str(run), "--iterations", "3"]) == 0
     out = capsys.readouterr().out

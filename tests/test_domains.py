@@ -55,3 +55,27 @@ def test_the_probe_sees_a_node_on_its_domain() -> None:
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_resume_reuses_the_recorded_domain(
+    tmp_path: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run records its ROS_DOMAIN_ID (ros_run.json); --resume without one runs on it."""
+    import json
+    from pathlib import Path
+
+    from rpgpe_learner.ros_transport import ROS_RUN_FILE, learn_over_ros, resume_over_ros
+
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    run = Path(str(tmp_path)) / "r"
+    domain, _ = choose_domain_id()
+    kw = {"task_name": "cartpole", "method": "riwpgpe", "seed": 3, "run_dir": run}
+    learn_over_ros(
+        iterations=1, overrides={"trials": 2, "duration": 0.2}, progress=None, domain_id=domain,
+        **kw,
+    )  # fmt: skip
+    assert json.loads((run / ROS_RUN_FILE).read_text())["domain_id"] == domain
+    lines: list[str] = []
+    summary = resume_over_ros(run, iterations=2, progress=lines.append)
+    assert any(f"ROS_DOMAIN_ID {domain}: recorded in {ROS_RUN_FILE}" in ln for ln in lines), lines
+    assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
