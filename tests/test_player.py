@@ -323,3 +323,53 @@ def test_rejects_bad_arguments(tmp_path: Path) -> None:
         timeout=30,
     )
     assert proc.returncode == 2 and "expected" in proc.stderr
+
+
+def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
+    tmp_path: Path, listener_factory: Any, domain_id: int
+) -> None:
+    """A bag holds everything a tracker needs (the latched camera pose, each frame's
+    camera_info before its images, the flight's end on sim/trial_done): a learned shot
+    recorded in-process, played into a fresh tracker_node (at half pace: DDS does not order
+    messages across topics), gives the crossing the in-process tracker recorded, to the
+    last bit."""
+    import json
+
+    from rpgpe_learner.bringup import Bringup
+
+    from rpgpe_learner import episodes, runner
+
+    learned = Path(__file__).resolve().parents[1] / "results/basketball/runs/riwpgpe_seed0"
+    summary = json.loads((learned / "summary.json").read_text())
+    task = runner.make_task("basketball", summary.get("overrides") or {})
+    mean, std = runner.load_rho(learned)
+    backend = runner.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
+    batch = backend.run(0, mean[None])
+    (bag,) = episodes.record_batch(tmp_path / "run", 0, "basketball", backend, mean[None],
+                                   mean, std, batch)  # fmt: skip
+    ((_, recorded),) = R.read_episode(bag, topics=["/ball/crossing"], raw=True).messages[
+        "/ball/crossing"
+    ]
+    with Bringup(tmp_path, domain_id) as b:
+        b.start("ball_tracker", "tracker_node")
+        b.wait_ready(timeout=40)
+        topic = {"/ball/crossing": R.TOPIC_TYPES["/ball/crossing"]}
+        listener = listener_factory(topic, latched=True)
+        # only what the tracker takes in (the bag's own crossing is what it must find)
+        inputs = ["/stereo/left/pose", "/sim/trial_done", *(
+            f"/stereo/{s}/{t}" for s in ("left", "right") for t in ("camera_info", "image_raw")
+        )]  # fmt: skip
+        proc = start_player(
+            domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1", "--rate", "0.5",
+            "--topics", *inputs,
+        )  # fmt: skip
+        try:
+            listener.wait_for({"/ball/crossing": 1}, timeout_s=60)
+        finally:
+            out = finish(proc, timeout_s=60)
+        b.check_alive()
+    assert proc.returncode == 0, out
+    got = listener.received["/ball/crossing"]
+    assert len(got) == 1, out
+    # the same point and stamp (CDR may differ in trailing padding only)
+    assert got[0][1][: len(recorded)] == bytes(recorded)[: len(got[0][1])]

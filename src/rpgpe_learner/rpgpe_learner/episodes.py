@@ -37,6 +37,7 @@ BASKETBALL_TOPICS = {
         "/stereo/left/pose",
         "/ball/position",
         "/ball/crossing",
+        "/sim/trial_done",
     )
 }
 CARTPOLE_JOINT_NAMES = ("cart", "pole")
@@ -261,4 +262,8 @@ def _write_basketball(path: Path, backend: Any, i: int, record: TrialRecord, sta
         if np.all(np.isfinite(c)):
             tc = _ns(float(c[2]))
             bag.write("/ball/crossing", tc, rec.point_stamped(tc, [c[0], c[1], task.plane_height]))
-        bag.write_trial_record(t_end, record)
+        # the end of the flight, as sim_node announces it (what a replayed tracker_node
+        # extrapolates its crossing on)
+        t_done = _ns(float(log["end_time"][i]))
+        bag.write("/sim/trial_done", t_done, rec.header(t_done, str(log["end_reason"][i])))
+        bag.write_trial_record(max(t_end, t_done), record)

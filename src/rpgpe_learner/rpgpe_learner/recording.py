@@ -107,6 +107,7 @@ TOPIC_TYPES: dict[str, str] = {
     "/stereo/left/pose": "geometry_msgs/msg/PoseStamped",
     "/ball/position": "geometry_msgs/msg/PointStamped",
     "/ball/crossing": "geometry_msgs/msg/PointStamped",
+    "/sim/trial_done": "std_msgs/msg/Header",
     TRIAL_TOPIC: TRIAL_MSGTYPE,
 }
 """The project's topics and their types (a writer may record any subset, or others)."""
@@ -136,6 +137,7 @@ def qos_profile(*, latched: bool = False, depth: int = 10) -> Qos:
 TOPIC_QOS: dict[str, Qos] = {
     "/stereo/left/pose": qos_profile(latched=True, depth=1),
     "/ball/crossing": qos_profile(latched=True, depth=1),
+    "/sim/trial_done": qos_profile(latched=True, depth=1),
     TRIAL_TOPIC: qos_profile(latched=True, depth=100),
 }
 
@@ -596,6 +598,11 @@ def stamp(t_ns: int) -> Any:
 
 def _header(t_ns: int, frame_id: str) -> Any:
     return _Header(stamp=stamp(t_ns), frame_id=frame_id)
+
+
+def header(t_ns: int, frame_id: str) -> Any:
+    """A ``std_msgs/Header`` (e.g. sim_node's ``sim/trial_done``: frame_id the reason)."""
+    return _header(t_ns, frame_id)
 
 
 def _f64(name: str, value: ArrayLike | None, size: int | None = None) -> np.ndarray:

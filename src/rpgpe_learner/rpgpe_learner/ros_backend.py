@@ -875,8 +875,9 @@ class BasketballOverRos(_OverRos):
         from robot_sim_bridge import sim
 
         self.topics = dict(BASKETBALL_TOPICS)
-        if not reset_sim:
+        if not reset_sim:  # no simulator: no /clock, and the driver announces no flight end
             self.topics.pop("/clock")
+            self.topics.pop("/sim/trial_done")
         recorded = {t: v for t, v in self.topics.items() if t != "/joint_commands"}
         decode: dict[str, Any] = {"/joint_states": JointState, "/ball/crossing": PointStamped}
         if reset_sim:

@@ -285,6 +285,7 @@ class BasketballInProcess(_InProcessBackend):
         crossings = np.full((b, 3), np.nan)
         true_crossings = np.full((b, 2), np.nan)  # the simulator's ball, for the tracker's error
         end_time = np.zeros(b)
+        end_reason = ["timeout"] * b  # sim_node's sim/trial_done frame_id
         frames: list[list[Any]] = [[] for _ in range(b)]
         flight_steps = round(task.flight_timeout / task.dt)
         rate = rig.rate_hz
@@ -329,12 +330,15 @@ class BasketballInProcess(_InProcessBackend):
                 self.observer(k, sim)
             if k > k_steps:  # the flight ends when the ball falls below the plane (or timeout)
                 pos, vel = sim.ball_position(), sim.ball_velocity()
-                over = (pos[:, 2] < task.plane_height) & (vel[:, 2] < 0)
+                descended = (pos[:, 2] < task.plane_height) & (vel[:, 2] < 0)
+                over = descended.copy()
                 if k - k_steps >= flight_steps:
                     over[:] = True
                 for i in np.flatnonzero(over & ~done):
                     done[i] = True
                     end_time[i] = k * task.dt
+                    if descended[i]:
+                        end_reason[i] = "descended"
                     z0, z1 = prev_ball[i, 2], pos[i, 2]
                     if z0 >= task.plane_height > z1:  # crossed down during this step
                         a = (z0 - task.plane_height) / (z0 - z1)
@@ -350,6 +354,8 @@ class BasketballInProcess(_InProcessBackend):
             "frames": frames,
             "crossings": crossings,
             "true_crossings": true_crossings,
+            "end_time": end_time,
+            "end_reason": end_reason,
             "plan": plan,
             "q": q_meas,
         }
@@ -381,6 +387,8 @@ class BasketballInProcess(_InProcessBackend):
             "frames": [f for log in logs for f in log["frames"]],
             "crossings": np.concatenate([log["crossings"] for log in logs]),
             "true_crossings": np.concatenate([log["true_crossings"] for log in logs]),
+            "end_time": np.concatenate([log["end_time"] for log in logs]),
+            "end_reason": [r for log in logs for r in log["end_reason"]],
             "plan": BasketballPlan(
                 times=plans[0].times,
                 positions=np.concatenate([p.positions for p in plans]),
