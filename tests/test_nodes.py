@@ -507,6 +507,8 @@ def test_parameters_are_described_and_refuse_changes_on_a_running_node(
             DescribeParameters.Request(names=[name]),
         ).descriptors[0]
         assert desc.read_only and len(desc.description) > 10, (node, name, desc)
+        if name != "ros.mode":  # numbers are declared with their range
+            assert len(desc.floating_point_range) == 1, (node, name, desc)
     # the robot description is latched: a late subscriber still gets the URDF
     from std_msgs.msg import String
 
@@ -729,9 +731,13 @@ def test_a_future_frame_ack_is_dropped_and_counted(tmp_path: Path) -> None:
             "ros.mode:=fast",
             "ros.mode: expected 'lockstep' or 'realtime', got 'fast'",
         ),
-        ("robot_sim_bridge", "sim_node", "settle_time:=-1.0", "settle_time: expected"),
+        ("robot_sim_bridge", "sim_node", "settle_time:=-1.0", "settle_time out of range"),
         ("psmove_bridge", "bridge_node", "ros.max_gap:=-1.0", "ros.max_gap: expected"),
         ("ball_tracker", "tracker_node", "ros.image_qos_depth:=0", "ros.image_qos_depth"),
+        ("robot_sim_bridge", "sim_node", "camera_rate_hz:=0.0", "camera_rate_hz"),
+        ("psmove_bridge", "bridge_node", "pole_length:=-1.0", "pole_length"),
+        ("psmove_bridge", "bridge_node", "gyro_axis:=3", "gyro_axis"),
+        ("ball_tracker", "tracker_node", "min_points:=1", "min_points"),
         ("rpgpe_learner", "learner_node", "run_dir:=''", "run_dir: expected a directory"),
         ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x overrides:=notjson", "overrides:"),
         ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x cartpole.trials:=-3", "trials"),

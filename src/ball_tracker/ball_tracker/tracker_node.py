@@ -28,7 +28,7 @@ import numpy as np
 import rclpy
 import yaml
 from geometry_msgs.msg import PointStamped, PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
@@ -84,10 +84,31 @@ def yaml_comments(path: Path) -> dict[str, str]:
     return out
 
 
-def read_only(description: str) -> ParameterDescriptor:
+def read_only(
+    description: str, value: Any = None, bounds: tuple[float, float] | None = None
+) -> ParameterDescriptor:
     """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
-    file; a change on the running node is refused (rclpy names the read-only parameter)."""
-    return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+    file; a change on the running node is refused (rclpy names the read-only parameter).
+    ``bounds`` (inclusive) become the descriptor's range, which ``ros2 param describe``
+    shows and rclpy enforces on the value given at start-up."""
+    d = ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+    if bounds is not None and isinstance(value, int) and not isinstance(value, bool):
+        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
+    elif bounds is not None:
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(bounds[0]), to_value=float(bounds[1]))
+        ]
+    return d
+
+
+_BIG = 1e9
+#: declared ranges of the tracker's scalar keys (BallTracker checks them too)
+CORE_BOUNDS: dict[str, tuple[float, float]] = {
+    "min_area": (0, 10**8), "plane_height": (-_BIG, _BIG), "min_points": (3, 10**6),
+    "outlier_threshold": (0.0, _BIG), "outlier_sigma": (0.0, _BIG),
+    "max_epipolar_error": (0.0, _BIG), "points_below": (1, 10**6),
+    "flight_tolerance": (0.0, _BIG),
+}  # fmt: skip
 
 
 #: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
@@ -100,9 +121,8 @@ class TrackerNode(Node):
         defaults = {k: v for k, v in core_defaults().items() if not isinstance(v, dict)}
         notes = yaml_comments(CONFIG_FILE)
         for key, value in defaults.items():
-            self.declare_parameter(
-                key, value, read_only(notes.get(key, "config/tracker_node.yaml"))
-            )
+            what = notes.get(key, "config/tracker_node.yaml")
+            self.declare_parameter(key, value, read_only(what, value, CORE_BOUNDS.get(key)))
         for key, value, what in (  # node-level keys (docs/ros_protocol.md)
             [
                 ("image_qos_depth", 200, "depth of the image topics (reliable)"),

@@ -26,7 +26,7 @@ from typing import Any
 import rclpy
 import yaml
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
@@ -67,10 +67,31 @@ def yaml_comments(path: Path) -> dict[str, str]:
     return out
 
 
-def read_only(description: str) -> ParameterDescriptor:
+def read_only(
+    description: str, value: Any = None, bounds: tuple[float, float] | None = None
+) -> ParameterDescriptor:
     """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
-    file; a change on the running node is refused (rclpy names the read-only parameter)."""
-    return ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+    file; a change on the running node is refused (rclpy names the read-only parameter).
+    ``bounds`` (inclusive) become the descriptor's range, which ``ros2 param describe``
+    shows and rclpy enforces on the value given at start-up."""
+    d = ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
+    if bounds is not None and isinstance(value, int) and not isinstance(value, bool):
+        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
+    elif bounds is not None:
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(bounds[0]), to_value=float(bounds[1]))
+        ]
+    return d
+
+
+_BIG = 1e9
+#: declared ranges of the cart-pole's keys (CartPoleParams checks them too)
+CORE_BOUNDS: dict[str, tuple[float, float]] = {
+    "cart_mass": (1e-9, _BIG), "pole_mass": (1e-9, _BIG), "pole_length": (1e-9, _BIG),
+    "gravity": (0.0, _BIG), "cart_friction": (0.0, _BIG), "pole_friction": (0.0, _BIG),
+    "track_half_length": (1e-9, _BIG), "dt": (1e-9, 1.0), "force_limit": (0.0, _BIG),
+    "gyro_gain": (-_BIG, _BIG), "gyro_axis": (0, 2),
+}  # fmt: skip
 
 
 #: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
@@ -98,7 +119,8 @@ class BridgeNode(Node):
         defaults = core_defaults()
         notes = yaml_comments(CONFIG_FILE)
         for key, value in defaults.items():
-            self.declare_parameter(key, value, read_only(notes.get(key, "config/bridge_node.yaml")))
+            what = notes.get(key, "config/bridge_node.yaml")
+            self.declare_parameter(key, value, read_only(what, value, CORE_BOUNDS.get(key)))
         for key, value, what in ROS_PARAMETERS:
             self.declare_parameter(f"ros.{key}", value, read_only(what))
         for key in ("qos_depth", "max_gap", "max_angular_velocity", "max_future"):

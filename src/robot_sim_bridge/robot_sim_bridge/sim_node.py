@@ -100,6 +100,11 @@ def read_only(
 
 
 _BIG = 1e9
+#: declared ranges of the simulator's scalar keys (CBiSim checks them too)
+CORE_BOUNDS: dict[str, tuple[float, float]] = {
+    "settle_time": (0.0, _BIG), "camera_width": (1, 8192), "camera_height": (1, 8192),
+    "camera_rate_hz": (1e-9, 10000.0),
+}  # fmt: skip
 #: sim_node's node-level parameters ``ros.<key>``: (key, default, description, bounds)
 #: (docs/ros_protocol.md; launch/sim_node.launch.xml passes some of them)
 ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
@@ -151,7 +156,8 @@ class SimNode(Node):
         defaults = core.load_params()
         notes = yaml_comments(core.CONFIG_FILE)
         for key, value in defaults.items():  # the core's keys, defaults from config/
-            self.declare_parameter(key, value, read_only(notes.get(key, "config/sim_node.yaml")))
+            what = notes.get(key, "config/sim_node.yaml")
+            self.declare_parameter(key, value, read_only(what, value, CORE_BOUNDS.get(key)))
         for key, value, what, bounds in ROS_PARAMETERS:
             self.declare_parameter(f"ros.{key}", value, read_only(what, value, bounds))
         p = {k: self.get_parameter(k).value for k in defaults}
