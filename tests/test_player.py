@@ -373,3 +373,67 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
     assert len(got) == 1, out
     # the same point and stamp (CDR may differ in trailing padding only)
     assert got[0][1][: len(recorded)] == bytes(recorded)[: len(got[0][1])]
+
+
+def _offer(reliable: bool = True, latched: bool = False, depth: int = 10) -> Any:
+    from rosbags.interfaces import QosReliability
+
+    qos = R.qos_profile(latched=latched, depth=depth)
+    if not reliable:
+        qos = qos._replace(reliability=QosReliability.BEST_EFFORT)
+    return qos
+
+
+@pytest.mark.parametrize(
+    ("offered", "expected"),
+    [
+        ([], (True, False, 1000)),
+        ([_offer()], (True, False, 1000)),
+        ([_offer(reliable=False)], (False, False, 1000)),
+        ([_offer(reliable=False), _offer(reliable=False, depth=5)], (False, False, 1000)),
+        ([_offer(latched=True, depth=1)], (True, True, 1)),
+        ([_offer(latched=True, depth=1), _offer(latched=True, depth=3)], (True, True, 3)),
+        ([_offer(reliable=False, latched=True, depth=2)], (False, True, 2)),
+        # recorded publishers that disagreed: rosbag2's fallback, reliable and volatile
+        ([_offer(reliable=False), _offer()], (True, False, 1000)),
+        ([_offer(latched=True, depth=1), _offer()], (True, False, 1000)),
+    ],
+)
+def test_playback_qos_follows_the_recorded_offers(offered: list[Any], expected: Any) -> None:
+    from rpgpe_learner.player import playback_qos
+
+    assert playback_qos(offered, 1000) == expected
+
+
+def test_a_best_effort_recording_is_played_best_effort(
+    tmp_path: Path, listener_factory: Any, domain_id: int
+) -> None:
+    """A hardware bag whose camera driver offered best effort: the player's publisher offers
+    best effort too (seen through the graph), the reliable /joint_states stays reliable."""
+    from rclpy.qos import ReliabilityPolicy
+
+    bag = tmp_path / "best_effort"
+    topics = {"/psmove/imu": RECORDED["/psmove/imu"], "/joint_states": RECORDED["/joint_states"]}
+    with R.EpisodeWriter(bag, topics=topics, qos={"/psmove/imu": _offer(reliable=False)}) as b:
+        for i in range(100):
+            t = T0_NS + i * 50_000_000
+            b.write("/psmove/imu", t, R.imu(t, [float(i), 0.0, 0.0]))
+            b.write("/joint_states", t, R.joint_state(t, ["a"], [0.0], [0.0]))
+    watcher = listener_factory({})
+    proc = start_player(domain_id, str(bag), "--no-clock")
+    try:
+        seen: dict[str, Any] = {}
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and len(seen) < 2:
+            for topic in topics:
+                for info in watcher.node.get_publishers_info_by_topic(topic):
+                    if info.node_name == "episode_player":
+                        seen[topic] = info.qos_profile.reliability
+            time.sleep(0.05)
+        assert seen == {
+            "/psmove/imu": ReliabilityPolicy.BEST_EFFORT,
+            "/joint_states": ReliabilityPolicy.RELIABLE,
+        }
+    finally:
+        proc.terminate()
+        finish(proc)

@@ -61,6 +61,31 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
     return remaps
 
 
+def playback_qos(offered: Sequence[Any] | None, depth: int) -> tuple[bool, bool, int]:
+    """``(reliable, transient_local, depth)`` to offer for a topic whose recorded publishers
+    offered ``offered`` (rosbag2 ``Qos`` entries of ``offered_qos_profiles``).
+
+    As ``ros2 bag play`` does (rosbag2_transport ``adapt_offer_to_recorded_offers``): when
+    every recorded publisher offered the same reliability and durability, the player offers
+    them too, so best-effort sensor data stays best effort and a latched topic (the camera
+    pose, a ball crossing) reaches subscribers that join after it was played, keeping the
+    recorded depth; with no record, or publishers that disagreed, it offers reliable and
+    volatile. The keep-last depth of a volatile topic is the player's own ``depth``
+    (``--qos-depth``, default 1000 where rosbag2 uses 10: played flat out, a burst must not
+    overwrite messages a subscriber has not taken yet).
+    """
+    from rosbags.interfaces import QosDurability, QosReliability
+
+    if not offered:
+        return True, False, depth
+    first = offered[0]
+    if any(o.reliability != first.reliability or o.durability != first.durability for o in offered):
+        return True, False, depth
+    reliable = first.reliability != QosReliability.BEST_EFFORT
+    latched = first.durability == QosDurability.TRANSIENT_LOCAL
+    return reliable, latched, max(1, max(int(o.depth) for o in offered)) if latched else depth
+
+
 def collect_bags(paths: Sequence[str | Path]) -> list[Path]:
     """Expand each path: a bag directory (has metadata.yaml) or a run directory.
 
@@ -152,21 +177,17 @@ class EpisodePlayer:
         return publisher
 
     def _qos_for(self, offered: list[Any] | None) -> Any:
-        """The player's reliable keep-last QoS, transient local (with the recorded depth)
-        where the recorded publisher offered transient local, as ``ros2 bag play`` does with
-        its recorded QoS: a latched topic (the camera pose, a ball crossing) reaches
-        subscribers that join after it was played."""
-        from rclpy.qos import DurabilityPolicy, QoSProfile
-        from rosbags.interfaces import QosDurability
+        """The QoS this player offers for a topic recorded with ``offered`` (see
+        :func:`playback_qos`), as an rclpy profile."""
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-        if offered and offered[0].durability == QosDurability.TRANSIENT_LOCAL:
-            return QoSProfile(
-                history=self._qos.history,
-                depth=max(1, int(offered[0].depth)),
-                reliability=self._qos.reliability,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL,
-            )
-        return self._qos
+        reliable, latched, depth = playback_qos(offered, self._qos.depth)
+        return QoSProfile(
+            history=self._qos.history,
+            depth=depth,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
 
     def wait_for_subscribers(self, count: int, timeout_s: float) -> bool:
         """Wait until every publisher (and /clock) has ``count`` subscribers."""
@@ -261,7 +282,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         help="seconds to wait for acknowledgements before exiting (default 1)",
     )
-    parser.add_argument("--qos-depth", type=int, default=1000, help="reliable keep-last depth")
+    parser.add_argument(
+        "--qos-depth",
+        type=int,
+        default=1000,
+        help="keep-last depth of volatile topics (default 1000)",
+    )
     return parser
 
 
