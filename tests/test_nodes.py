@@ -742,6 +742,9 @@ def test_a_future_frame_ack_is_dropped_and_counted(tmp_path: Path) -> None:
         ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x overrides:=notjson", "overrides:"),
         ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x cartpole.trials:=-3", "trials"),
         ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x method:=sgd", "method: expected"),
+        ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x iterations:=0", "iterations"),
+        ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x seed:=-1", "seed"),
+        ("rpgpe_learner", "learner_node", "run_dir:=/tmp/x ros.step_timeout:=0.0", "step_timeout"),
     ],
 )
 def test_a_bad_parameter_is_one_line_and_exit_2(

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -55,6 +55,14 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("ros.reset_sim", True),
     ("ros.step_timeout", 5.0),
 )
+#: declared ranges (inclusive) of the learner's scalar keys: ros2 param describe shows them
+#: and a value outside is refused at start-up (one line, exit 2); the task's own keys are
+#: checked by the task (nested keys are dynamically typed, so they carry no range)
+BOUNDS: dict[str, tuple[float, float]] = {
+    "iterations": (1, 1_000_000),
+    "seed": (0, 2**63 - 1),  # numpy's default_rng takes any non-negative integer
+    "ros.step_timeout": (0.01, 3600.0),
+}
 #: descriptions of the parameters (ros2 param describe); all are read once at start-up
 DESCRIPTIONS = {
     "task": "cartpole | basketball",
@@ -80,13 +88,17 @@ class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("learner_node", **kwargs)
         for key, value in PARAMETERS:
-            self.declare_parameter(
-                key,
-                value,
-                ParameterDescriptor(
-                    description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
-                ),
+            descriptor = ParameterDescriptor(
+                description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
             )
+            low, high = BOUNDS.get(key, (None, None))
+            if isinstance(value, int) and low is not None:
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
+            elif isinstance(value, float) and low is not None:
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=low, to_value=high)
+                ]
+            self.declare_parameter(key, value, descriptor)
         # task parameters as nested keys of a params file (cartpole.trials: 3); read-only,
         # no default (the task's own defaults apply); `overrides` (--set) wins over them
         nested: dict[str, dict[str, Any]] = {}
