@@ -91,12 +91,13 @@ class LearnerNode(Node):
             descriptor = ParameterDescriptor(
                 description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
             )
-            low, high = BOUNDS.get(key, (None, None))
-            if isinstance(value, int) and low is not None:
-                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high))]
-            elif isinstance(value, float) and low is not None:
+            bounds = BOUNDS.get(key)
+            if bounds is not None and isinstance(value, int):
+                low, high = int(bounds[0]), int(bounds[1])
+                descriptor.integer_range = [IntegerRange(from_value=low, to_value=high)]
+            elif bounds is not None:
                 descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=low, to_value=high)
+                    FloatingPointRange(from_value=bounds[0], to_value=bounds[1])
                 ]
             self.declare_parameter(key, value, descriptor)
         # task parameters as nested keys of a params file (cartpole.trials: 3); read-only,
