@@ -210,6 +210,93 @@ def test_sim_node_never_lets_a_bad_command_into_the_simulator(sim: Any, command:
             assert not accepted  # a position beyond a joint's range is refused, not clamped
 
 
+@SETTINGS
+@given(
+    st.integers(-1, 10**12),
+    st.lists(st.tuples(int32, uint32), min_size=1, max_size=6),
+)
+def test_sim_node_takes_only_acks_of_published_frames(
+    sim: Any, last_frame_ns: int, acks: list[tuple[int, int]]
+) -> None:
+    """``ball/frame_ack`` with any stamp (negative seconds, nanoseconds past 1e9): never
+    raises; an ack of a frame not yet published is dropped and counted, any other one
+    moves the acknowledged stamp to the newest acknowledged, never past the last frame."""
+    from std_msgs.msg import Header
+    from std_srvs.srv import Trigger
+
+    sim.on_reset(Trigger.Request(), Trigger.Response())
+    sim.last_frame_ns = last_frame_ns  # as if the frames up to it were published
+    for sec, nanosec in acks:
+        before, dropped = sim.acked_ns, sim.dropped
+        msg = Header()
+        msg.stamp.sec, msg.stamp.nanosec = sec, nanosec
+        sim.on_ack(msg)
+        t_ns = sec * 1_000_000_000 + nanosec
+        if t_ns > last_frame_ns:
+            assert sim.dropped == dropped + 1 and sim.acked_ns == before
+        else:
+            assert sim.dropped == dropped and sim.acked_ns == max(before, t_ns)
+        assert sim.acked_ns <= last_frame_ns
+
+
+@SETTINGS
+@given(
+    st.lists(
+        st.one_of(
+            st.tuples(st.sampled_from(["topic", "service"]), st.booleans()),
+            st.tuples(st.just("command"), st.floats(-0.5, 0.5)),
+        ),
+        min_size=1,
+        max_size=10,
+    )
+)
+def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> None:
+    """Any sequence of ``/estop`` messages, ``sim/estop`` calls and valid commands: the
+    node is stopped exactly when the last e-stop said so; ``sim/estopped`` announces each
+    change once, with its value; while stopped every command is dropped and counted and
+    the targets stay the held posture; once released a command is used again."""
+    from std_msgs.msg import Bool
+    from std_srvs.srv import SetBool, Trigger
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    sim.on_estop(Bool(data=False))
+    sim.on_reset(Trigger.Request(), Trigger.Response())
+    announced = _Capture()
+    real = sim.pub_estopped
+    sim.pub_estopped = announced
+    try:
+        stopped = False
+        expected_announcements: list[bool] = []
+        for kind, value in events:
+            if kind == "topic":
+                sim.on_estop(Bool(data=value))
+            elif kind == "service":
+                response = sim.on_estop_service(SetBool.Request(data=value), SetBool.Response())
+                assert response.success
+            if kind != "command":
+                if value != stopped:
+                    expected_announcements.append(value)
+                stopped = value
+                assert sim.estopped == stopped
+                continue
+            held = [a.copy() for a in sim.sim.targets()]
+            dropped = sim.dropped
+            msg = JointTrajectory(joint_names=["r_elbow"])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(sim.k * 2_000_000, 10**9)
+            msg.points.append(JointTrajectoryPoint(positions=[1.0 + value], velocities=[0.0]))
+            sim.on_command(msg)
+            if stopped:
+                assert sim.dropped == dropped + 1
+                for a, b in zip(sim.sim.targets(), held, strict=True):
+                    assert np.array_equal(a, b)
+            else:
+                assert sim.dropped == dropped, "a valid command was refused after the release"
+        assert [m.data for m in announced.sent] == expected_announcements
+    finally:
+        sim.pub_estopped = real
+        sim.on_estop(Bool(data=False))
+
+
 # ------------------------------------------------------------------------- bag reader
 
 
