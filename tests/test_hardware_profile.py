@@ -137,3 +137,44 @@ def test_learner_runs_against_standin_drivers(
     assert ep.trial_record.valid
     stamps = [t for t, _ in ep.messages["/joint_states"]]
     assert stamps[0] > 1_000_000_000 * 1_000_000  # wall-clock stamps (after 2001)
+
+
+def test_a_nan_from_the_driver_reruns_the_trial_and_the_run_completes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A bad state over DDS from the real-time driver into the running learner: the joint
+    state after the 150th command (in the second trial) has a NaN position. The learner
+    refuses it (never used, counted), runs that trial again with the same parameters, and
+    the run completes with every trial valid and finite."""
+    domain = 91 + (os.getpid() + 5) % 10
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = workspace_environment(DEFAULT_INSTALL_DIR)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    with open(tmp_path / "standin.log", "wb") as log:
+        driver = subprocess.Popen(
+            [sys.executable, str(STANDIN), "--nan-after", "150"],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            summary = learn_over_ros(
+                task_name="cartpole", method="riwpgpe", iterations=1, seed=0,
+                run_dir=tmp_path / "run", overrides={"trials": 2, "duration": 0.2},
+                progress=None, profile="hardware", domain_id=domain,
+            )  # fmt: skip
+        finally:
+            driver.terminate()
+            driver.wait(timeout=10)
+    row = summary["iterations"][0]
+    assert row["valid"] == 2 and np.isfinite(row["mean_return"]), row
+    text = (tmp_path / "run" / "logs" / "learner_node.log").read_text()
+    assert "trial 1 of iteration 0 invalid: /joint_states: input rejected: expected finite" in (
+        text
+    ), text[-2000:]
+    assert "running it again with the same parameters" in text
+    for path in R.list_episodes(tmp_path / "run"):
+        ep = R.read_episode(path)
+        assert ep.trial_record.valid and np.isfinite(ep.trial_record.ret)
+        for _, msg in ep.messages["/joint_states"]:
+            assert np.all(np.isfinite(msg.position))  # the refused message is not recorded

@@ -10,12 +10,16 @@ Its model is its own and trivial (it does not import the simulator): every joint
 its target with a first-order lag, ``q' = qd_des + (q_des - q) / tau``, and the PS Move
 pitch rate is minus the left shoulder-pitch plus elbow velocity (flexion pitches it down).
 
-    .venv/bin/python tools/standin_driver.py [--rate 500] [--tau 0.05]
+    .venv/bin/python tools/standin_driver.py [--rate 500] [--tau 0.05] [--nan-after N]
+
+``--nan-after N`` injects a driver fault for the tests: the joint state published after
+the N-th command carries a NaN position (once).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import rclpy
@@ -35,7 +39,7 @@ HOME = [0.0, 0.3, 0.1, 0.0, 1.3, 0.0, 0.0, 0.0, 0.18, -0.19, -0.12, 0.97, -1.33,
 
 
 class StandinDriver(Node):
-    def __init__(self, rate: float, tau: float) -> None:
+    def __init__(self, rate: float, tau: float, nan_after: int = 0) -> None:
         super().__init__("standin_driver", enable_rosout=False, start_parameter_services=False)
         self.dt, self.tau = 1.0 / rate, tau
         self.q, self.qd = list(HOME), [0.0] * len(JOINTS)
@@ -52,10 +56,12 @@ class StandinDriver(Node):
         self.imu.orientation_covariance[0] = -1.0
         self.imu.linear_acceleration_covariance[0] = -1.0
         self.ticks = 0
+        self.commands, self.nan_after = 0, nan_after
         self.create_timer(self.dt, self.on_tick)
         print(f"standin_driver ready: {rate:g} Hz, tau {tau} s", flush=True)
 
     def on_command(self, msg: JointTrajectory) -> None:
+        self.commands += 1
         idx = [self.index[n] for n in msg.joint_names if n in self.index]
         if len(idx) != len(msg.joint_names) or not msg.points:
             return
@@ -87,6 +93,9 @@ class StandinDriver(Node):
         js = self.js
         js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
         js.position, js.velocity, js.effort = self.q, self.qd, [0.0] * len(JOINTS)
+        if self.nan_after and self.commands >= self.nan_after:
+            self.nan_after = 0  # once
+            js.position = [math.nan, *self.q[1:]]
         self.pub_js.publish(js)
         self.ticks += 1
 
@@ -95,13 +104,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rate", type=float, default=500.0, help="Hz (wall clock)")
     parser.add_argument("--tau", type=float, default=0.05, help="s, joint lag")
+    parser.add_argument(
+        "--nan-after", type=int, default=0, help="fault: one NaN position after N commands"
+    )
     args, ros_args = parser.parse_known_args()
     rclpy.init(args=ros_args)
     from rclpy.experimental import EventsExecutor
 
     node = None
     try:
-        node = StandinDriver(args.rate, args.tau)
+        node = StandinDriver(args.rate, args.tau, args.nan_after)
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok():
