@@ -386,6 +386,37 @@ def test_a_killed_tracker_node_loses_no_shot(tmp_path: Path) -> None:
     assert died.name == "tracker_node" and died.returncode == -signal.SIGKILL
 
 
+def test_a_disk_filled_mid_run_stops_the_run_over_ros_and_it_resumes(tmp_path: Path) -> None:
+    """The run directory on a real 96 MiB tmpfs; once trial (1, 1)'s bag exists another
+    process takes all but 2 MiB of it. learner_node's free-space check before the next
+    iteration stops it (exit 4), rpgpe says so in one message naming the fix; once the
+    space is back, --resume over ROS completes the run bit-identical to an uninterrupted
+    one, no completed trial lost."""
+    from rpgpe_learner.ros_transport import RosTransportError
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    mount = ["mount", "-t", "tmpfs", "-o", "size=96m", "tmpfs", str(mnt)]
+    if os.geteuid() != 0 or subprocess.run(mount, capture_output=True).returncode != 0:
+        pytest.skip("needs to mount a small tmpfs (root)")
+    filler = mnt / "filler"
+
+    def fill(b: Bringup) -> None:
+        free = os.statvfs(mnt).f_bavail * os.statvfs(mnt).f_frsize
+        with open(filler, "wb") as f:
+            f.write(b"\0" * max(0, free - 2 * 1024 * 1024))
+
+    try:
+        err, _, log = _interrupted_then_resumed(
+            mnt, 16, fill, RosTransportError, after=lambda: filler.unlink()
+        )
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+    assert "recording stopped the run" in str(err) and "free some space" in str(err), err
+    assert "rpgpe learn --resume" in str(err)
+    assert "Traceback" not in log
+
+
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
     """SIGSTOP of sim_node (alive, but every trial would wait for it): the learner sees its
     heartbeat's liveliness lease (1 s) expire, or the supervisor its stopped state (2 s
