@@ -9,6 +9,7 @@ bit for bit; the others are shortened with overrides to keep the file fast.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -488,30 +489,54 @@ def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -
     assert np.array_equal(returns_of(ref), returns_of(run))
 
 
-def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(tmp_path: Path) -> None:
-    """A stray node joins the run's domain with a publisher on a state topic mid-run: the
-    learner names it and stops after its last completed trial (its messages could not be
-    told from the run's own), and --resume completes the run once it is gone."""
+@pytest.mark.parametrize(
+    ("topic", "flood", "owner"),
+    [("/cartpole/joint_states", False, "/bridge_node"), ("/joint_commands", True, "/learner_node")],
+)
+def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
+    tmp_path: Path, topic: str, flood: bool, owner: str
+) -> None:
+    """A stray node joins the run's domain with a publisher on a state topic mid-run, or
+    floods the command topic with NaN commands as fast as it can: the learner names it and
+    stops after its last completed trial (its messages could not be told from the run's
+    own), sim_node takes none of the flood, and --resume completes the run once it is
+    gone, bit-identical to an uninterrupted run."""
     from rpgpe_learner.ros_transport import RosTransportError
     from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     domain = new_domain()
     stray: list[Any] = []
+    sent = {"n": 0}
 
     def join(_: Bringup) -> None:
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=domain)
         node = rclpy.create_node("stray_node", context=ctx)
-        pub = node.create_publisher(JointState, "/cartpole/joint_states", 10)
+        cls = JointTrajectory if flood else JointState
+        pub = node.create_publisher(cls, topic, 10)
         stray.append((ctx, node, pub))  # kept alive until after()
+        bad = JointTrajectory(joint_names=["l_shoulder_pitch", "l_elbow"])
+        bad.points.append(JointTrajectoryPoint(positions=[math.nan, 1e6], velocities=[0.0, 0.0]))
         deadline = time.monotonic() + 20  # until it has discovered the run's nodes, or the
         while time.monotonic() < deadline:  # run has already stopped (after() shut it down)
             try:
-                if "bridge_node" in node.get_node_names():
+                if flood:
+                    for _ in range(200):
+                        pub.publish(bad)
+                        sent["n"] += 1
+                elif "bridge_node" in node.get_node_names():
                     break
             except Exception:  # rclpy's RCLError: the context was shut down by after()
                 break
-            time.sleep(0.05)
+            time.sleep(0.05 if not flood else 0.0)
+
+    sim_log: list[str] = []
+
+    def leave() -> None:
+        for ctx, _, _ in stray:
+            ctx.try_shutdown()
+        sim_log.append((tmp_path / "interrupted" / "logs" / "sim_node.log").read_text())
 
     err, took, log = _interrupted_then_resumed(
         tmp_path,
@@ -520,14 +545,20 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(tmp_path: Pa
         RosTransportError,
         domain,
         at=(0, 0),
-        after=lambda: [ctx.try_shutdown() for ctx, _, _ in stray],
+        after=leave,
         duration=1.0,  # 12 trials of about 0.5 s: seconds for the learner's discovery
     )
     msg = str(err)  # shown whole on failure (pytest shortens the repr of a long string)
     assert "foreign publishers stopped the run" in msg, msg
-    assert "/cartpole/joint_states has 2 publishers (/bridge_node, /stray_node)" in msg, msg
-    assert "--resume" in msg and "running it again" not in log
+    assert f"{topic} has 2 publishers ({owner}, /stray_node)" in msg, msg
+    assert "--resume" in msg
     assert took < 12.0
+    if flood:
+        assert sent["n"] > 1000, sent
+        text = sim_log[0]  # the interrupted run's (the resume writes a new one)
+        assert "2 publishers" in text and "holding posture" in text, text[-2000:]
+    else:
+        assert "running it again" not in log
 
 
 # ---------------------------------------------------------------------------- basketball
