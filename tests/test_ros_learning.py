@@ -418,6 +418,71 @@ def test_a_disk_filled_mid_run_stops_the_run_over_ros_and_it_resumes(tmp_path: P
     assert "Traceback" not in log
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    kids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(entry.name))
+    return kids
+
+
+def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: Path) -> None:
+    """The user's own `rpgpe learn --transport ros` process is SIGKILLed mid-run (no
+    handler runs): its three nodes die with it (the kernel's parent-death signal), no node
+    is left on the domain, and `rpgpe learn --resume` completes the run bit-identical to an
+    uninterrupted one, no completed trial lost or re-run."""
+    run = tmp_path / "run"
+    overrides = {"trials": 4, "duration": 0.3}
+    sets = [a for k, v in overrides.items() for a in ("--set", f"{k}={v}")]
+    cmd = [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--transport", "ros",
+           "--iterations", "3", "--seed", "18", "--run-dir", str(run), "--quiet",
+           "--domain-id", str(new_domain()), *sets]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        target = R.episode_path(run, 1, 1)
+        deadline = time.monotonic() + 120
+        while not target.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.005)
+        assert target.exists(), "the run never reached trial (1, 1)"
+        nodes = _children(proc.pid)
+        assert len(nodes) == 3, nodes  # sim_node, bridge_node, learner_node
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(Path(f"/proc/{n}").exists() for n in nodes):
+        time.sleep(0.05)
+    left = [n for n in nodes if Path(f"/proc/{n}").exists()]
+    for n in left:
+        os.kill(n, signal.SIGKILL)
+    assert not left, "nodes outlived the SIGKILLed rpgpe"
+    before = {(r.iteration, r.trial): r for r in R.read_run(run)}
+    assert (1, 1) in before and len(before) < 12
+    out = subprocess.run(
+        [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--resume", str(run), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    after = {(r.iteration, r.trial): r for r in R.read_run(run)}
+    assert len(after) == 12
+    for key, record in before.items():
+        assert after[key] == record
+    ref = tmp_path / "uninterrupted"
+    runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=3, seed=18, run_dir=ref,
+        overrides=overrides, progress=None,
+    )  # fmt: skip
+    assert np.array_equal(returns_of(ref), returns_of(run))
+
+
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
     """SIGSTOP of sim_node (alive, but every trial would wait for it): the learner sees its
     heartbeat's liveliness lease (1 s) expire, or the supervisor its stopped state (2 s
