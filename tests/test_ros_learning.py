@@ -349,11 +349,15 @@ def _interrupted_then_resumed(
     return raised.value, took, log
 
 
-def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path) -> None:
+@pytest.mark.parametrize("at", [(1, 1), (0, 0)])
+def test_killed_learner_resumes_without_losing_a_trial(tmp_path: Path, at: tuple[int, int]) -> None:
+    """SIGKILL of learner_node mid-run, or in iteration 0 right after its first bag: the
+    run directory resumes like any other, bit-identical to an uninterrupted run."""
+
     def kill(b: Bringup) -> None:
         os.kill(b.nodes["learner_node"].pid, signal.SIGKILL)
 
-    died, _, _ = _interrupted_then_resumed(tmp_path, 5, kill, NodeDied)
+    died, _, _ = _interrupted_then_resumed(tmp_path, 5, kill, NodeDied, at=at)
     assert isinstance(died, NodeDied)
     assert died.name == "learner_node" and died.returncode == -signal.SIGKILL
 
