@@ -31,6 +31,15 @@ STANDIN = Path(__file__).resolve().parents[1] / "tools" / "standin_driver.py"
 IGNORED = {"/rosout", "/parameter_events"}
 
 
+def _hardware_run(run: Path, domain: int) -> dict:
+    """One iteration of two 0.2 s cart-pole trials over the hardware profile."""
+    return learn_over_ros(
+        task_name="cartpole", method="riwpgpe", iterations=1, seed=0, run_dir=run,
+        overrides={"trials": 2, "duration": 0.2}, progress=None, profile="hardware",
+        domain_id=domain,
+    )  # fmt: skip
+
+
 def test_profile_documents_the_drivers_and_real_time_mode() -> None:
     hw = hardware_profile()
     learner = hw["learner_node"]
@@ -104,11 +113,7 @@ def test_learner_runs_against_standin_drivers(
         th = threading.Thread(target=spinner, daemon=True)
         th.start()
         try:
-            summary = learn_over_ros(
-                task_name="cartpole", method="riwpgpe", iterations=1, seed=0,
-                run_dir=tmp_path / "run", overrides={"trials": 2, "duration": 0.2},
-                progress=None, profile="hardware", domain_id=domain,
-            )  # fmt: skip
+            summary = _hardware_run(tmp_path / "run", domain)
             time.sleep(0.5)
         finally:
             spin["stop"] = True
@@ -158,11 +163,7 @@ def test_a_nan_from_the_driver_reruns_the_trial_and_the_run_completes(
             stderr=subprocess.STDOUT,
         )
         try:
-            summary = learn_over_ros(
-                task_name="cartpole", method="riwpgpe", iterations=1, seed=0,
-                run_dir=tmp_path / "run", overrides={"trials": 2, "duration": 0.2},
-                progress=None, profile="hardware", domain_id=domain,
-            )  # fmt: skip
+            summary = _hardware_run(tmp_path / "run", domain)
         finally:
             driver.terminate()
             driver.wait(timeout=10)

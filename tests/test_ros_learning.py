@@ -268,6 +268,19 @@ def test_a_ros_recorded_bag_replays_its_messages(
         assert a[: len(b)] == b[: len(a)]
 
 
+def assert_as_uninterrupted(
+    tmp_path: Path, run: Path, seed: int, iterations: int, overrides: dict[str, Any],
+    task: str = "cartpole",
+) -> None:  # fmt: skip
+    """``run``'s returns equal those of an uninterrupted in-process run of the same set-up."""
+    ref = tmp_path / "uninterrupted"
+    runner.learn(
+        task_name=task, method="riwpgpe", iterations=iterations, seed=seed, run_dir=ref,
+        overrides=overrides, progress=None,
+    )  # fmt: skip
+    assert np.array_equal(returns_of(ref), returns_of(run))
+
+
 def _interrupted_then_resumed(
     tmp_path: Path,
     seed: int,
@@ -335,17 +348,7 @@ def _interrupted_then_resumed(
     assert len(after) == iterations * trials
     for key, record in before.items():  # no completed trial lost or re-run
         assert after[key] == record
-    ref = tmp_path / "uninterrupted"
-    runner.learn(
-        task_name=task,
-        method="riwpgpe",
-        iterations=iterations,
-        seed=seed,
-        run_dir=ref,
-        overrides=overrides,
-        progress=None,
-    )
-    assert np.array_equal(returns_of(ref), returns_of(run))
+    assert_as_uninterrupted(tmp_path, run, seed, iterations, overrides, task)
     return raised.value, took, log
 
 
@@ -479,12 +482,7 @@ def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: P
     assert len(after) == 12
     for key, record in before.items():
         assert after[key] == record
-    ref = tmp_path / "uninterrupted"
-    runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=3, seed=18, run_dir=ref,
-        overrides=overrides, progress=None,
-    )  # fmt: skip
-    assert np.array_equal(returns_of(ref), returns_of(run))
+    assert_as_uninterrupted(tmp_path, run, 18, 3, overrides)
 
 
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
@@ -550,12 +548,7 @@ def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -
     assert sum("learning paused" in ln for ln in lines) == 1, lines  # one pause, waited
     assert any("the interrupted trial runs again" in ln for ln in lines), lines
     assert [row["valid"] for row in summary["iterations"]] == [4, 4]
-    ref = tmp_path / "uninterrupted"
-    runner.learn(
-        task_name="cartpole", method="riwpgpe", iterations=2, seed=8, run_dir=ref,
-        overrides=overrides, progress=None,
-    )  # fmt: skip
-    assert np.array_equal(returns_of(ref), returns_of(run))
+    assert_as_uninterrupted(tmp_path, run, 8, 2, overrides)
 
 
 @pytest.mark.parametrize(
