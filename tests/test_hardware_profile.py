@@ -54,6 +54,17 @@ def test_profile_documents_the_drivers_and_real_time_mode() -> None:
     assert "/stereo/left/image_raw" in drivers["stereo_driver"]["publishes"]
 
 
+def test_the_driver_limits_of_the_profile_are_sim_nodes() -> None:
+    """The limits hardware.yaml asks of a real robot driver are the ones sim_node enforces
+    (its defaults), so the two contracts cannot drift apart."""
+    from robot_sim_bridge.sim_node import ROS_PARAMETERS
+
+    defaults = {key: value for key, value, _, _ in ROS_PARAMETERS}
+    limits = hardware_profile()["drivers"]["robot_driver"]["limits"]
+    assert set(limits) == {"max_velocity", "command_timeout"}
+    assert {k: defaults[k] for k in limits} == limits
+
+
 def test_learner_runs_against_standin_drivers(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -673,6 +673,59 @@ def test_in_real_time_a_trajectory_keeps_its_times_and_a_new_one_replaces_it(
             L.close()
 
 
+@pytest.mark.parametrize("timeout", [0.02, 0.0])
+def test_in_real_time_the_command_watchdog_holds_when_commands_stop(
+    tmp_path: Path, timeout: float
+) -> None:
+    """Real time, one set-point far from the arm (the elbow 0.6 rad away) and then no
+    more commands: with ros.command_timeout 0.02 s the watchdog holds the posture where the
+    arm is 0.02 s later (it stays there, short of the target, and says so in its log); with
+    the watchdog off (0) the arm goes on to the target. Times are sim time (stamps)."""
+    dom = domain_id()
+    params = {"ros.mode": "realtime", "ros.command_timeout": timeout}
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params=params)
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            js: dict[int, JointState] = {}
+            L.node.create_subscription(
+                JointState,
+                "/joint_states",
+                lambda m: js.update({ns(m.header.stamp): m}),
+                QoSProfile(depth=2000),
+            )
+            assert L.spin_until(lambda: len(js) > 50, 20.0)
+
+            def elbow(t: int) -> float:
+                m = js[min(js, key=lambda k: abs(k - t))]
+                return float(m.position[m.name.index("r_elbow")])
+
+            k0 = max(js)
+            start = elbow(k0)
+            target = start - 0.6
+            msg = JointTrajectory(joint_names=["r_elbow"])
+            msg.points.append(JointTrajectoryPoint(positions=[target], velocities=[0.0]))
+            L.cmd.publish(msg)
+            assert L.spin_until(lambda: max(js) >= k0 + 750 * DT_NS, 20.0)  # 1.5 s
+            moved = [t for t in js if t > k0 and abs(elbow(t) - start) > 0.01]
+            assert moved, "the set-point was never executed"
+            t_move = min(moved)  # its reception, within a few steps
+            late = [elbow(t) for t in js if t > t_move + 600 * DT_NS]
+            log = (tmp_path / "logs" / "sim_node.log").read_text()
+            if timeout > 0:
+                held = elbow(t_move + 100 * DT_NS)  # 0.2 s on: held since about 0.02 s
+                assert abs(held - target) > 0.1, (start, held, target)
+                assert max(abs(q - held) for q in late) < 0.01
+                assert "no command for 0.020 s (ros.command_timeout): holding" in log
+            else:
+                assert max(abs(q - target) for q in late) < 0.03
+                assert "(ros.command_timeout): holding" not in log
+            b.check_alive()
+        finally:
+            L.close()
+
+
 def test_realtime_sim_node_runs_with_use_sim_time(tmp_path: Path) -> None:
     """use_sim_time:=true on the real-time sim: its tick runs on the steady clock (it is the
     source of /clock), so it steps and publishes instead of waiting for itself."""

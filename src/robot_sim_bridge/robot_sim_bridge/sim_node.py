@@ -132,6 +132,13 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
     ),
     ("joint_tolerance", 1e-6, "rad beyond the joint range still accepted", (0.0, 1.0)),
     (
+        "command_timeout",
+        0.2,
+        "s (real time): no new command this long after the last set-point or the end of a "
+        "trajectory, and the posture is held with zero velocity until the next one; 0: off",
+        (0.0, _BIG),
+    ),
+    (
         "max_velocity",
         20.0,
         "rad/s: commanded or implied joint speeds above it "
@@ -168,6 +175,9 @@ class SimNode(Node):
         self.flight_timeout = float(self.get_parameter("ros.flight_timeout").value)
         self.plane_height = float(self.get_parameter("ros.plane_height").value)
         self.ack_timeout = float(self.get_parameter("ros.ack_timeout").value)
+        timeout = float(self.get_parameter("ros.command_timeout").value)
+        #: control steps without a command before the watchdog holds (real time only)
+        self.timeout_steps = round(timeout / core.CONTROL_PERIOD) if timeout > 0 else math.inf
         self.tol = float(self.get_parameter("ros.joint_tolerance").value)
         self.max_velocity = float(self.get_parameter("ros.max_velocity").value)
         if not self.max_velocity > 0:
@@ -291,6 +301,7 @@ class SimNode(Node):
             self.rig.reset()
         self.k = 0
         self.plan = None
+        self.stale_at: float = math.inf  # step at which the command watchdog holds
         self.flight_start = 0
         self.acked_ns = -1
         self.last_frame_ns = -1  # stamp of the last stereo pair published since the reset
@@ -313,9 +324,7 @@ class SimNode(Node):
             else []
         )
         if found and not self._commanders:
-            self.plan = None
-            q = self.sim.qpos()
-            self.sim.command(q, np.zeros_like(q), list(core.JOINT_NAMES))
+            self.hold_posture()
             self.get_logger().error(
                 f"{len(found)} publishers on {self.sub_cmd.topic_name} ({', '.join(found)}): "
                 "holding the posture and refusing every command until one is left"
@@ -348,9 +357,7 @@ class SimNode(Node):
             return
         self.estopped = engage
         if engage:
-            self.plan = None  # a trajectory being executed stops where it is
-            q = self.sim.qpos()
-            self.sim.command(q, np.zeros_like(q), list(core.JOINT_NAMES))
+            self.hold_posture()  # a trajectory being executed stops where it is
             self.get_logger().error(
                 "E-STOP engaged (/estop true): holding the posture, refusing every command "
                 "until /estop false"
@@ -358,6 +365,14 @@ class SimNode(Node):
         else:
             self.get_logger().warning("e-stop released (/estop false): commands accepted again")
         self.pub_estopped.publish(Bool(data=engage))
+
+    def hold_posture(self) -> None:
+        """Stop where the robot is: a trajectory being executed is dropped and every joint
+        holds its present position with zero velocity."""
+        self.plan = None
+        self.stale_at = math.inf
+        q = self.sim.qpos()
+        self.sim.command(q, np.zeros_like(q), list(core.JOINT_NAMES))
 
     def on_estop_service(
         self, request: SetBool.Request, response: SetBool.Response
@@ -402,6 +417,8 @@ class SimNode(Node):
             self.sim.command(pt.positions, pt.velocities or None, msg.joint_names)
             if self.mode == "lockstep":
                 self.advance()
+            else:  # a set-point stream: the next one is due within ros.command_timeout
+                self.stale_at = self.k + self.timeout_steps
         else:  # a whole trajectory: its points at their time_from_start (plan_step)
             self.plan = msg
             self.plan_start = self.k
@@ -432,8 +449,17 @@ class SimNode(Node):
     def on_tick(self) -> None:  # real time: 500 Hz by the wall clock
         if self.plan is not None:
             self.plan_step()
-        else:
-            self.advance()
+            if self.plan is None:  # the trajectory is over: the watchdog counts from here
+                self.stale_at = self.k + self.timeout_steps
+            return
+        if self.k >= self.stale_at:  # the command watchdog (joint_trajectory_controller's
+            self.hold_posture()  # cmd_timeout): commands stopped, hold where it is
+            self.get_logger().warning(
+                f"no command for {self.timeout_steps * core.CONTROL_PERIOD:.3f} s "
+                "(ros.command_timeout): holding the posture, zero velocity, until the next",
+                throttle_duration_sec=5.0,
+            )
+        self.advance()
 
     # ---------------------------------------------------------------- stepping
     def advance(self) -> int | None:

@@ -37,6 +37,19 @@ hardware:
       subscribes:
         /joint_commands: trajectory_msgs/msg/JointTrajectory  # one point: hold it;
                                                     # several: execute at time_from_start
+      # What the driver must enforce where commands enter the robot, as sim_node does in
+      # simulation (the values are sim_node's defaults; tests/test_hardware_profile.py
+      # keeps them equal): refuse (never clamp silently, log naming the limit) a position
+      # outside a joint's range (docs/robot_model.md) or a commanded or implied joint speed
+      # above max_velocity; saturate torques at each actuator's limit; hold the present
+      # posture with zero velocity when no new command came for command_timeout seconds
+      # after the last set-point or a trajectory's end (joint_trajectory_controller's
+      # cmd_timeout). E-stop (recommended; the stand-in driver has none): on /estop
+      # (std_msgs/Bool) true hold and refuse every command until /estop false, and publish
+      # the state latched on sim/estopped, which the learner pauses on.
+      limits:
+        max_velocity: 20.0          # rad/s (the learner's own policy clips at 4 and 12)
+        command_timeout: 0.2        # s
     psmove_driver:              # PS Move controller in the robot's left hand
       publishes:
         /psmove/imu: sensor_msgs/msg/Imu            # gyro in angular_velocity (rad/s, frame
