@@ -291,6 +291,7 @@ def _interrupted_then_resumed(
     after: Callable[[], None] | None = None,
     duration: float = 0.3,
     task: str = "cartpole",
+    learn_kwargs: dict[str, Any] | None = None,
 ) -> tuple[BaseException, float, str]:
     """A 3-iteration cart-pole run over ROS (basketball: 2 iterations of 2 shots);
     ``act(b)`` once the bag of trial ``at``
@@ -330,6 +331,7 @@ def _interrupted_then_resumed(
             progress=None,
             domain_id=new_domain() if domain is None else domain,
             on_started=on_started,
+            **(learn_kwargs or {}),
         )
     ended = time.monotonic()
     if after is not None:
@@ -483,6 +485,35 @@ def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: P
     for key, record in before.items():
         assert after[key] == record
     assert_as_uninterrupted(tmp_path, run, 18, 3, overrides)
+
+
+def test_a_hung_learner_node_is_detected_and_the_run_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """learner_node alive but stuck: a sitecustomize on the nodes' PYTHONPATH makes SIGUSR1
+    put its main thread to sleep for good (process state S: not stopped, not dead, its
+    DDS threads still running). rpgpe sees its pulse stop and ends the run within the hang
+    timeout (3 s here, 30 s by default) plus the teardown, in one message naming it;
+    --resume completes the run bit-identical to an uninterrupted one."""
+    from rpgpe_learner.ros_transport import RosTransportError
+
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(
+        "import signal, threading\n"
+        "signal.signal(signal.SIGUSR1, lambda *_: threading.Event().wait())\n"
+    )
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+
+    def hang(b: Bringup) -> None:
+        os.kill(b.nodes["learner_node"].pid, signal.SIGUSR1)
+
+    err, took, _ = _interrupted_then_resumed(
+        tmp_path, 19, hang, RosTransportError, learn_kwargs={"hang_timeout": 3.0}
+    )
+    assert "learner_node has made no progress for" in str(err), err
+    assert "rpgpe learn --resume" in str(err)
+    assert 3.0 < took < 12.0, took
 
 
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:

@@ -35,10 +35,12 @@ from rpgpe_learner.ros_backend import (
     EXIT_HUNG,
     EXIT_INCOMPLETE,
     EXIT_RECORDING,
+    PULSE_FILE,
     BasketballOverRos,
     CartPoleOverRos,
     ForeignPublishers,
     NodeHung,
+    PulsingExecutor,
 )
 from rpgpe_learner.tasks import BasketballTask, CartPoleTask
 
@@ -149,6 +151,9 @@ class LearnerNode(Node):
 
     def backend(self, executor: Any) -> CartPoleOverRos | BasketballOverRos:
         task = runner.make_task(self.task_name, self.overrides)
+        logs = self.run_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        executor = PulsingExecutor(executor, logs / PULSE_FILE)  # rpgpe sees a hang by it
         kwargs = dict(
             record=bool(self.params["record"]),
             mode=str(self.params["ros.mode"]),

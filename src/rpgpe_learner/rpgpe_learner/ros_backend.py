@@ -97,6 +97,39 @@ UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
 NAME_RESOLVE_TIMEOUT = 2.0
 
 
+#: learner_node marks itself alive in ``RUN_DIR/logs/<PULSE_FILE>`` (its mtime) at most every
+#: PULSE_PERIOD seconds while it waits on ROS; ``rpgpe learn --transport ros`` watches its age
+PULSE_FILE = "learner_node.alive"
+PULSE_PERIOD = 0.5
+
+
+class PulsingExecutor:
+    """An executor whose ``spin_once`` also marks the learner alive (touches ``path``, at
+    most every :data:`PULSE_PERIOD` s). Everything the learner waits on (messages, services,
+    the e-stop) goes through ``spin_once``, so a learner stuck anywhere else, alive and
+    not stopped (a deadlock), stops the pulse, and its supervisor can tell (the other
+    nodes' hangs are seen through their heartbeats' liveliness). Other attributes are the
+    wrapped executor's."""
+
+    def __init__(self, executor: Any, path: Path) -> None:
+        self._executor = executor
+        self._path = Path(path)
+        self._next = 0.0
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + PULSE_PERIOD
+            try:
+                self._path.touch()
+            except OSError:  # a full disk or a removed folder is reported where it matters
+                pass
+        self._executor.spin_once(timeout_sec=timeout_sec)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._executor, name)
+
+
 def _node_label(info: Any) -> str:
     """``/namespace/name`` of a publisher's node, or a plain phrase while it is unnamed."""
     if info.node_name == UNKNOWN_NODE_NAME:

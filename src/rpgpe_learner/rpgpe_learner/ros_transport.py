@@ -56,6 +56,9 @@ def hardware_profile(path: str | Path = HARDWARE_FILE) -> dict[str, Any]:
     return dict(doc["hardware"])
 
 
+#: s without learner_node's pulse before ``rpgpe learn --transport ros`` calls it hung: far
+#: above anything it does between two waits on ROS (a tell takes about 50 ms)
+LEARNER_HANG_TIMEOUT = 30.0
 #: The domains that are safe on Linux: for ROS_DOMAIN_ID > 101 the DDS ports can fall in
 #: the ephemeral port range (32768-60999), as the ROS 2 documentation warns.
 MAX_SAFE_DOMAIN_ID = 101
@@ -158,15 +161,18 @@ def learn_over_ros(
     resume: bool = False,
     ready_timeout: float = 60.0,
     on_started: Callable[[Bringup], None] | None = None,
+    hang_timeout: float = LEARNER_HANG_TIMEOUT,
 ) -> dict[str, Any]:
     """Run the learning loop over ROS; returns the summary document (as ``runner.learn``).
 
     ``on_started`` (tests) is called with the Bringup once every node is ready.
+    ``hang_timeout``: seconds without learner_node's pulse (``ros_backend.PulsingExecutor``)
+    after which it counts as hung and the run is stopped.
 
     Raises:
         ValueError: unknown task or profile.
         NodeDied: a node exited unexpectedly (its name, exit code and log tail).
-        RosTransportError: the learner finished without a summary.
+        RosTransportError: the learner finished without a summary, or hung.
     """
     if task_name not in _DEVICE_NODES:
         raise ValueError(f"task: expected one of {sorted(_DEVICE_NODES)}, got {task_name!r}")
@@ -218,6 +224,10 @@ def learn_over_ros(
             b.start_spec(spec)
         b.wait_ready(timeout=ready_timeout)
         (learner_spec,) = [n for n in nodes if n.executable == "learner_node"]
+        from rpgpe_learner.ros_backend import PULSE_FILE
+
+        pulse = b.log_dir / PULSE_FILE
+        pulse.unlink(missing_ok=True)  # an earlier run's (a resume): its pulse has stopped
         learner = b.start_spec(learner_spec, may_exit=True)
         b.wait_ready("learner_node", timeout=ready_timeout)
         if on_started is not None:
@@ -226,6 +236,13 @@ def learn_over_ros(
         try:
             while not b.wait(exits="learner_node", timeout=0.2, poll=0.05):
                 follower.poll()
+                age = _pulse_age(pulse)
+                if age is not None and age > hang_timeout:
+                    raise RosTransportError(
+                        f"learner_node has made no progress for {age:.0f} s (alive and not "
+                        f"stopped: hung, a deadlock?); the run was stopped, nothing completed "
+                        f"is lost; continue with rpgpe learn --resume {run}"
+                    )
         except NodeDied as exc:
             follower.poll()
             from rpgpe_learner.ros_backend import (
@@ -314,6 +331,14 @@ def resume_over_ros(
         resume=True,
         **kwargs,
     )
+
+
+def _pulse_age(path: Path) -> float | None:
+    """Seconds since learner_node last marked itself alive; None before its first mark."""
+    try:
+        return time.time() - path.stat().st_mtime
+    except OSError:
+        return None
 
 
 def _logged(exc: NodeDied, tag: str) -> str:
