@@ -639,7 +639,7 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
         domain,
         at=(0, 0),
         after=leave,
-        duration=1.0,  # 12 trials of about 0.5 s: seconds for the learner's discovery
+        duration=0.3 if flood else 1.0,  # silent: 12 trials of ~0.5 s for discovery
     )
     msg = str(err)  # shown whole on failure (pytest shortens the repr of a long string)
     assert "foreign publishers stopped the run" in msg, msg
