@@ -314,7 +314,8 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
         run_dir=run,
         overrides={"trials": 1, "duration": 0.05},
         progress=None,
-    )
+        clock_origin_ns=1_800_000_000_000_000_000,  # the same bytes every run: derandomize
+    )  # reproduces a failure (with the wall clock as origin the bytes changed per run)
     (path,) = R.list_episodes(run)
     return path, R.read_episode(path).trial_record
 

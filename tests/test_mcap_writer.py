@@ -233,6 +233,25 @@ def test_crcs_catch_flipped_bytes(tmp_path: Path) -> None:
     assert mw.verify_crcs(f) and len(_stream(f)) == 300
 
 
+def test_a_damaged_zstd_frame_is_an_incomplete_episode_not_a_zstd_error(tmp_path: Path) -> None:
+    """Bytes of the compressed chunk changed so that the zstd decoder itself refuses them
+    (its frame header's magic number, and a block header): the project's reader reports
+    the bag as incomplete by name (``resume`` moves it aside), instead of letting
+    ``ZstdError`` out of rosbags (found by the bag fuzz test)."""
+    path = _bag_with(tmp_path, 300, rows=True)
+    f = path / "iter0000_trial00.mcap"
+    good = f.read_bytes()
+    magic = good.index(b"\x28\xb5\x2f\xfd")  # the chunk's zstd frame
+    for offset in (0, 6):  # the frame's magic number; a byte of its first block header
+        bad = bytearray(good)
+        bad[magic + offset] ^= 0xFF
+        f.write_bytes(bytes(bad))
+        with pytest.raises(R.IncompleteEpisodeError, match="cannot"):
+            R.read_episode(path)
+    f.write_bytes(good)
+    assert len(R.read_episode(path).messages["/joint_states"]) == 300
+
+
 def test_write_rows_validates(tmp_path: Path) -> None:
     with R.EpisodeWriter(tmp_path / "b", topics={"/clock": R.TOPIC_TYPES["/clock"]}) as bag:
         with pytest.raises(ValueError, match="topic: expected one of"):

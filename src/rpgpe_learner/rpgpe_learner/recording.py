@@ -25,6 +25,7 @@ and types as the ROS nodes publish. No rclpy here.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import os
 import re
@@ -145,6 +146,31 @@ _DEFAULT_QOS = qos_profile()
 
 _EPISODE_RE = re.compile(r"^iter(\d{4,})_trial(\d{2,})$")
 _PARTIAL_MARK = ".partial-"
+
+
+def _decompress_error_types() -> tuple[type[Exception], ...]:
+    """The exceptions rosbags' MCAP reader lets out of a damaged compressed chunk: the
+    zstd module's ``ZstdError`` (``compression.zstd`` on Python 3.14, ``backports.zstd``
+    before; ``zstandard``'s too, for the mcap reader)."""
+    found: list[type[Exception]] = []
+    for module in ("compression.zstd", "backports.zstd", "zstandard"):
+        try:
+            error = importlib.import_module(module).ZstdError
+        except (ImportError, AttributeError):
+            continue
+        if isinstance(error, type) and issubclass(error, Exception):
+            found.append(error)
+    return tuple(found)
+
+
+_DECOMPRESS_ERRORS = _decompress_error_types()
+#: what opening / reading a damaged bag can raise, reported as IncompleteEpisodeError
+_OPEN_ERRORS: tuple[type[Exception], ...] = (
+    ReaderError, OSError, ValueError, KeyError, TypeError, OverflowError, *_DECOMPRESS_ERRORS,
+)  # fmt: skip
+_READ_ERRORS: tuple[type[Exception], ...] = (
+    ReaderError, SerdeError, OSError, ValueError, KeyError, OverflowError, *_DECOMPRESS_ERRORS,
+)  # fmt: skip
 
 
 class RecordingError(Exception):
@@ -860,7 +886,7 @@ class EpisodeReader:
         try:
             self._reader = Reader(self.path)
             self._reader.open()
-        except (ReaderError, OSError, ValueError, KeyError, TypeError, OverflowError) as exc:
+        except _OPEN_ERRORS as exc:
             raise IncompleteEpisodeError(f"{self.path}: cannot open bag: {exc}") from exc
         except MemoryError:  # a damaged length field: rosbags tried to read exabytes
             raise IncompleteEpisodeError(
@@ -910,7 +936,7 @@ class EpisodeReader:
             for conn, t_ns, data in self._reader.messages(connections=connections):
                 msg = data if raw else TYPESTORE.deserialize_cdr(data, conn.msgtype)
                 yield conn.topic, conn.msgtype, t_ns - start, msg
-        except (ReaderError, SerdeError, OSError, ValueError, KeyError, OverflowError) as exc:
+        except _READ_ERRORS as exc:
             raise IncompleteEpisodeError(f"{self.path}: cannot read messages: {exc}") from exc
         except MemoryError:
             raise IncompleteEpisodeError(
