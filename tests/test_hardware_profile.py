@@ -138,7 +138,7 @@ def test_learner_runs_against_standin_drivers(
     run = tmp_path / "run"
     assert not (run / "logs" / "sim_node.log").exists()  # no simulator was started
     assert sorted(p.name for p in (run / "logs").iterdir()) == [
-        "bridge_node.log", "learner_node.log"
+        "bridge_node.log", "learner_node.alive", "learner_node.log"
     ]  # fmt: skip
     row = summary["iterations"][0]
     assert row["valid"] == 2 and np.isfinite(row["mean_return"])

@@ -590,10 +590,11 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
     tmp_path: Path, topic: str, flood: bool, owner: str
 ) -> None:
     """A stray node joins the run's domain with a publisher on a state topic mid-run, or
-    floods the command topic with NaN commands as fast as it can: the learner names it and
-    stops after its last completed trial (its messages could not be told from the run's
-    own), sim_node takes none of the flood, and --resume completes the run once it is
-    gone, bit-identical to an uninterrupted run."""
+    floods the command topic with NaN commands as fast as it can (once it has seen the run's
+    nodes): the learner names it and stops after its last completed trial (its messages
+    could not be told from the run's own), or, when the flood starves sim_node's heartbeat
+    timer, names sim_node as hung and stops the same way; sim_node takes none of the flood,
+    and --resume completes the run once it is gone, bit-identical to an uninterrupted run."""
     from rpgpe_learner.ros_transport import RosTransportError
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -611,18 +612,24 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
         stray.append((ctx, node, pub))  # kept alive until after()
         bad = JointTrajectory(joint_names=["l_shoulder_pitch", "l_elbow"])
         bad.points.append(JointTrajectoryPoint(positions=[math.nan, 1e6], velocities=[0.0, 0.0]))
-        deadline = time.monotonic() + 20  # until it has discovered the run's nodes, or the
-        while time.monotonic() < deadline:  # run has already stopped (after() shut it down)
+        # once it has discovered the run's nodes (a stray that floods before the learner
+        # has seen it is refused by sim_node, and the learner's trials stall until it does),
+        # or the run has already stopped (after() shut its context down)
+        seen = False
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
             try:
-                if flood:
+                if not seen:
+                    seen = {"bridge_node", "learner_node"} <= set(node.get_node_names())
+                    if seen and not flood:
+                        break
+                else:
                     for _ in range(200):
                         pub.publish(bad)
                         sent["n"] += 1
-                elif "bridge_node" in node.get_node_names():
-                    break
             except Exception:  # rclpy's RCLError: the context was shut down by after()
                 break
-            time.sleep(0.05 if not flood else 0.0)
+            time.sleep(0.0 if seen else 0.05)
 
     sim_log: list[str] = []
 
@@ -639,11 +646,14 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
         domain,
         at=(0, 0),
         after=leave,
-        duration=0.3 if flood else 1.0,  # silent: 12 trials of ~0.5 s for discovery
+        duration=1.0,  # 12 trials of about 0.5 s: seconds for the learner's discovery
     )
     msg = str(err)  # shown whole on failure (pytest shortens the repr of a long string)
-    assert "foreign publishers stopped the run" in msg, msg
-    assert f"{topic} has 2 publishers ({owner}, /stray_node)" in msg, msg
+    named = "foreign publishers stopped the run" in msg
+    if named:
+        assert f"{topic} has 2 publishers ({owner}, /stray_node)" in msg, msg
+    else:  # a flood can starve sim_node's heartbeat timer: then the learner names sim_node
+        assert flood and "a node hung: sim_node" in msg, msg  # as hung; the run stops too
     assert "--resume" in msg
     assert took < 12.0
     if flood:
