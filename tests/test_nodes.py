@@ -45,6 +45,19 @@ def ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def stamped_joint_states(learner: Any) -> dict[int, Any]:
+    """Every ``/joint_states`` the test learner receives, by stamp (ns), once 50 have come."""
+    js: dict[int, Any] = {}
+    learner.node.create_subscription(
+        JointState,
+        "/joint_states",
+        lambda m: js.update({ns(m.header.stamp): m}),
+        QoSProfile(depth=2000),
+    )
+    assert learner.spin_until(lambda: len(js) > 50, 20.0)
+    return js
+
+
 class Learner:
     """The test's side of the protocol: one node in its own context and domain."""
 
@@ -623,14 +636,7 @@ def test_in_real_time_a_trajectory_keeps_its_times_and_a_new_one_replaces_it(
         b.wait_ready(timeout=40)
         L = Learner(dom)
         try:
-            js: dict[int, JointState] = {}
-            L.node.create_subscription(
-                JointState,
-                "/joint_states",
-                lambda m: js.update({ns(m.header.stamp): m}),
-                QoSProfile(depth=2000),
-            )
-            assert L.spin_until(lambda: len(js) > 50, 20.0)
+            js = stamped_joint_states(L)
 
             def q(k: int) -> np.ndarray:
                 m = js[min(js, key=lambda t: abs(t - k))]
@@ -688,14 +694,7 @@ def test_in_real_time_the_command_watchdog_holds_when_commands_stop(
         b.wait_ready(timeout=40)
         L = Learner(dom)
         try:
-            js: dict[int, JointState] = {}
-            L.node.create_subscription(
-                JointState,
-                "/joint_states",
-                lambda m: js.update({ns(m.header.stamp): m}),
-                QoSProfile(depth=2000),
-            )
-            assert L.spin_until(lambda: len(js) > 50, 20.0)
+            js = stamped_joint_states(L)
 
             def elbow(t: int) -> float:
                 m = js[min(js, key=lambda k: abs(k - t))]
