@@ -160,3 +160,36 @@ def test_ray_engine_gives_the_local_results_and_resume_spans_engines(
     again = reproduce.run_experiment("fig4", on_ray, seeds=1, iterations=2, workers=2)
     assert "4 already complete, 0 to run" in capsys.readouterr().out
     assert again["groups"] == m["groups"]
+
+
+def test_a_run_whose_estimator_diverges_is_a_result_not_a_failure(tmp_path: Path) -> None:
+    """The paper's estimator can diverge (it did on the basketball in iteration 1): the run
+    is recorded as diverged with the iterations before, the experiment goes on, its tables
+    count the run as never reaching a threshold, its plot draws the run apart, and resume
+    does not run it again."""
+    paper = {"variant": "paper", "learning_rate": reproduce.PAPER_LEARNING_RATE}
+    ok = reproduce.RunSpec("ok", "cartpole", "riwpgpe", 0, 2, paper, "g")
+    bad = reproduce.RunSpec(
+        "bad", "cartpole", "riwpgpe", 1, 2, {"variant": "paper", "learning_rate": 1e300}, "g"
+    )
+    specs = [ok, bad]
+    reproduce._run_all(specs, tmp_path, 2, 0.0)
+    doc = json.loads((tmp_path / "runs" / "bad" / "summary.json").read_text())
+    assert doc["diverged"]["iteration"] == 0 and "finite rho" in doc["diverged"]["message"]
+    assert doc["iterations"] == []
+    assert reproduce._complete(tmp_path / "runs" / "bad", 2)
+    assert reproduce._complete(tmp_path / "runs" / "ok", 2)
+    rows = reproduce.collect(tmp_path, specs)
+    m = reproduce.summarise("fig5", "cartpole", specs, rows, tmp_path)
+    g = m["groups"]["g"]
+    assert g["seeds_diverged"] == 1
+    per = {p["seed"]: p for p in g["seeds"]}
+    assert per[1]["diverged_in_iteration"] == 0 and "diverged_in_iteration" not in per[0]
+    assert per[1]["trials_to_return_250"] is None and per[1]["final_mean_return_last10"] is None
+    assert g["final_mean_return_last10"]["mean"] == per[0]["final_mean_return_last10"]
+    png = reproduce.plot_experiment("fig5", "cartpole", specs, rows, tmp_path / "p.png")
+    assert png.stat().st_size > 10_000
+    # resume: nothing left to run (the diverged run is not started again)
+    stamp = (tmp_path / "runs" / "bad" / "summary.json").stat().st_mtime_ns
+    reproduce._run_all(specs, tmp_path, 2, 0.0)
+    assert (tmp_path / "runs" / "bad" / "summary.json").stat().st_mtime_ns == stamp

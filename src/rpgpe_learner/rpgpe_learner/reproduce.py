@@ -308,11 +308,19 @@ def _complete(run_dir: Path, iterations: int) -> bool:
         doc = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         return False
+    if "diverged" in doc:  # ended by its estimator: running it again ends the same way
+        return True
     return len(doc.get("iterations", [])) >= iterations and "final_mean_policy" in doc
 
 
 def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
-    """Worker: run one spec (fresh run directory), return (name, wall seconds)."""
+    """Worker: run one spec (fresh run directory), return (name, wall seconds).
+
+    A run whose update diverges (the learner refuses a non-finite rho: ``FloatingPointError``,
+    which the paper's estimator can reach) is an outcome of the experiment, not a failure of
+    it: its ``summary.json`` keeps the iterations before and gains ``diverged`` (the
+    iteration whose update diverged, and the learner's message); the run counts as complete
+    and as never reaching any threshold after that."""
     spec, out = args
     os.environ.setdefault("MUJOCO_GL", "egl")
     from rpgpe_learner import runner
@@ -327,16 +335,23 @@ def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
         if it % 10 == 0 or it == spec.iterations:
             print(f"  [{spec.name}] {line}", flush=True)
 
-    runner.learn(
-        task_name=spec.task,
-        method=spec.method,
-        iterations=spec.iterations,
-        seed=spec.seed,
-        run_dir=run_dir,
-        record=False,
-        overrides=dict(spec.overrides),
-        progress=progress,
-    )
+    try:
+        runner.learn(
+            task_name=spec.task,
+            method=spec.method,
+            iterations=spec.iterations,
+            seed=spec.seed,
+            run_dir=run_dir,
+            record=False,
+            overrides=dict(spec.overrides),
+            progress=progress,
+        )
+    except FloatingPointError as exc:
+        path = run_dir / "summary.json"
+        doc = json.loads(path.read_text())
+        doc["diverged"] = {"iteration": len(doc["iterations"]), "message": str(exc)}
+        runner.write_json(path, doc)
+        print(f"  [{spec.name}] diverged in iteration {len(doc['iterations'])}: {exc}", flush=True)
     return spec.name, time.perf_counter() - t0
 
 
@@ -576,6 +591,13 @@ def choose(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
     }
 
 
+def _diverged(out: Path, spec: RunSpec) -> dict[str, Any] | None:
+    """The ``diverged`` record of a run (:func:`_execute`), None for a run that did not."""
+    doc = json.loads((out / "runs" / spec.name / "summary.json").read_text())
+    stop = doc.get("diverged")
+    return dict(stop) if stop is not None else None
+
+
 def _run_times(out: Path, specs: list[RunSpec]) -> dict[str, float]:
     """Total and per-run wall seconds, from each run's summary (its elapsed time)."""
     per = {}
@@ -666,7 +688,9 @@ def _run_metrics(rs: list[dict[str, Any]], task: str) -> dict[str, Any]:
     out["final_mean_policy_return"] = last["mean_policy_return"] if last else None
     recent = [bool(r["mean_policy_success"]) for r in evals[-10:]]
     out["mean_policy_success_last10"] = float(np.mean(recent)) if recent else None
-    out["final_mean_return_last10"] = float(np.mean([r["mean_return"] for r in learn[-10:]]))
+    out["final_mean_return_last10"] = (
+        float(np.mean([r["mean_return"] for r in learn[-10:]])) if learn else None
+    )
     out["successful_trials"] = int(sum(sum(bool(x) for x in r["successes"]) for r in learn))
     return out
 
@@ -680,9 +704,14 @@ def summarise(
     for g in dict.fromkeys(s.group for s in specs):
         runs = [s for s in specs if s.group == g]
         per_seed = []
+        diverged = 0
         for s in runs:
             m = _run_metrics([r for r in rows if r["run"] == s.name], task)
             per_seed.append({"seed": s.seed, **m})
+            stop = _diverged(out, s)
+            if stop is not None:
+                per_seed[-1]["diverged_in_iteration"] = stop["iteration"]
+                diverged += 1
         med = {
             k: _median_inf([p[k] for p in per_seed])
             for k in (*_threshold_keys(task), "trials_to_mean_policy_success")
@@ -700,6 +729,8 @@ def summarise(
                 [p["final_mean_return_last10"] for p in per_seed]
             ),
         }
+        if diverged:
+            groups[g]["seeds_diverged"] = diverged
     metrics: dict[str, Any] = {
         "experiment": experiment,
         "task": task,
@@ -754,8 +785,12 @@ def _success_definition(task: str) -> str:
     return "a trial whose pole stays within 0.3 rad of upright over the last 0.5 s"
 
 
-def _mean_std(values: list[Any]) -> dict[str, float]:
-    a = np.asarray(values, dtype=float)
+def _mean_std(values: list[Any]) -> dict[str, float | None]:
+    """Mean and std of the values that are not None (runs that diverged before learning
+    have none); None where no value is left."""
+    a = np.asarray([v for v in values if v is not None], dtype=float)
+    if a.size == 0:
+        return {"mean": None, "std": None}
     return {"mean": float(np.mean(a)), "std": float(np.std(a))}
 
 
@@ -813,13 +848,23 @@ def plot_experiment(
                     [bool(r["mean_policy_success"]) for r in ev],
                 )
             )
-        n_pts = min(len(c[0]) for c in curves)
-        x = np.asarray(curves[0][0][:n_pts], dtype=float)
-        y = np.array([c[1][:n_pts] for c in curves], dtype=float)
-        ax.plot(x, np.median(y, axis=0), color=colour, label=label, lw=1.8)
-        if not many:
-            for c in curves:
+        # the median over the runs that went the whole way; a run that diverged (its
+        # curve ends early) is drawn alone, ending in an x
+        full = max(len(c[0]) for c in curves)
+        whole = [c for c in curves if len(c[0]) == full]
+        ended = len(curves) - len(whole)
+        if ended:
+            label += f" ({ended} of {len(curves)} diverged: x)"
+        if full:
+            x = np.asarray(whole[0][0], dtype=float)
+            y = np.array([c[1] for c in whole], dtype=float)
+            ax.plot(x, np.median(y, axis=0), color=colour, label=label, lw=1.8)
+        for c in curves:
+            if not many or len(c[0]) < full:
                 ax.plot(c[0], c[1], color=colour, lw=0.5, alpha=0.35)
+            if len(c[0]) < full and c[0]:
+                ax.plot(c[0][-1:], c[1][-1:], "x", color=colour, ms=7)
+        if not many:
             for xs, ys, ok in pol:
                 ax2.plot(xs, ys, color=colour, lw=0.7, alpha=0.6)
                 xs_a, ys_a = np.asarray(xs), np.asarray(ys, dtype=float)
@@ -827,7 +872,7 @@ def plot_experiment(
                 ax2.plot(xs_a[hit], ys_a[hit], "o", color=colour, ms=2.5)
         else:
             n_ev = min(len(p[0]) for p in pol)
-            if n_ev:
+            if n_ev and not ended:
                 yp = np.array([p[1][:n_ev] for p in pol], dtype=float)
                 ax2.plot(pol[0][0][:n_ev], np.median(yp, axis=0), color=colour, lw=1.4)
     title = {
@@ -967,6 +1012,10 @@ def basketball_test_shots(
     keys = ("trials", "successes", "success_rate", "mean_return", "distance_m", "torque_noise")
     results: dict[str, Any] = {}
     for s in specs:
+        stop = _diverged(out, s)
+        if stop is not None:  # no final policy to shoot with
+            results[s.name] = {"diverged_in_iteration": stop["iteration"]}
+            continue
         exact = evaluate.evaluate_run(out / "runs" / s.name, trials=1, save=False)
         noisy = evaluate.evaluate_run(
             out / "runs" / s.name, trials=shots, torque_noise=noise, seed=s.seed, save=True
