@@ -305,6 +305,57 @@ def test_no_ball_gives_none(rig: Rig) -> None:
     assert detect_ball(edge) is None
 
 
+def _detect_on_the_whole_image(image: np.ndarray, min_area: int = 20) -> tuple[float, float] | None:
+    """detect_ball as it was before the bounding-box crop: every step on the whole mask."""
+    import cv2
+    from ball_tracker.stereo import ball_mask
+
+    mask = ball_mask(image)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    best = int(np.argmax(areas)) + 1
+    if areas[best - 1] < min_area:
+        return None
+    x, y, w, h = (int(stats[best, k]) for k in range(4))
+    if x == 0 or y == 0 or x + w == mask.shape[1] or y + h == mask.shape[0]:
+        return None
+    blob = np.where(labels[y : y + h, x : x + w] == best, 255, 0).astype(np.uint8)
+    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    filled = np.zeros_like(blob)
+    cv2.drawContours(filled, contours, -1, 255, thickness=cv2.FILLED)
+    m = cv2.moments(filled, binaryImage=True)
+    return (x + m["m10"] / m["m00"], y + m["m01"] / m["m00"])
+
+
+def test_detection_on_the_masks_bounding_box_equals_the_whole_image_bit_for_bit() -> None:
+    """Random scenes of orange blobs (equal areas: the raster order decides; holes; blobs at
+    the border; stray pixels; none): the same position, bit for bit, as labelling the whole
+    image."""
+    rng = np.random.default_rng(20261215)
+    orange = np.array([255, 115, 13], np.uint8)
+    seen = {"none": 0, "found": 0}
+    for _ in range(300):
+        grey = rng.integers(0, 256, size=(H, W, 1), dtype=np.uint8)  # saturation 0
+        img = np.repeat(grey, 3, axis=2)
+        if rng.random() < 0.1:  # two blobs of the same area: the first in raster order
+            img[40:50, 200:210] = orange
+            img[120:130, 60:70] = orange
+        for _ in range(int(rng.integers(0, 4))):
+            h, w = (int(v) for v in rng.integers(3, 25, size=2))
+            y, x = int(rng.integers(0, H - h + 1)), int(rng.integers(0, W - w + 1))
+            img[y : y + h, x : x + w] = orange
+            if rng.random() < 0.3 and h > 6 and w > 6:  # a hole (a highlight)
+                img[y + h // 2, x + w // 2] = (250, 250, 250)
+        for _ in range(int(rng.integers(0, 6))):  # single stray pixels
+            img[int(rng.integers(0, H)), int(rng.integers(0, W))] = orange
+        got, want = detect_ball(img), _detect_on_the_whole_image(img)
+        seen["none" if want is None else "found"] += 1
+        assert got == want  # tuples of floats: exact equality
+    assert min(seen.values()) > 30  # both outcomes were exercised
+
+
 def test_encoding_and_size_errors(rig: Rig) -> None:
     left, right = rig.render(np.array([0.0, 1.0, 1.5]))
     with pytest.raises(ValueError, match=r"dtype uint8.*got float32"):

@@ -136,18 +136,26 @@ def detect_ball(
     mask = ball_mask(image, hsv_low, hsv_high, encoding)
     if min_area < 1:
         raise ValueError(f"min_area: expected an integer >= 1, got {min_area!r}")
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n <= 1:
+    # the components of the bounding box of the mask's pixels are those of the whole mask,
+    # in the same (raster) order: labelled there, at a fraction of the cost
+    x0, y0, bw, bh = cv2.boundingRect(mask)
+    if bw == 0 or bh == 0:
+        return None
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        mask[y0 : y0 + bh, x0 : x0 + bw], connectivity=8
+    )
+    if n <= 1:  # pragma: no cover - a non-empty box holds a component
         return None
     areas = stats[1:, cv2.CC_STAT_AREA]
     best = int(np.argmax(areas)) + 1
     if areas[best - 1] < min_area:
         return None
     x, y, w, h = (int(stats[best, k]) for k in range(4))
+    blob = np.where(labels[y : y + h, x : x + w] == best, 255, 0).astype(np.uint8)
+    x, y = x + x0, y + y0
     H, W = mask.shape
     if x == 0 or y == 0 or x + w == W or y + h == H:
         return None  # cut by the image border: its centroid would be biased
-    blob = np.where(labels[y : y + h, x : x + w] == best, 255, 0).astype(np.uint8)
     # fill holes: draw the outer contour filled
     contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     filled = np.zeros_like(blob)
