@@ -3,7 +3,9 @@
 1. Real-time factor of the lockstep loop: one cart-pole iteration (N = 10 trials of 2 s,
    10000 steps) over sim_node + bridge_node + learner_node, no recording. Target >= 3x
    (0.66 ms per step). Timed on the second of two iterations (the first includes discovery).
-2. Period jitter of real-time mode: sim_node with ``ros.mode: realtime`` (500 Hz wall timer);
+2. The loop's floor (``bench_ring``): the same three hops between three rclpy processes
+   with no work in them.
+3. Period jitter of real-time mode: sim_node with ``ros.mode: realtime`` (500 Hz wall timer);
    the intervals between arrivals of ``joint_states`` here, p50 and p99.
 """
 
@@ -92,8 +94,16 @@ def bench_ros() -> int:
     from rpgpe_learner.ros_transport import choose_domain_id
 
     domain, _ = choose_domain_id()  # a free one in the safe range (or ROS_DOMAIN_ID)
+    from rpgpe_learner.bench_ring import bench_ring
+
     with tempfile.TemporaryDirectory(prefix="rpgpe_bench_ros_") as tmp:
         rtf = bench_lockstep(Path(tmp) / "lockstep", domain)
+        floor = bench_ring(domain)
+        print(
+            f"  the lockstep loop runs at {rtf / floor:.2f} of the speed its three hops alone "
+            f"allow; the {RTF_TARGET:.0f}x target needs {1e3 * 0.002 / RTF_TARGET:.3f} ms per "
+            "step for hops and work together"
+        )
         bench_realtime(Path(tmp) / "realtime", domain)
     return 0 if rtf >= RTF_TARGET else 1
 
