@@ -63,13 +63,24 @@ def group_table(m: dict[str, Any]) -> str:
     for g, d in m["groups"].items():
         cells = [g]
         for k in keys:
-            per = ", ".join(_t(p[k]) for p in d["seeds"])
+            per = ", ".join(
+                f"diverged in iteration {p['diverged_in_iteration']}"
+                if "diverged_in_iteration" in p
+                else _t(p[k])
+                for p in d["seeds"]
+            )
             cells.append(f"**{_med(d['median_trials'][k], budget)}** ({per})")
         n = len(d["seeds"])
         cells.append(f"{d['seeds_with_mean_policy_success']} of {n}")
         cells.append(f"{d['seeds_ending_with_successful_mean_policy']} of {n}")
         f = d["final_mean_return_last10"]
-        cells.append(f"{f['mean']:.1f} ± {f['std']:.1f}")
+        ended = d.get("seeds_diverged", 0)
+        cells.append(
+            "n/a"
+            if f["mean"] is None
+            else f"{f['mean']:.1f} ± {f['std']:.1f}"
+            + (f" (the {n - ended} that did not diverge)" if ended else "")
+        )
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -128,6 +139,9 @@ def shots_table(m: dict[str, Any]) -> str:
         "|---|---|---|---|",
     ]
     for name, r in shots.items():
+        if "diverged_in_iteration" in r:
+            lines.append(f"| {name} | diverged in iteration {r['diverged_in_iteration']} | | |")
+            continue
         e, n = r["exact"], r["with_noise"]
         d = n["distance_m"]
         dist = "no crossing" if d["mean"] is None else f"{d['mean']:.3f} ± {d['std']:.3f}"
@@ -135,7 +149,10 @@ def shots_table(m: dict[str, Any]) -> str:
             f"| {name} | {'yes' if e['successes'] else 'no'} | {n['successes']} of "
             f"{n['trials']} | {dist} |"
         )
-    noise = next(iter(shots.values()))["with_noise"]["torque_noise"]
+    shot = next((r for r in shots.values() if "with_noise" in r), None)
+    if shot is None:
+        return "\n".join(lines)
+    noise = shot["with_noise"]["torque_noise"]
     return "\n".join(lines) + f"\n\nTorque noise: {100 * noise:g} % of each joint's limit."
 
 
