@@ -505,3 +505,36 @@ def test_a_runs_episodes_follow_one_another_on_its_clock(tmp_path: Path) -> None
     assert R.EpisodeClock.from_dict(None).start_ns(5, 2) == 0
     with pytest.raises(ValueError, match=r"episode_clock\.slot_ns: expected an integer >= 0"):
         R.EpisodeClock.from_dict({"origin_ns": 1, "slot_ns": -2, "trials": 3})
+
+
+def test_the_mean_policy_evaluation_leaves_the_batchs_log_for_its_bags(tmp_path: Path) -> None:
+    """The evaluation after a batch (REINFORCE's, or a resumed iteration's few trials) is
+    not what the bags record: a REINFORCE run records every trial, and a resume that runs
+    one last trial of an iteration writes the same bag as the uninterrupted run (before the
+    fix: an index error, and the mean policy's states in that trial's bag)."""
+    from rpgpe_learner import cli, runner
+
+    small = {"trials": 4, "duration": 0.2}
+    origin = 1_700_000_000 * 10**9
+    runner.learn(
+        task_name="cartpole", method="reinforce", iterations=1, seed=2, run_dir=tmp_path / "rf",
+        overrides=small, progress=None, clock_origin_ns=origin,
+    )  # fmt: skip
+    assert len(R.list_episodes(tmp_path / "rf")) == 4
+    ref = tmp_path / "ref"
+    runner.learn(
+        task_name="cartpole", method="riwpgpe", iterations=1, seed=2, run_dir=ref,
+        overrides=small, progress=None, clock_origin_ns=origin,
+    )  # fmt: skip
+    run = tmp_path / "r"
+    shutil.copytree(ref, run)
+    shutil.rmtree(R.episode_path(run, 0, 3))  # killed before trial 3's bag
+    doc = json.loads((run / "summary.json").read_text())
+    doc["iterations"] = []
+    (run / "summary.json").write_text(json.dumps(doc))
+    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+
+    def data(d: Path) -> bytes:
+        return b"".join(p.read_bytes() for p in sorted(d.glob("*.mcap")))
+
+    assert data(R.episode_path(run, 0, 3)) == data(R.episode_path(ref, 0, 3))

@@ -922,11 +922,17 @@ def evaluate_mean_policy(
     evaluating = getattr(backend, "evaluating", None)
     if evaluating is not None:  # the ROS backends: no trial record, no episode bag
         backend.evaluating = True  # type: ignore[attr-defined]
+    # the in-process backends: the batch's log stays the last one, for its bags (the
+    # evaluation's own log would otherwise replace it: a row index error, or with one trial
+    # left to run on --resume the mean policy's states written as that trial's episode)
+    batch_log = getattr(backend, "last_log", None)
     try:
         batch = backend.run(iteration, params)
     finally:
         if evaluating is not None:
             backend.evaluating = False  # type: ignore[attr-defined]
+        if batch_log is not None:
+            backend.last_log = batch_log  # type: ignore[attr-defined]
     return _evaluation(batch)
 
 
