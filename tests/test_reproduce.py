@@ -193,3 +193,38 @@ def test_a_run_whose_estimator_diverges_is_a_result_not_a_failure(tmp_path: Path
     stamp = (tmp_path / "runs" / "bad" / "summary.json").stat().st_mtime_ns
     reproduce._run_all(specs, tmp_path, 2, 0.0)
     assert (tmp_path / "runs" / "bad" / "summary.json").stat().st_mtime_ns == stamp
+
+
+def test_record_writes_every_episode_and_changes_no_result(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``rpgpe reproduce --record``: the same runs as without (returns bit for bit), plus one
+    bag per trial that the independent mcap reader reads; a disk that cannot take the bags
+    is refused before anything runs."""
+    from mcap.reader import make_reader
+
+    from rpgpe_learner import recording
+
+    spec = reproduce.RunSpec("r", "cartpole", "riwpgpe", 3, 2, {}, "g")
+    reproduce._run_all([spec], tmp_path / "plain", 1, 0.0)
+    reproduce._run_all([spec], tmp_path / "rec", 1, 0.0, record=True)
+    docs = [
+        json.loads((tmp_path / d / "runs/r/summary.json").read_text()) for d in ("plain", "rec")
+    ]
+    assert [r["returns"] for r in docs[0]["iterations"]] == [
+        r["returns"] for r in docs[1]["iterations"]
+    ]
+    assert not list((tmp_path / "plain/runs/r").rglob("*.mcap"))
+    for it in range(2):
+        for trial in range(10):
+            bag = recording.episode_path(tmp_path / "rec/runs/r", it, trial)
+            with open(next(bag.glob("*.mcap")), "rb") as f:
+                topics = {ch.topic for _, ch, _ in make_reader(f).iter_messages()}
+            assert {"/joint_states", "/cartpole/joint_states", "/rpgpe/trials"} <= topics
+    # 2 iterations x 10 trials need up to 20 MiB of bags: a disk with 50 MiB free is refused
+    # (the reserve is 64 MiB), before any run starts
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(reproduce.shutil, "disk_usage", lambda p: usage._replace(free=50 * 2**20))
+    with pytest.raises(ValueError, match=r"--record: expected room for the bags of 1 runs"):
+        reproduce._run_all([spec], tmp_path / "full", 1, 0.0, record=True)
+    assert not (tmp_path / "full" / "runs").exists()

@@ -193,6 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--smoke", action="store_true", help="a few iterations of one seed, to check the pipeline"
     )
+    rep.add_argument(
+        "--record",
+        action="store_true",
+        help="record every episode to MCAP in the run directories, as rpgpe learn does (off "
+        "by default: up to 1 MiB per cart-pole trial, 20 MiB per basketball trial; checked "
+        "against the free disk first)",
+    )
 
     ev = sub.add_parser(
         "evaluate", help="run a run's current mean policy without exploration (in-process)"
@@ -526,6 +533,7 @@ def main(argv: list[str] | None = None) -> int:
                 tuning_seeds=(100,) if args.smoke else None,
                 engine=args.engine,
                 address=args.address,
+                record=args.record,
             )
             return 0
         if args.command == "evaluate":

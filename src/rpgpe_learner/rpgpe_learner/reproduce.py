@@ -313,15 +313,16 @@ def _complete(run_dir: Path, iterations: int) -> bool:
     return len(doc.get("iterations", [])) >= iterations and "final_mean_policy" in doc
 
 
-def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
-    """Worker: run one spec (fresh run directory), return (name, wall seconds).
+def _execute(args: tuple[RunSpec, str, bool]) -> tuple[str, float]:
+    """Worker: run one spec (fresh run directory; every episode recorded to MCAP when the
+    third item is true), return (name, wall seconds).
 
     A run whose update diverges (the learner refuses a non-finite rho: ``FloatingPointError``,
     which the paper's estimator can reach) is an outcome of the experiment, not a failure of
     it: its ``summary.json`` keeps the iterations before and gains ``diverged`` (the
     iteration whose update diverged, and the learner's message); the run counts as complete
     and as never reaching any threshold after that."""
-    spec, out = args
+    spec, out, record = args
     os.environ.setdefault("MUJOCO_GL", "egl")
     from rpgpe_learner import runner
 
@@ -342,7 +343,7 @@ def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
             iterations=spec.iterations,
             seed=spec.seed,
             run_dir=run_dir,
-            record=False,
+            record=record,
             overrides=dict(spec.overrides),
             progress=progress,
         )
@@ -355,11 +356,12 @@ def _execute(args: tuple[RunSpec, str]) -> tuple[str, float]:
     return spec.name, time.perf_counter() - t0
 
 
-def _execute_portable(spec: RunSpec) -> tuple[str, float, dict[str, bytes]]:
+def _execute_portable(spec: RunSpec, record: bool) -> tuple[str, float, dict[str, bytes]]:
     """Ray task: run one spec in a scratch directory of the worker's machine and return its
-    files (summary.json, rho.npz; no bags), which the driver writes into its ``out``."""
+    files (summary.json, rho.npz, and its bags when ``record``), which the driver writes
+    into its ``out``."""
     with tempfile.TemporaryDirectory(prefix="rpgpe-ray-") as tmp:
-        name, wall = _execute((spec, tmp))
+        name, wall = _execute((spec, tmp, record))
         run_dir = Path(tmp) / "runs" / spec.name
         files = {
             p.relative_to(run_dir).as_posix(): p.read_bytes()
@@ -385,7 +387,9 @@ def _store_run(out: Path, name: str, files: dict[str, bytes]) -> None:
     os.rename(tmp, final)
 
 
-def _run_on_ray(todo: list[RunSpec], out: Path, address: str | None, cpus: int, t0: float) -> int:
+def _run_on_ray(
+    todo: list[RunSpec], out: Path, address: str | None, cpus: int, t0: float, record: bool
+) -> int:
     """Each run as one Ray task (1 CPU) on the cluster at ``address`` (None: a local Ray
     instance with ``cpus`` CPUs, started here); results are written where this driver runs.
     Returns the number of CPUs the cluster offers."""
@@ -417,7 +421,7 @@ def _run_on_ray(todo: list[RunSpec], out: Path, address: str | None, cpus: int, 
             f"rpgpe reproduce: Ray cluster at {address or 'local'} with {n_cpus} CPU(s)", flush=True
         )
         task = ray.remote(num_cpus=1, max_retries=2)(_execute_portable)
-        pending = [task.remote(s) for s in todo]
+        pending = [task.remote(s, record) for s in todo]
         k = 0
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -443,12 +447,17 @@ def _run_all(
     *,
     engine: str = "local",
     address: str | None = None,
+    record: bool = False,
 ) -> int:
     """Run the specs whose runs are not complete yet (on either engine: the same check, so
-    resume skips what either completed); returns the number of workers used."""
+    resume skips what either completed; ``record``: every episode of the runs it runs is
+    written to MCAP, after a check that the disk can take them); returns the number of
+    workers used."""
     if engine not in ENGINES:
         raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
     todo = [s for s in specs if not _complete(out / "runs" / s.name, s.iterations)]
+    if record and todo:
+        _check_room_for_bags(out, todo)
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
     where = f"{n_workers} worker(s)" if engine == "local" else f"Ray ({address or 'local'})"
     print(
@@ -457,7 +466,7 @@ def _run_all(
         flush=True,
     )
     if todo and engine == "ray":
-        return _run_on_ray(todo, out, address, workers or os.cpu_count() or 1, t0)
+        return _run_on_ray(todo, out, address, workers or os.cpu_count() or 1, t0, record)
     if todo:
         # one BLAS thread per worker: the workers already fill the cores
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -465,7 +474,7 @@ def _run_all(
         ctx = mp.get_context("spawn")  # fresh interpreters: no inherited GL/DDS state
         with ctx.Pool(n_workers, maxtasksperchild=1) as pool:
             for k, (name, wall) in enumerate(
-                pool.imap_unordered(_execute, [(s, str(out)) for s in todo]), 1
+                pool.imap_unordered(_execute, [(s, str(out), record) for s in todo]), 1
             ):
                 print(
                     f"rpgpe reproduce: run {name} done in {wall:.0f} s ({k}/{len(todo)}, "
@@ -473,6 +482,27 @@ def _run_all(
                     flush=True,
                 )
     return n_workers
+
+
+def _check_room_for_bags(out: Path, todo: list[RunSpec]) -> None:
+    """Refuse ``--record`` up front when the disk of ``out`` cannot hold the bags of the
+    runs to run (``runner.BAG_BYTES_PER_TRIAL``, an upper estimate, per trial of N per
+    iteration; each run checks again before every iteration)."""
+    from rpgpe_learner import recording, runner
+
+    trials = {s.name: int(s.overrides.get("trials", 10)) for s in todo}
+    need = sum(
+        runner.BAG_BYTES_PER_TRIAL.get(s.task, 2**20) * s.iterations * trials[s.name] for s in todo
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(out).free
+    if free < need + recording.FREE_SPACE_RESERVE:
+        raise ValueError(
+            f"--record: expected room for the bags of {len(todo)} runs (up to "
+            f"{need / 2**30:.1f} GiB, {sum(s.iterations for s in todo)} iterations) on the disk "
+            f"of {out}, got {free / 2**30:.1f} GiB free; record fewer runs (--seeds, "
+            "--iterations) or run without --record"
+        )
 
 
 def run_experiment(
@@ -489,10 +519,13 @@ def run_experiment(
     tuning_seeds: Sequence[int] | None = None,
     engine: str = "local",
     address: str | None = None,
+    record: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) an experiment and write its CSV, plot and metrics into ``out``
     (``tuning_seeds``: the ablation's, default :data:`TUNING_SEEDS`; ``engine``: "local"
-    process pool or "ray", on the cluster at ``address`` or a local Ray instance)."""
+    process pool or "ray", on the cluster at ``address`` or a local Ray instance;
+    ``record``: every episode of the runs it runs recorded to MCAP in their run
+    directories, as ``rpgpe learn`` does)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     name = experiment_task(experiment, task)
@@ -513,7 +546,7 @@ def run_experiment(
             task=name,
             tuning_seeds=tuning_seeds,
         )
-        _run_all(tune, out, workers, t0, engine=engine, address=address)
+        _run_all(tune, out, workers, t0, engine=engine, address=address, record=record)
         tuning = {
             m: choose(out, [s for s in tune if s.method == m], name)
             for m in ("pgpe", "riwpgpe")
@@ -537,7 +570,7 @@ def run_experiment(
         task=name,
         tuned=tuned,
     )
-    n_workers = _run_all(specs, out, workers, t0, engine=engine, address=address)
+    n_workers = _run_all(specs, out, workers, t0, engine=engine, address=address, record=record)
     rows = collect(out, specs)
     write_csv(out / f"{experiment}.csv", rows)
     metrics = summarise(experiment, name, specs, rows, out)
@@ -549,6 +582,7 @@ def run_experiment(
     metrics["run_wall_seconds"] = _run_times(out, specs)
     metrics["workers"] = n_workers
     metrics["engine"] = engine
+    metrics["recorded"] = record
     if experiment == "basketball":
         metrics["test_shots"] = basketball_test_shots(out, specs, test_shots, test_noise)
     (out / "metrics.json").write_text(json.dumps(_clean(metrics), indent=1))
