@@ -513,7 +513,10 @@ def test_a_hung_learner_node_is_detected_and_the_run_resumes(
     )
     assert "learner_node has made no progress for" in str(err), err
     assert "rpgpe learn --resume" in str(err)
-    assert 3.0 < took < 12.0, took
+    # its last pulse can be up to one PULSE_PERIOD older than the hang (2.969 s was seen)
+    from rpgpe_learner.ros_backend import PULSE_PERIOD
+
+    assert 3.0 - PULSE_PERIOD < took < 12.0, took
 
 
 def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Path) -> None:
@@ -608,33 +611,37 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
         rclpy.init(context=ctx, domain_id=domain)
         node = rclpy.create_node("stray_node", context=ctx)
         cls = JointTrajectory if flood else JointState
-        pub = node.create_publisher(cls, topic, 10)
-        stray.append((ctx, node, pub))  # kept alive until after()
+        stray.append((ctx, node))  # kept alive until after()
+        if not flood:  # its publisher alone is what the learner must see
+            node.create_publisher(cls, topic, 10)
+            return
         bad = JointTrajectory(joint_names=["l_shoulder_pitch", "l_elbow"])
         bad.points.append(JointTrajectoryPoint(positions=[math.nan, 1e6], velocities=[0.0, 0.0]))
-        # once it has discovered the run's nodes (a stray that floods before the learner
-        # has seen it is refused by sim_node, and the learner's trials stall until it does),
-        # or the run has already stopped (after() shut its context down)
-        seen = False
+        # the flood's publisher appears only once the stray has discovered the run's nodes,
+        # and floods at once: created earlier, the learner could see it and stop the run
+        # before the stray had sent anything (seen once: 0 messages sent); batches of 200
+        # with a millisecond between them, so the learner and sim_node keep some CPU to
+        # discover it; until the run has stopped (after() shuts the context down)
+        pub = None
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             try:
-                if not seen:
-                    seen = {"bridge_node", "learner_node"} <= set(node.get_node_names())
-                    if seen and not flood:
-                        break
+                if pub is None:
+                    if {"bridge_node", "learner_node"} <= set(node.get_node_names()):
+                        pub = node.create_publisher(cls, topic, 10)
+                        continue
                 else:
                     for _ in range(200):
                         pub.publish(bad)
                         sent["n"] += 1
             except Exception:  # rclpy's RCLError: the context was shut down by after()
                 break
-            time.sleep(0.0 if seen else 0.05)
+            time.sleep(0.05 if pub is None else 0.001)
 
     sim_log: list[str] = []
 
     def leave() -> None:
-        for ctx, _, _ in stray:
+        for ctx, _ in stray:
             ctx.try_shutdown()
         sim_log.append((tmp_path / "interrupted" / "logs" / "sim_node.log").read_text())
 
