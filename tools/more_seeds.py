@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from wide_tuning import _cell  # its table cell: the median over seeds, then each seed
+
 from rpgpe_learner import reproduce as R
 
 TASK = "cartpole"
@@ -40,12 +42,6 @@ ARMS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "PGPE tuned (lr 2)": ("pgpe_tuned_lr2", "ablation", DEFAULT),
     "CMA-ES": ("cmaes", "ablation", DEFAULT),
 }
-
-
-def _cell(values: list[Any]) -> str:
-    median = R._median_inf(values)
-    shown = "never" if median is None else f"{median:g}"
-    return f"**{shown}** ({', '.join('never' if v is None else f'{v:g}' for v in values)})"
 
 
 def main(argv: list[str] | None = None) -> int:
