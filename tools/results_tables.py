@@ -219,6 +219,31 @@ def all_runs_table(d: Path, task: str) -> str:
     return "\n".join(lines)
 
 
+def first_tell_table(d: Path, m: dict[str, Any]) -> str:
+    """Paper-variant runs: what the first update did to rho and how the run ended
+    (``diagnostics`` of iteration 0 and of the last iteration, ``runs/*/summary.json``)."""
+    if m.get("variant") != "paper":
+        return ""
+    lines = [
+        "| run | KL of the first tell (nats) | mean sigma after it | mean sigma at the end | "
+        "successful trials | diverged in iteration |",
+        "|---|---|---|---|---|---|",
+    ]
+    for run in sorted((d / "runs").iterdir()):
+        doc = json.loads((run / "summary.json").read_text())
+        its = doc["iterations"]
+        if run.name.startswith("tune_") or not its:
+            continue
+        first, last = its[0]["diagnostics"], its[-1]["diagnostics"]
+        ok = sum(sum(bool(x) for x in r.get("successes") or []) for r in its)
+        stop = (doc.get("diverged") or {}).get("iteration", "")
+        lines.append(
+            f"| {run.name} | {first['kl']:.2g} | {first['std_mean']:.2g} | "
+            f"{last['std_mean']:.2g} | {ok} of {sum(len(r['returns']) for r in its)} | {stop} |"
+        )
+    return "\n".join(lines)
+
+
 def reuse_diagnostics(d: Path) -> str:
     """Per L x S group of an ablation: how much of the update the stored older sets carry
     (median over seeds of each run's median over iterations, from ``runs/*/summary.json``)."""
@@ -307,6 +332,7 @@ def main(argv: list[str]) -> int:
             ratio_table(m),
             tuning_table(m),
             shots_table(m),
+            first_tell_table(Path(d), m) if m["experiment"] == "basketball" else "",
             reuse_diagnostics(Path(d)),
             joint_spread_table(Path(d)),
             evaluations_table(Path(d)),
