@@ -69,19 +69,34 @@ def ring(
 ) -> np.ndarray:
     """Seconds per cycle of ``cycles`` messages around the three-process ring (after
     ``warmup`` more); ``relays_out`` (tests) receives the relay processes."""
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.qos import QoSProfile
-    from sensor_msgs.msg import JointState
-
     from rpgpe_learner.bringup import _FASTDDS_PROFILE_VARS, LOCALHOST_PROFILE
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     for var in _FASTDDS_PROFILE_VARS:  # confined like the system's simulated runs
         env.setdefault(var, os.environ.get(var) or str(LOCALHOST_PROFILE))
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-    for var in _FASTDDS_PROFILE_VARS:
-        os.environ[var] = env[var]
+    # this process's own rclpy context reads them at init; put back afterwards, so that
+    # nothing started later from this process (a hardware run, a test) inherits them
+    names = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", *_FASTDDS_PROFILE_VARS)
+    saved = {k: os.environ.get(k) for k in names}
+    os.environ.update({k: env[k] for k in names})
+    try:
+        return _ring(domain_id, env, cycles, warmup, relays_out)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _ring(
+    domain_id: int, env: dict[str, str], cycles: int, warmup: int, relays_out: list[Any] | None
+) -> np.ndarray:
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
     relays = [
         subprocess.Popen(
             [sys.executable, "-m", "rpgpe_learner.bench_ring", "relay", a, b],
