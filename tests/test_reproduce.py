@@ -8,8 +8,9 @@ import shutil
 from pathlib import Path
 
 import pytest
+from rpgpe_learner.tasks import CARTPOLE_JOINTS
 
-from rpgpe_learner import reproduce
+from rpgpe_learner import reproduce, runner
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -109,6 +110,7 @@ def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
     [
         ("trust", "max_mean_kl", "KL<=", reproduce.TRUST_KL),
         ("bound", "bound_penalty", "lambda=", reproduce.BOUND_PENALTIES),
+        ("dims", "joints", "joints=", (2.0, 5.0)),
     ],
 )
 def test_reuse_comparisons_differ_only_in_l(
@@ -123,7 +125,15 @@ def test_reuse_comparisons_differ_only_in_l(
         for a, b in zip(lo, hi, strict=True):
             assert a.overrides["reuse"] == 0 and b.overrides["reuse"] == 100
             assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
-            assert b.overrides[key] == x and b.overrides["recursions"] == 100
+            assert b.overrides["recursions"] == 100
+            if key == "joints":  # x joints of the paper's five, the PS Move's pitch first
+                assert len(b.overrides[key]) == x
+                assert set(b.overrides[key]) <= set(CARTPOLE_JOINTS)
+                assert "l_shoulder_pitch" in b.overrides[key]
+                task = runner.make_task("cartpole", {"joints": b.overrides[key]})
+                assert task.policy().dim == 48 * x
+            else:
+                assert b.overrides[key] == x
             assert a.method == b.method == "riwpgpe" and a.task == "cartpole"
 
 

@@ -252,6 +252,7 @@ def reuse_diagnostics(d: Path) -> str:
         *sorted((d / "runs").glob("L*_S*_seed*")),
         *sorted((d / "runs").glob("kl*_L*_seed*")),
         *sorted((d / "runs").glob("lam*_L*_seed*")),
+        *sorted((d / "runs").glob("j[0-9]*_L*_seed*")),
         *sorted((d / "runs").glob("pgpe_tuned_*_seed*")),
     ]
     for run in runs:
@@ -266,6 +267,8 @@ def reuse_diagnostics(d: Path) -> str:
             label = f"KL<={a[2:]} L={int(b[1:])}"
         elif a.startswith("lam"):  # the bound experiment: lam<penalty>_L<reuse>
             label = f"lambda={a[3:]} L={int(b[1:])}"
+        elif a.startswith("j"):  # the dimension experiment: j<joints>_L<reuse>
+            label = f"joints={a[1:]} L={int(b[1:])}"
         else:
             label = f"L={int(a[1:])} S={int(b[1:])}"
         groups.setdefault(label, []).append(

@@ -36,7 +36,9 @@ from typing import Any
 
 import numpy as np
 
-EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust", "bound")
+from rpgpe_learner.tasks import CARTPOLE_JOINTS
+
+EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust", "bound", "dims")
 #: where the runs execute: a local process pool, or tasks on a Ray cluster
 ENGINES = ("local", "ray")
 FIG4_METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
@@ -58,6 +60,16 @@ TRUST_REUSE = (0, 100)
 #: default's epsilon and sigma bound otherwise); does more stored data let it go further?
 BOUND_PENALTIES = (0.1, 0.3, 1.0)
 BOUND_REUSE = (0, 100)
+#: the dimension experiment (cart-pole): L = 0 and L = 100 at S = 100 with the default's
+#: step control, the policy driving 2 of the paper's 5 joints (the PS Move's pitch comes
+#: from the left shoulder pitch and the elbow: d = 2 x 12 x 4 = 96) or all 5 (d = 240); do
+#: the importance weights of the stored trials keep more weight in fewer dimensions, so
+#: that reuse pays where it does not at 240?
+DIMS_JOINTS: dict[int, tuple[str, ...]] = {
+    2: ("l_shoulder_pitch", "l_elbow"),
+    5: CARTPOLE_JOINTS,
+}
+DIMS_REUSE = (0, 100)
 #: the two reuse comparisons (L = 0 against L = 100 at S = 100, one step-control setting
 #: per column): run-name prefix, the task parameter set, group label prefix, its values,
 #: the two L, and the plot's column title
@@ -77,6 +89,14 @@ REUSE_COMPARISONS: dict[str, tuple[str, str, str, tuple[float, ...], tuple[int, 
         BOUND_PENALTIES,
         BOUND_REUSE,
         "bound stops the recursion, lambda = {}",
+    ),
+    "dims": (
+        "j",
+        "joints",
+        "joints=",
+        tuple(float(n) for n in DIMS_JOINTS),
+        DIMS_REUSE,
+        "{} joints x 48 parameters, S = 100",
     ),
 }
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
@@ -134,9 +154,17 @@ def experiment_task(experiment: str, task: str | None) -> str:
         return "cartpole"
     if experiment == "ablation":
         return task or "cartpole"
-    if experiment in ("trust", "bound"):
+    if experiment in REUSE_COMPARISONS:
         return "cartpole"
     raise ValueError(f"experiment: expected one of {EXPERIMENTS}, got {experiment!r}")
+
+
+def _comparison_setting(key: str, x: float) -> dict[str, Any]:
+    """The task parameter of a reuse comparison's column ``x`` (``joints``: the joints of
+    :data:`DIMS_JOINTS` for ``x`` joints)."""
+    if key == "joints":
+        return {"joints": list(DIMS_JOINTS[int(x)])}
+    return {key: x}
 
 
 def plan(
@@ -195,7 +223,7 @@ def plan(
                 "riwpgpe",
                 s,
                 iterations,
-                {**v, "reuse": L, "recursions": 100, key: x},
+                {**v, "reuse": L, "recursions": 100, **_comparison_setting(key, x)},
                 group=f"{label}{x:g} L={L}",
             )
             for x in values
@@ -915,6 +943,8 @@ def plot_experiment(
         "basketball": "Basketball shot, R-IW-PGPE N=10 L=10 S=10 (cf. paper Fig. 10)",
         "ablation": f"Ablation on the {task}: reuse window L x recursions S, and peers",
     }[experiment]
+    if any(s.overrides.get("variant") == "paper" for s in specs):
+        title += f"\nthe paper variant: eq. 4-7 as written, epsilon {PAPER_LEARNING_RATE:g}"
     n_seeds = len(specs) // len(group_names)
     ax.set_title(
         title + f"\nthick: median over {n_seeds} seeds" + ("" if many else "; thin: each seed"),
@@ -976,7 +1006,11 @@ def plot_reuse_comparison(
     columns = [[f"{label}{x:g} L={L}" for L in reuses] for x in values]
     titles = [column.format(f"{x:g}") for x in values]
     n_seeds = len({s.seed for s in specs})
-    what = {"trust": "at the same trust region", "bound": "with a data-driven recursion"}
+    what = {
+        "trust": "at the same trust region",
+        "bound": "with a data-driven recursion",
+        "dims": "with fewer policy parameters",
+    }
     title = f"Reuse {what[experiment]} (cart-pole; {n_seeds} seeds each: thin lines; thick: median)"
     return _plot_columns(columns, titles, specs, rows, title, png)
 
