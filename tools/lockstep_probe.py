@@ -374,7 +374,12 @@ def run_process(args: argparse.Namespace, roles: list[str]) -> int:
 
 
 def run_config(args: argparse.Namespace, wait: str, qos: str) -> dict[str, Any]:
+    from rpgpe_learner.bringup import _FASTDDS_PROFILE_VARS, LOCALHOST_PROFILE
+
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    for var in _FASTDDS_PROFILE_VARS:  # the transport of the system's simulated runs
+        env.setdefault(var, os.environ.get(var) or str(LOCALHOST_PROFILE))
     common = [
         "--wait", wait, "--qos", qos, "--steps", str(args.steps), "--layout", args.layout,
         "--warmup", str(args.warmup), "--work-us", str(args.work_us),
@@ -429,11 +434,15 @@ def main() -> int:
     parser.add_argument("--chains", type=int, default=1, help="robots driven in parallel")
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--json", help="append every result to this JSON-lines file")
-    parser.add_argument("--domain", type=int, default=100 + os.getpid() % 100)
+    parser.add_argument("--domain", type=int, help="ROS_DOMAIN_ID (default: a free one, 0-101)")
     args = parser.parse_args()
     if args.roles:
         args.wait, args.qos = args.wait[0], args.qos[0]
         return run_process(args, args.roles.split(","))
+    if args.domain is None:
+        from rpgpe_learner.ros_transport import choose_domain_id
+
+        args.domain = choose_domain_id()[0]
     for _ in range(args.repeat):
         for wait in args.wait or WAITS:
             for qos in args.qos or QOS:
