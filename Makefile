@@ -60,6 +60,7 @@ reproduce: build
 	$(BIN)/rpgpe reproduce trust --seeds 5 --iterations 100 --out results/trust $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce bound --seeds 5 --iterations 100 --out results/bound $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce dims --seeds 5 --iterations 100 --out results/dims $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce batch --seeds 5 --iterations 100 --out results/batch $(REPRO_ARGS)
 	for r in results/ablation_basketball/runs/L010_S010_*; do $(BIN)/rpgpe evaluate $$r --trials 50 --torque-noise 0.02; done
 	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4 $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper $(REPRO_ARGS)

@@ -111,6 +111,7 @@ def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
         ("trust", "max_mean_kl", "KL<=", reproduce.TRUST_KL),
         ("bound", "bound_penalty", "lambda=", reproduce.BOUND_PENALTIES),
         ("dims", "joints", "joints=", (2.0, 5.0)),
+        ("batch", "trials", "N=", (5.0, 20.0)),
     ],
 )
 def test_reuse_comparisons_differ_only_in_l(
@@ -126,12 +127,15 @@ def test_reuse_comparisons_differ_only_in_l(
             assert a.overrides["reuse"] == 0 and b.overrides["reuse"] == 100
             assert {**a.overrides, "reuse": 100} == b.overrides  # nothing else differs
             assert b.overrides["recursions"] == 100
-            if key == "joints":  # x joints of the paper's five, the PS Move's pitch first
+            if key == "joints":  # x of the paper's five joints, the left shoulder pitch among them
                 assert len(b.overrides[key]) == x
                 assert set(b.overrides[key]) <= set(CARTPOLE_JOINTS)
                 assert "l_shoulder_pitch" in b.overrides[key]
                 task = runner.make_task("cartpole", {"joints": b.overrides[key]})
                 assert task.policy().dim == 48 * x
+            elif key == "trials":  # N trials per iteration, the same budget of trials
+                assert a.overrides[key] == b.overrides[key] == x
+                assert a.iterations * x == b.iterations * x == 100 * 10
             else:
                 assert b.overrides[key] == x
             assert a.method == b.method == "riwpgpe" and a.task == "cartpole"

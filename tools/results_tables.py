@@ -253,6 +253,7 @@ def reuse_diagnostics(d: Path) -> str:
         *sorted((d / "runs").glob("kl*_L*_seed*")),
         *sorted((d / "runs").glob("lam*_L*_seed*")),
         *sorted((d / "runs").glob("j[0-9]*_L*_seed*")),
+        *sorted((d / "runs").glob("n[0-9]*_L*_seed*")),
         *sorted((d / "runs").glob("pgpe_tuned_*_seed*")),
     ]
     for run in runs:
@@ -269,6 +270,8 @@ def reuse_diagnostics(d: Path) -> str:
             label = f"lambda={a[3:]} L={int(b[1:])}"
         elif a.startswith("j"):  # the dimension experiment: j<joints>_L<reuse>
             label = f"joints={a[1:]} L={int(b[1:])}"
+        elif a.startswith("n"):  # the batch experiment: n<trials>_L<reuse>
+            label = f"N={a[1:]} L={int(b[1:])}"
         else:
             label = f"L={int(a[1:])} S={int(b[1:])}"
         groups.setdefault(label, []).append(

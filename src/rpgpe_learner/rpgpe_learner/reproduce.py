@@ -38,7 +38,7 @@ import numpy as np
 
 from rpgpe_learner.tasks import CARTPOLE_JOINTS
 
-EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust", "bound", "dims")
+EXPERIMENTS = ("fig4", "fig5", "basketball", "ablation", "trust", "bound", "dims", "batch")
 #: where the runs execute: a local process pool, or tasks on a Ray cluster
 ENGINES = ("local", "ray")
 FIG4_METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe")
@@ -70,6 +70,12 @@ DIMS_JOINTS: dict[int, tuple[str, ...]] = {
     5: CARTPOLE_JOINTS,
 }
 DIMS_REUSE = (0, 100)
+#: the batch experiment (cart-pole): L = 0 and L = 100 at S = 100, the default's step
+#: control, N = 5 or 20 trials per iteration instead of 10, for the same budget of trials
+#: (``--iterations`` counts iterations of 10 trials); do stored trials pay more when each
+#: iteration brings fewer new ones?
+BATCH_TRIALS = (5.0, 20.0)
+BATCH_REUSE = (0, 100)
 #: the two reuse comparisons (L = 0 against L = 100 at S = 100, one step-control setting
 #: per column): run-name prefix, the task parameter set, group label prefix, its values,
 #: the two L, and the plot's column title
@@ -97,6 +103,14 @@ REUSE_COMPARISONS: dict[str, tuple[str, str, str, tuple[float, ...], tuple[int, 
         tuple(float(n) for n in DIMS_JOINTS),
         DIMS_REUSE,
         "{} joints x 48 parameters, S = 100",
+    ),
+    "batch": (
+        "n",
+        "trials",
+        "N=",
+        BATCH_TRIALS,
+        BATCH_REUSE,
+        "N = {} trials per iteration, S = 100",
     ),
 }
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
@@ -164,7 +178,15 @@ def _comparison_setting(key: str, x: float) -> dict[str, Any]:
     :data:`DIMS_JOINTS` for ``x`` joints)."""
     if key == "joints":
         return {"joints": list(DIMS_JOINTS[int(x)])}
+    if key == "trials":
+        return {"trials": int(x)}
     return {key: x}
+
+
+def _comparison_iterations(key: str, x: float, iterations: int) -> int:
+    """Iterations of a reuse comparison's run: ``iterations`` of 10 trials, as many trials
+    for the batch experiment's N = ``x``."""
+    return iterations * 10 // int(x) if key == "trials" else iterations
 
 
 def plan(
@@ -222,7 +244,7 @@ def plan(
                 name,
                 "riwpgpe",
                 s,
-                iterations,
+                _comparison_iterations(key, x, iterations),
                 {**v, "reuse": L, "recursions": 100, **_comparison_setting(key, x)},
                 group=f"{label}{x:g} L={L}",
             )
@@ -1010,6 +1032,7 @@ def plot_reuse_comparison(
         "trust": "at the same trust region",
         "bound": "with a data-driven recursion",
         "dims": "with fewer policy parameters",
+        "batch": "with 5 or 20 trials per iteration",
     }
     title = f"Reuse {what[experiment]} (cart-pole; {n_seeds} seeds each: thin lines; thick: median)"
     return _plot_columns(columns, titles, specs, rows, title, png)
