@@ -1,0 +1,116 @@
+"""The peers at N = 5 trials per iteration (cart-pole), for the note of `rpgpe reproduce batch`.
+
+    .venv/bin/python tools/batch5_peers.py [--out results/batch5_peers] [--workers 2]
+
+`rpgpe reproduce batch` found R-IW-PGPE with N = 5 and L = 0 (the default's estimator and
+step control, S = 100) the fastest setting of docs/results.md to a successful mean policy on
+seeds 0-4, but its peers ran at N = 10. This gives them N = 5 too, tuned alike: PGPE's
+learning rate on the ablation's grid and tuning seeds (100-104, :func:`reproduce.choose`'s
+criterion), then on the evaluation seeds 0-9: tuned PGPE, CMA-ES with population 5, and
+R-IW-PGPE at N = 5 with L = 0 and L = 100 (seeds 0-4 of these two read from
+``--batch``, not run again; the R-IW-PGPE setting is not retuned for N = 5). The same
+budget of 1000 trials (200 iterations), thresholds and success criterion as the ablation.
+It changes no default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from wide_tuning import _cell  # its table cell: the median over seeds, then each seed
+
+from rpgpe_learner import reproduce as R
+
+TASK = "cartpole"
+N = 5
+ITERATIONS = 1000 // N
+EVAL_SEEDS = range(10)
+BATCH_SEEDS = range(5)  # the seeds `rpgpe reproduce batch --seeds 5` ran
+KEYS = ("trials_to_return_250", "trials_to_return_300", "trials_to_mean_policy_success")
+
+
+def _spec(name: str, method: str, seed: int, overrides: dict[str, Any], group: str) -> R.RunSpec:
+    return R.RunSpec(
+        f"{name}_seed{seed}", TASK, method, seed, ITERATIONS,
+        {"variant": "mis", "trials": N, **overrides}, group=group,
+    )  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="results/batch5_peers")
+    parser.add_argument("--batch", default="results/batch")
+    parser.add_argument("--workers", type=int, default=None)
+    args = parser.parse_args(argv)
+    out, batch = Path(args.out), Path(args.batch)
+    t0 = time.perf_counter()
+    tuning = [
+        _spec(f"tune_pgpe_n{N}_lr{lr:g}", "pgpe", s, {"learning_rate": lr}, f"lr={lr:g}")
+        for lr in R.PGPE_LEARNING_RATES[TASK]
+        for s in R.TUNING_SEEDS[TASK]
+    ]
+    R._run_all(tuning, out, args.workers, t0)
+    chosen = R.choose(out, tuning, TASK)
+    lr = float(chosen["chosen"]["learning_rate"])
+    print(f"batch5_peers: PGPE at N = {N}: learning rate {lr:g} chosen on the tuning seeds")
+    riw = {"reuse": 0, "recursions": 100}
+    arms: dict[str, list[R.RunSpec]] = {
+        f"R-IW-PGPE N={N} L=0 S=100 (default step control)": [
+            _spec(f"n{N}_L000", "riwpgpe", s, riw, "riw L0") for s in EVAL_SEEDS
+        ],
+        f"R-IW-PGPE N={N} L=100 S=100 (default step control)": [
+            _spec(f"n{N}_L100", "riwpgpe", s, {**riw, "reuse": 100}, "riw L100") for s in EVAL_SEEDS
+        ],
+        f"PGPE tuned at N={N} (lr {lr:g})": [
+            _spec(f"pgpe_n{N}_lr{lr:g}", "pgpe", s, {"learning_rate": lr}, "pgpe")
+            for s in EVAL_SEEDS
+        ],
+        f"CMA-ES, population {N}": [
+            _spec(f"cmaes_n{N}", "cmaes", s, {}, "cmaes") for s in EVAL_SEEDS
+        ],
+    }
+    # the R-IW-PGPE runs of seeds 0-4 are the batch experiment's: the same specification
+    for runs in list(arms.values())[:2]:
+        for s in runs:
+            if s.seed in BATCH_SEEDS:
+                ref = R.plan("batch", seeds=len(BATCH_SEEDS), iterations=100)
+                (same,) = [r for r in ref if r.name == s.name]
+                assert same.overrides == s.overrides and same.iterations == s.iterations, s.name
+    done = {s.name for runs in list(arms.values())[:2] for s in runs if s.seed in BATCH_SEEDS}
+    todo = [s for runs in arms.values() for s in runs if s.name not in done]
+    R._run_all(todo, out, args.workers, t0)
+    doc: dict[str, Any] = {"pgpe_tuning": chosen, "arms": {}}
+    head = (
+        "| arm | seeds | "
+        + " | ".join(f"median trials to {k.replace('trials_to_', '').replace('_', ' ')}"
+                     f" (per seed)" for k in KEYS)
+        + " | seeds with a successful mean policy | ending with one |"
+    )  # fmt: skip
+    lines = [head, "|---" * (len(KEYS) + 4) + "|"]
+    for label, runs in arms.items():
+        per_seed = {}
+        for s in runs:
+            d = batch if s.name in done else out
+            per_seed[s.seed] = R._run_metrics(R.collect(d, [s]), TASK)
+        doc["arms"][label] = {str(k): v for k, v in per_seed.items()}
+        for name, seeds in (("0-4", list(BATCH_SEEDS)), ("0-9", sorted(per_seed))):
+            m = [per_seed[k] for k in seeds]
+            cells = [_cell([x[k] for x in m]) for k in KEYS]
+            ok = sum(x["trials_to_mean_policy_success"] is not None for x in m)
+            end = sum(bool(x["final_mean_policy_success"]) for x in m)
+            lines.append(
+                f"| {label} | {name} | {' | '.join(cells)} | {ok} of {len(m)} | {end} of {len(m)} |"
+            )
+    doc["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
+    (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
