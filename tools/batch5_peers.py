@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from wide_tuning import _cell  # its table cell: the median over seeds, then each seed
+from more_seeds import arm_table  # its table: per arm, the medians and each seed
 
 from rpgpe_learner import reproduce as R
 
@@ -31,7 +31,6 @@ N = 5
 ITERATIONS = 1000 // N
 EVAL_SEEDS = range(10)
 BATCH_SEEDS = range(5)  # the seeds `rpgpe reproduce batch --seeds 5` ran
-KEYS = ("trials_to_return_250", "trials_to_return_300", "trials_to_mean_policy_success")
 
 
 def _spec(name: str, method: str, seed: int, overrides: dict[str, Any], group: str) -> R.RunSpec:
@@ -85,27 +84,15 @@ def main(argv: list[str] | None = None) -> int:
     todo = [s for runs in arms.values() for s in runs if s.name not in done]
     R._run_all(todo, out, args.workers, t0)
     doc: dict[str, Any] = {"pgpe_tuning": chosen, "arms": {}}
-    head = (
-        "| arm | seeds | "
-        + " | ".join(f"median trials to {k.replace('trials_to_', '').replace('_', ' ')}"
-                     f" (per seed)" for k in KEYS)
-        + " | seeds with a successful mean policy | ending with one |"
-    )  # fmt: skip
-    lines = [head, "|---" * (len(KEYS) + 4) + "|"]
+    per_arm: dict[str, dict[int, dict[str, Any]]] = {}
     for label, runs in arms.items():
         per_seed = {}
         for s in runs:
             d = batch if s.name in done else out
             per_seed[s.seed] = R._run_metrics(R.collect(d, [s]), TASK)
         doc["arms"][label] = {str(k): v for k, v in per_seed.items()}
-        for name, seeds in (("0-4", list(BATCH_SEEDS)), ("0-9", sorted(per_seed))):
-            m = [per_seed[k] for k in seeds]
-            cells = [_cell([x[k] for x in m]) for k in KEYS]
-            ok = sum(x["trials_to_mean_policy_success"] is not None for x in m)
-            end = sum(bool(x["final_mean_policy_success"]) for x in m)
-            lines.append(
-                f"| {label} | {name} | {' | '.join(cells)} | {ok} of {len(m)} | {end} of {len(m)} |"
-            )
+        per_arm[label] = per_seed
+    lines = arm_table(per_arm, "0-4", list(BATCH_SEEDS))
     doc["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
     (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
     print("\n".join(lines))

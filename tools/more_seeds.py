@@ -44,6 +44,33 @@ ARMS: dict[str, tuple[str, str, dict[str, Any]]] = {
 }
 
 
+def arm_table(
+    per_arm: dict[str, dict[int, dict[str, Any]]], name: str, seeds: list[int]
+) -> list[str]:
+    """Markdown rows: per arm, the median (and each seed) of ``KEYS`` over ``seeds`` (named
+    ``name``) and over all its seeds, and how many seeds reach / end with a successful mean
+    policy (``per_arm``: arm label -> seed -> :func:`reproduce._run_metrics`)."""
+    head = (
+        "| arm | seeds | "
+        + " | ".join(f"median trials to {k.replace('trials_to_', '').replace('_', ' ')}"
+                     f" (per seed)" for k in KEYS)
+        + " | seeds with a successful mean policy | ending with one |"
+    )  # fmt: skip
+    lines = [head, "|---" * (len(KEYS) + 4) + "|"]
+    for label, per_seed in per_arm.items():
+        all_seeds = sorted(per_seed)
+        for shown, chosen in ((name, seeds), (f"{all_seeds[0]}-{all_seeds[-1]}", all_seeds)):
+            ms = [per_seed[k] for k in chosen]
+            hit = sum(m["trials_to_mean_policy_success"] is not None for m in ms)
+            end = sum(bool(m["final_mean_policy_success"]) for m in ms)
+            cells = [_cell([m[k] for m in ms]) for k in KEYS]
+            lines.append(
+                f"| {label} | {shown} | " + " | ".join(cells) + f" | {hit} of {len(ms)} | "
+                f"{end} of {len(ms)} |"
+            )
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="results/more_seeds")
@@ -63,13 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = [s for runs in specs.values() for s in runs if s.seed in SEEDS]
     R._run_all(todo, out, args.workers, t0)
     doc: dict[str, Any] = {"seeds_run_here": list(SEEDS), "arms": {}}
-    head = (
-        "| arm | seeds | "
-        + " | ".join(f"median trials to {k.replace('trials_to_', '').replace('_', ' ')}"
-                     f" (per seed)" for k in KEYS)
-        + " | seeds with a successful mean policy | ending with one |"
-    )  # fmt: skip
-    lines = [head, "|---" * (len(KEYS) + 4) + "|"]
+    per_arm: dict[str, dict[int, dict[str, Any]]] = {}
     for label, runs in specs.items():
         per_seed: dict[int, dict[str, Any]] = {}
         for s in runs:
@@ -77,15 +98,8 @@ def main(argv: list[str] | None = None) -> int:
             rows = R.collect(d, [s])
             per_seed[s.seed] = R._run_metrics(rows, TASK)
         doc["arms"][label] = {str(k): v for k, v in per_seed.items()}
-        for name, seeds in (("5-9", list(SEEDS)), ("0-9", sorted(per_seed))):
-            ms = [per_seed[k] for k in seeds]
-            hit = sum(m["trials_to_mean_policy_success"] is not None for m in ms)
-            end = sum(bool(m["final_mean_policy_success"]) for m in ms)
-            cells = [_cell([m[k] for m in ms]) for k in KEYS]
-            lines.append(
-                f"| {label} | {name} | " + " | ".join(cells) + f" | {hit} of {len(ms)} | "
-                f"{end} of {len(ms)} |"
-            )
+        per_arm[label] = per_seed
+    lines = arm_table(per_arm, "5-9", list(SEEDS))
     doc["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
     (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1) + "\n")
     print("\n".join(lines))
