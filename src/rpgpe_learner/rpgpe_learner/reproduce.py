@@ -646,13 +646,18 @@ def run_experiment(
     return metrics
 
 
-def choose(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
-    """Pick the settings of one method's tuning grid: the smallest median (over the tuning
-    seeds) of trials to the first successful mean policy; ties, and all never, broken by
-    trials to the higher return threshold, then the lower (never counts as infinity), then
-    by the order of the grid."""
+def choose(
+    out: Path,
+    specs: list[RunSpec],
+    task: str,
+    tuned_keys: Sequence[str] = ("learning_rate", "max_std_shift"),
+) -> dict[str, Any]:
+    """Pick the settings of one method's tuning grid (the values of ``tuned_keys`` in the
+    specs' overrides; a key a spec leaves out keeps the task's default): the smallest median
+    (over the tuning seeds) of trials to the first successful mean policy; ties, and all
+    never, broken by trials to the higher return threshold, then the lower (never counts as
+    infinity), then by the order of the grid."""
     rows = collect(out, specs)
-    tuned_keys = ("learning_rate", "max_std_shift")
     configs: dict[tuple[Any, ...], list[RunSpec]] = {}
     for s in specs:
         key = tuple((k, s.overrides[k]) for k in tuned_keys if k in s.overrides)
@@ -663,7 +668,7 @@ def choose(out: Path, specs: list[RunSpec], task: str) -> dict[str, Any]:
     for order, (key, runs) in enumerate(configs.items()):
         m = [_run_metrics([r for r in rows if r["run"] == s.name], task) for s in runs]
         score = tuple(_median_inf([x[k] for x in m]) for k in criteria)
-        label = ", ".join(f"{k}={v:g}" for k, v in key)
+        label = ", ".join(f"{k}={v:g}" for k, v in key) or "defaults"
         grid[label] = {"median_trials": dict(zip(criteria, score, strict=True)), "per_seed": m}
         scored.append((tuple(math.inf if v is None else v for v in score), order, key))
     best = min(scored)[2]

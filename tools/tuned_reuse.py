@@ -1,0 +1,169 @@
+"""R-IW-PGPE with its step tuned like its peers, at N = 5, with and without reuse (cart-pole).
+
+    .venv/bin/python tools/tuned_reuse.py [--out results/tuned_reuse] [--workers 2]
+
+The question: does the proposed method pay for its stored trials once its own step control
+is tuned as carefully as PGPE's learning rate was? `rpgpe reproduce trust` found that reuse
+pays only under a per-tell bound on the mean's KL (and that bounded runs were slower), and
+`tools/batch5_peers.py` found N = 5 faster than N = 10 for every method; neither tuned the
+bound. This tunes it, at N = 5, the same way the peers were tuned (fixed before the runs):
+
+- every run: N = 5, 200 iterations (1000 trials), S = 100, the default estimator ("mis"),
+  epsilon 0.2 and sigma bound 1.03, the mean policy evaluated every iteration;
+- tuning, on the tuning seeds 100-104: L in {0, 100} x the bound in {0.5, 2, 8 nats,
+  unbounded} (`max_mean_kl`; unbounded is the default); for each L separately the bound
+  with the best :func:`reproduce.choose` criterion (median trials to a successful mean
+  policy, then to return 300, then 250);
+- evaluation, on seeds 0-9: L = 100 at its chosen bound; L = 0 at the same bound (the
+  issue's "at the same S and step control"); L = 0 at its own chosen bound; and, read from
+  ``--peers`` (results/batch5_peers, not rerun), PGPE with its learning rate tuned at N = 5
+  and CMA-ES with population 5 on the same seeds and budget. Unbounded runs at N = 5 on
+  seeds 0-9 are those of results/batch and results/batch5_peers (the same specification)
+  and are read, not rerun.
+
+Prediction, written before the runs: tuning picks a finite bound for L = 100 and the
+unbounded step for L = 0; L = 100 at its bound is faster than L = 0 at that bound, by less
+than 2x at the return thresholds, and slower than L = 0 unbounded to a successful mean
+policy (so reuse still does not make the method the fastest). It changes no default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from more_seeds import KEYS, arm_table  # its table: per arm, the medians and each seed
+
+from rpgpe_learner import reproduce as R
+
+TASK = "cartpole"
+N = 5
+ITERATIONS = 1000 // N
+BOUNDS = (0.5, 2.0, 8.0, math.inf)  # nats of the mean's KL per tell; inf: the default
+REUSE = (0, 100)
+EVAL_SEEDS = range(10)
+SHOWN_SEEDS = list(range(5))
+#: where the unbounded N = 5 runs of the evaluation seeds are (batch5_peers asserts that its
+#: seeds 0-4, read from results/batch, have its specification)
+UNBOUNDED_SOURCES = ("batch", "batch5_peers")
+PEER_ARMS = ("PGPE tuned at N=5 (lr 2)", "CMA-ES, population 5")
+
+
+def _kl_label(bound: float) -> str:
+    return "unbounded" if math.isinf(bound) else f"kl{bound:g}"
+
+
+def spec(prefix: str, reuse: int, bound: float, seed: int) -> R.RunSpec:
+    """One R-IW-PGPE run at N = 5; unbounded runs keep the name and overrides of
+    `rpgpe reproduce batch` / tools/batch5_peers.py (``n5_L000_seed0``)."""
+    overrides: dict[str, Any] = {"variant": "mis", "trials": N, "reuse": reuse, "recursions": 100}
+    name = f"{prefix}n{N}_L{reuse:03d}"
+    if not math.isinf(bound):
+        overrides["max_mean_kl"] = bound
+        name += f"_{_kl_label(bound)}"
+    group = f"L={reuse} {_kl_label(bound)}"
+    return R.RunSpec(f"{name}_seed{seed}", TASK, "riwpgpe", seed, ITERATIONS, overrides, group)
+
+
+def _bound_of(choice: dict[str, Any]) -> float:
+    return float(choice["chosen"].get("max_mean_kl", math.inf))
+
+
+def _ratio(a: float | None, b: float | None) -> str:
+    if a is None or b is None or math.isinf(b):
+        return "n/a"
+    return "inf" if math.isinf(a) else f"{a / b:.2f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="results/tuned_reuse")
+    parser.add_argument("--results", default="results", help="where batch/ and batch5_peers/ are")
+    parser.add_argument("--peers", default="results/batch5_peers")
+    parser.add_argument("--workers", type=int, default=None)
+    args = parser.parse_args(argv)
+    out, results = Path(args.out), Path(args.results)
+    peers = json.loads((Path(args.peers) / "metrics.json").read_text())
+    t0 = time.perf_counter()
+    tuning = {
+        reuse: [spec("tune_", reuse, b, s) for b in BOUNDS for s in R.TUNING_SEEDS[TASK]]
+        for reuse in REUSE
+    }
+    R._run_all([s for runs in tuning.values() for s in runs], out, args.workers, t0)
+    chosen = {r: R.choose(out, runs, TASK, ("max_mean_kl",)) for r, runs in tuning.items()}
+    bound = {reuse: _bound_of(c) for reuse, c in chosen.items()}
+    for reuse in REUSE:
+        print(f"tuned_reuse: L = {reuse}: chosen on the tuning seeds: {_kl_label(bound[reuse])}")
+    arms = {
+        f"R-IW-PGPE L=100, {_kl_label(bound[100])} (tuned for L=100)": (100, bound[100]),
+        f"R-IW-PGPE L=0, {_kl_label(bound[100])} (the same step control)": (0, bound[100]),
+        f"R-IW-PGPE L=0, {_kl_label(bound[0])} (tuned for L=0)": (0, bound[0]),
+    }
+    specs = {
+        label: [spec("", reuse, b, s) for s in EVAL_SEEDS] for label, (reuse, b) in arms.items()
+    }
+    where: dict[str, Path] = {}
+    for runs in specs.values():
+        for s in runs:
+            if "max_mean_kl" in s.overrides:
+                where[s.name] = out
+                continue
+            found = [
+                results / d for d in UNBOUNDED_SOURCES if (results / d / "runs" / s.name).exists()
+            ]
+            if not found:
+                raise SystemExit(
+                    f"tuned_reuse: expected the unbounded run {s.name} under "
+                    f"{results}/{{{','.join(UNBOUNDED_SOURCES)}}}, found none"
+                )
+            where[s.name] = found[0]
+    todo = list(
+        {s.name: s for runs in specs.values() for s in runs if where[s.name] == out}.values()
+    )
+    R._run_all(todo, out, args.workers, t0)
+    per_arm: dict[str, dict[int, dict[str, Any]]] = {}
+    for label, runs in specs.items():
+        per_arm[label] = {s.seed: R._run_metrics(R.collect(where[s.name], [s]), TASK) for s in runs}
+    for label in PEER_ARMS:
+        per_arm[label] = {int(k): v for k, v in peers["arms"][label].items()}
+    lines = arm_table(per_arm, "0-4", SHOWN_SEEDS)
+    med = {
+        label: [R._median_inf([m[k] for m in per_seed.values()]) for k in KEYS]
+        for label, per_seed in per_arm.items()
+    }
+    labels = list(per_arm)
+    pairs = [
+        ("reuse at the same step control: L = 0 over L = 100", labels[1], labels[0]),
+        ("L = 0 tuned over L = 100 tuned", labels[2], labels[0]),
+        ("tuned PGPE over L = 100 tuned", labels[3], labels[0]),
+        ("CMA-ES over L = 100 tuned", labels[4], labels[0]),
+        ("tuned PGPE over L = 0 tuned", labels[3], labels[2]),
+    ]
+    lines += ["", "| median trials over seeds 0-9, ratio | " + " | ".join(
+        k.replace("trials_to_", "").replace("_", " ") for k in KEYS) + " |",
+        "|---" * (len(KEYS) + 1) + "|"]  # fmt: skip
+    ratios = {}
+    for name, a, b in pairs:
+        cells = [_ratio(x, y) for x, y in zip(med[a], med[b], strict=True)]
+        ratios[name] = cells
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    doc = {
+        "tuning": {f"L={r}": c for r, c in chosen.items()},
+        "arms": {label: {str(k): v for k, v in ps.items()} for label, ps in per_arm.items()},
+        "medians": med,
+        "ratios": ratios,
+        "sources": {name: str(p) for name, p in sorted(where.items())},
+        "wall_seconds_this_invocation": round(time.perf_counter() - t0, 1),
+    }
+    (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
