@@ -25,6 +25,15 @@ Prediction, written before the runs: tuning picks a finite bound for L = 100 and
 unbounded step for L = 0; L = 100 at its bound is faster than L = 0 at that bound, by less
 than 2x at the return thresholds, and slower than L = 0 unbounded to a successful mean
 policy (so reuse still does not make the method the fastest). It changes no default.
+
+Second stage, added after the tuning runs (both L chose the unbounded default, and on the
+tuning seeds L = 100 was faster than L = 0 at every bound) and before any evaluation run:
+the bound where reuse paid most on the tuning seeds (:func:`reuse_bound`: the largest
+smallest ratio L = 0 over L = 100 of the three criteria), evaluated on seeds 0-9 for L = 0
+and L = 100. Prediction, written before those runs: at that bound the ratio stays below 2
+at both return thresholds (the trust experiment at N = 10 gave 1.84 / 1.50 at 0.5 nats), L = 0
+reaches a successful mean policy in at most 2 of 10 seeds, and L = 100 there is slower to a
+successful mean policy than L = 0 unbounded.
 """
 
 from __future__ import annotations
@@ -80,6 +89,67 @@ def _ratio(a: float | None, b: float | None) -> str:
     return "inf" if math.isinf(a) else f"{a / b:.2f}"
 
 
+def _tuning_table(chosen: dict[int, dict[str, Any]]) -> list[str]:
+    """Markdown rows of the tuning grid: per L and bound, the medians over the tuning seeds
+    (the criterion's keys, in its order) and each seed's trials to a successful mean policy."""
+    keys = ("trials_to_mean_policy_success", "trials_to_return_300", "trials_to_return_250")
+    names = [k.replace("trials_to_", "").replace("_", " ") for k in keys]
+    lines = [
+        "| L | bound | " + " | ".join(f"median trials to {n}" for n in names)
+        + " | trials to mean policy success per seed | chosen |",
+        "|---" * (len(keys) + 4) + "|",
+    ]  # fmt: skip
+    for reuse, c in chosen.items():
+        picked = _bound_of(c)
+        # the grid keeps the order of the specs, which is BOUNDS'
+        for bound, row in zip(BOUNDS, c["grid"].values(), strict=True):
+            meds = [row["median_trials"][k] for k in keys]
+            cells = ["never" if v is None or math.isinf(v) else f"{v:g}" for v in meds]
+            seeds = ", ".join(
+                "never" if m[keys[0]] is None else str(m[keys[0]]) for m in row["per_seed"]
+            )
+            mark = "**chosen**" if bound == picked else ""
+            label = "unbounded" if math.isinf(bound) else f"{bound:g}"
+            lines.append(f"| {reuse} | {label} | " + " | ".join(cells) + f" | {seeds} | {mark} |")
+    lines += [
+        "",
+        "| tuning seeds, L = 0 over L = 100 at the same bound | " + " | ".join(names) + " |",
+    ]
+    lines.append("|---" * (len(keys) + 1) + "|")
+    for bound, ratios in tuning_reuse_ratios(chosen).items():
+        cells = ["n/a" if r is None else "inf" if math.isinf(r) else f"{r:.2f}" for r in ratios]
+        label = "unbounded" if math.isinf(bound) else f"{bound:g} nats"
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def tuning_reuse_ratios(chosen: dict[int, dict[str, Any]]) -> dict[float, list[float | None]]:
+    """Per bound, L = 0 over L = 100 on the tuning seeds: the ratios of the medians of the
+    criterion's keys (to mean-policy success, return 300, return 250); inf: only L = 100
+    got there in the median, None: neither did."""
+    rows = {r: list(c["grid"].values()) for r, c in chosen.items()}
+    out: dict[float, list[float | None]] = {}
+    for i, bound in enumerate(BOUNDS):
+        a, b = (rows[r][i]["median_trials"] for r in REUSE)
+        out[bound] = []
+        for k in a:
+            x, y = _inf(a[k]), _inf(b[k])
+            out[bound].append(None if x is None or y is None or math.isinf(y) else x / y)
+    return out
+
+
+def reuse_bound(chosen: dict[int, dict[str, Any]]) -> float:
+    """The bound where reuse paid most on the tuning seeds: the largest smallest ratio of
+    :func:`tuning_reuse_ratios` (None counts as 0; ties: the first in BOUNDS)."""
+    ratios = tuning_reuse_ratios(chosen)
+    return max(BOUNDS, key=lambda b: min(0.0 if r is None else r for r in ratios[b]))
+
+
+def _inf(v: float | str | None) -> float | None:
+    """A median as :func:`reproduce.choose` stores it (``"inf"``: never in the median)."""
+    return math.inf if v == "inf" else (None if v is None else float(v))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="results/tuned_reuse")
@@ -99,10 +169,14 @@ def main(argv: list[str] | None = None) -> int:
     bound = {reuse: _bound_of(c) for reuse, c in chosen.items()}
     for reuse in REUSE:
         print(f"tuned_reuse: L = {reuse}: chosen on the tuning seeds: {_kl_label(bound[reuse])}")
+    paid = reuse_bound(chosen)
+    print(f"tuned_reuse: where reuse paid most on the tuning seeds: {_kl_label(paid)}")
     arms = {
         f"R-IW-PGPE L=100, {_kl_label(bound[100])} (tuned for L=100)": (100, bound[100]),
         f"R-IW-PGPE L=0, {_kl_label(bound[100])} (the same step control)": (0, bound[100]),
         f"R-IW-PGPE L=0, {_kl_label(bound[0])} (tuned for L=0)": (0, bound[0]),
+        f"R-IW-PGPE L=100, {_kl_label(paid)} (where reuse paid most when tuning)": (100, paid),
+        f"R-IW-PGPE L=0, {_kl_label(paid)} (where reuse paid most when tuning)": (0, paid),
     }
     specs = {
         label: [spec("", reuse, b, s) for s in EVAL_SEEDS] for label, (reuse, b) in arms.items()
@@ -131,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         per_arm[label] = {s.seed: R._run_metrics(R.collect(where[s.name], [s]), TASK) for s in runs}
     for label in PEER_ARMS:
         per_arm[label] = {int(k): v for k, v in peers["arms"][label].items()}
-    lines = arm_table(per_arm, "0-4", SHOWN_SEEDS)
+    lines = [*_tuning_table(chosen), "", *arm_table(per_arm, "0-4", SHOWN_SEEDS)]
     med = {
         label: [R._median_inf([m[k] for m in per_seed.values()]) for k in KEYS]
         for label, per_seed in per_arm.items()
@@ -140,9 +214,15 @@ def main(argv: list[str] | None = None) -> int:
     pairs = [
         ("reuse at the same step control: L = 0 over L = 100", labels[1], labels[0]),
         ("L = 0 tuned over L = 100 tuned", labels[2], labels[0]),
-        ("tuned PGPE over L = 100 tuned", labels[3], labels[0]),
-        ("CMA-ES over L = 100 tuned", labels[4], labels[0]),
-        ("tuned PGPE over L = 0 tuned", labels[3], labels[2]),
+        ("tuned PGPE over L = 100 tuned", labels[5], labels[0]),
+        ("CMA-ES over L = 100 tuned", labels[6], labels[0]),
+        ("tuned PGPE over L = 0 tuned", labels[5], labels[2]),
+        (
+            f"reuse where it paid most when tuning ({_kl_label(paid)}): L = 0 over L = 100",
+            labels[4],
+            labels[3],
+        ),
+        (f"L = 0 tuned over L = 100 at {_kl_label(paid)}", labels[2], labels[3]),
     ]
     lines += ["", "| median trials over seeds 0-9, ratio | " + " | ".join(
         k.replace("trials_to_", "").replace("_", " ") for k in KEYS) + " |",
@@ -158,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         "medians": med,
         "ratios": ratios,
         "sources": {name: str(p) for name, p in sorted(where.items())},
+        "tuning_run_wall_seconds": R._run_times(out, [s for r in tuning.values() for s in r]),
         "wall_seconds_this_invocation": round(time.perf_counter() - t0, 1),
     }
     (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
