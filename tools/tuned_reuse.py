@@ -150,6 +150,51 @@ def _inf(v: float | str | None) -> float | None:
     return math.inf if v == "inf" else (None if v is None else float(v))
 
 
+def plot(
+    out: Path,
+    peers: Path,
+    specs: dict[str, list[R.RunSpec]],
+    where: dict[str, Path],
+    paid: float,
+    bound: dict[int, float],
+) -> Path:
+    """The evaluation seeds' curves (:func:`reproduce._plot_columns`' layout): reuse at the
+    bound where it paid most when tuning, reuse at the tuned bounds, and the fastest arm
+    against the peers (tuned PGPE and CMA-ES read from ``peers``)."""
+    pgpe = float(
+        json.loads((peers / "metrics.json").read_text())["pgpe_tuning"]["chosen"]["learning_rate"]
+    )
+    peer_specs = [
+        R.RunSpec(f"{name}_seed{s}", TASK, method, s, ITERATIONS, {}, group)
+        for name, method, group in (
+            (f"pgpe_n{N}_lr{pgpe:g}", "pgpe", f"PGPE lr {pgpe:g}"),
+            (f"cmaes_n{N}", "cmaes", "CMA-ES"),
+        )
+        for s in EVAL_SEEDS
+    ]
+    runs = list({s.name: s for r in specs.values() for s in r}.values())
+    rows = [r for s in runs for r in R.collect(where[s.name], [s])]
+    rows += [r for s in peer_specs for r in R.collect(peers, [s])]
+    group = {L: f"L={L} {_kl_label(bound[L])}" for L in REUSE}
+    columns = [
+        [f"L={L} {_kl_label(paid)}" for L in (100, 0)],
+        [group[100], group[0]],
+        [group[0], f"PGPE lr {pgpe:g}", "CMA-ES"],
+    ]
+    titles = [
+        f"{paid:g} nats per tell: where reuse paid most when tuning",
+        "the bounds tuned for L = 100 and L = 0",
+        "tuned L = 0 against the tuned peers",
+    ]
+    title = (
+        f"R-IW-PGPE's step tuned at N = {N} (cart-pole; seeds 0-{max(EVAL_SEEDS)}: "
+        "thin lines; thick: median)"
+    )
+    return Path(
+        R._plot_columns(columns, titles, [*runs, *peer_specs], rows, title, out / "tuned_reuse.png")
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="results/tuned_reuse")
@@ -242,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
         "wall_seconds_this_invocation": round(time.perf_counter() - t0, 1),
     }
     (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
+    png = plot(out, Path(args.peers), specs, where, paid, bound)
+    print(f"tuned_reuse: wrote {png}")
     print("\n".join(lines))
     return 0
 
