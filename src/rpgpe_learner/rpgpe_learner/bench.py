@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -17,11 +18,10 @@ CORE_TARGET_MS = 50.0
 ROBOT_SECONDS_PER_ITERATION = 20.0
 
 
-def bench_core(repeats: int = 15) -> int:
-    """Time one full tell at L = 100 (database full), S = 100, N = 10, dim = 240.
-
-    Returns 0 if the median meets ``CORE_TARGET_MS``, else 1.
-    """
+def time_tells(repeats: int = 15) -> tuple[list[float], Any]:
+    """Wall seconds of ``repeats`` full R-IW-PGPE tells at L = 100 (database full), S = 100,
+    N = 10, dim = 240 (the cart-pole policy), each on a fresh copy of the same learner, and
+    the last tell's info."""
     dim = FeedbackPolicy.cartpole(n_outputs=5).dim
     L, S, N = 100, 100, 10
     rng = np.random.default_rng(0)
@@ -45,6 +45,17 @@ def bench_core(repeats: int = 15) -> int:
         t0 = time.perf_counter()
         info = trial.tell(R)
         times.append(time.perf_counter() - t0)
+    return times, info
+
+
+def bench_core(repeats: int = 15) -> int:
+    """Time one full tell at L = 100 (database full), S = 100, N = 10, dim = 240.
+
+    Returns 0 if the median meets ``CORE_TARGET_MS``, else 1.
+    """
+    L, S, N = 100, 100, 10
+    dim = FeedbackPolicy.cartpole(n_outputs=5).dim
+    times, info = time_tells(repeats)
     assert info is not None
     ms = np.array(times) * 1e3
     median = float(np.median(ms))

@@ -68,6 +68,65 @@ def _report(name: str, walls: list[float], robot: list[float], target: float | N
     return ok
 
 
+def cartpole_floor(repeats: int = 5) -> dict[str, float]:
+    """What an in-process cart-pole iteration is made of on this machine (median seconds over
+    ``repeats``): ``batch``, the 10 trials of the first iteration's search distribution run
+    as one batch (``CartPoleInProcess.run``); ``physics``, the part of it spent in the robots'
+    MuJoCo steps (``CBiSimBatch.step``, timed inside the same runs); ``tell``, one full
+    R-IW-PGPE tell at L = 100, S = 100 (``bench.time_tells``). ``batch - physics`` is the
+    per-step Python/NumPy work: policy, reward, cart-pole, PS Move force, commands."""
+    from rpgpe_learner import runner
+    from rpgpe_learner.bench import time_tells
+
+    task = runner.make_task("cartpole", {})
+    backend = runner.CartPoleInProcess(task)
+    params, _ = runner.make_learner("riwpgpe", task, 0).ask()
+    sim = backend._sim(params.shape[0])
+    spent = [0.0]
+    step = sim.step
+
+    def timed_step(nsteps: int = 1) -> None:
+        t0 = time.perf_counter()
+        step(nsteps)
+        spent[0] += time.perf_counter() - t0
+
+    sim.step = timed_step  # on this instance only
+    batch, physics = [], []
+    try:
+        backend.run(0, params)  # warm-up
+        for _ in range(repeats):
+            spent[0] = 0.0
+            t0 = time.perf_counter()
+            backend.run(0, params)
+            batch.append(time.perf_counter() - t0)
+            physics.append(spent[0])
+    finally:
+        del sim.step  # the class's method again
+    tells, _ = time_tells(repeats)
+    return {
+        "batch": statistics.median(batch),
+        "physics": statistics.median(physics),
+        "tell": statistics.median(tells),
+        "steps": float(task.steps),
+        "robot_time": float(params.shape[0] * task.duration),
+    }
+
+
+def _report_floor(f: dict[str, float], target: float) -> None:
+    budget = f["robot_time"] / target
+    fixed = f["physics"] + f["tell"]
+    per_step = (f["batch"] - f["physics"]) / f["steps"]
+    left = (budget - fixed) / f["steps"]
+    print(
+        f"  cart-pole, where an iteration's time goes (1 process, medians): 10 trials "
+        f"{f['batch'] * 1e3:.0f} ms, of which the robots' MuJoCo steps "
+        f"{f['physics'] * 1e3:.0f} ms; "
+        f"one R-IW-PGPE tell {f['tell'] * 1e3:.0f} ms. At {target:.0f}x an iteration may take "
+        f"{budget * 1e3:.0f} ms: physics and tell leave {left * 1e6:.0f} us per control step "
+        f"for the per-step Python/NumPy work, which takes {per_step * 1e6:.0f} us now"
+    )
+
+
 def bench_inprocess(repeats: int = 5) -> int:
     """Each configuration on one process, and on the CPUs' worth of trial workers that
     ``rpgpe learn`` uses by default (when there is more than one CPU); a target counts as
@@ -92,6 +151,8 @@ def bench_inprocess(repeats: int = 5) -> int:
             label = f"{name}, {workers} worker{'s' if workers > 1 else ''}"
             met |= _report(label, *_iterations(task, repeats_, record, workers), target)
         ok &= met
+        if task == "cartpole" and not record:
+            _report_floor(cartpole_floor(repeats), target)
     return 0 if ok else 1
 
 
