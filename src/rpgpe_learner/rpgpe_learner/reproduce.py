@@ -76,43 +76,57 @@ DIMS_REUSE = (0, 100)
 #: iteration brings fewer new ones?
 BATCH_TRIALS = (5.0, 20.0)
 BATCH_REUSE = (0, 100)
-#: the two reuse comparisons (L = 0 against L = 100 at S = 100, one step-control setting
-#: per column): run-name prefix, the task parameter set, group label prefix, its values,
-#: the two L, and the plot's column title
-REUSE_COMPARISONS: dict[str, tuple[str, str, str, tuple[float, ...], tuple[int, int], str]] = {
-    "trust": (
-        "kl",
-        "max_mean_kl",
-        "KL<=",
-        TRUST_KL,
-        TRUST_REUSE,
-        "mean KL per tell <= {} nats, S = 100",
+
+
+@dataclass(frozen=True)
+class ReuseComparison:
+    """An experiment that runs L = 0 against L = 100 at S = 100 (the default's estimator),
+    one column per value ``x`` of one task parameter; runs are named
+    ``{prefix}{x:g}_L{L:03d}_seed{s}`` and grouped as ``{label}{x:g} L={L}``."""
+
+    prefix: str  # run-name prefix
+    key: str  # the task parameter the columns set
+    label: str  # group-label prefix
+    values: tuple[float, ...]  # one column each
+    reuses: tuple[int, int]  # the two L
+    column: str  # the plot's column title, "{}" standing for the value
+    question: str  # the plot's title after "Reuse "
+
+    def setting(self, x: float) -> dict[str, Any]:
+        """The task parameters of column ``x`` (``joints``: the joints of
+        :data:`DIMS_JOINTS` for ``x`` joints; ``trials``: N = ``x``)."""
+        if self.key == "joints":
+            return {"joints": list(DIMS_JOINTS[int(x)])}
+        if self.key == "trials":
+            return {"trials": int(x)}
+        return {self.key: x}
+
+    def iterations(self, x: float, iterations: int) -> int:
+        """Iterations of a run of column ``x``: ``iterations`` of 10 trials, or as many
+        trials at N = ``x`` for the batch experiment."""
+        return iterations * 10 // int(x) if self.key == "trials" else iterations
+
+
+#: the reuse comparisons, by experiment name
+REUSE_COMPARISONS: dict[str, ReuseComparison] = {
+    "trust": ReuseComparison(
+        "kl", "max_mean_kl", "KL<=", TRUST_KL, TRUST_REUSE,
+        "mean KL per tell <= {} nats, S = 100", "at the same trust region",
     ),
-    "bound": (
-        "lam",
-        "bound_penalty",
-        "lambda=",
-        BOUND_PENALTIES,
-        BOUND_REUSE,
-        "bound stops the recursion, lambda = {}",
+    "bound": ReuseComparison(
+        "lam", "bound_penalty", "lambda=", BOUND_PENALTIES, BOUND_REUSE,
+        "bound stops the recursion, lambda = {}", "with a data-driven recursion",
     ),
-    "dims": (
-        "j",
-        "joints",
-        "joints=",
-        tuple(float(n) for n in DIMS_JOINTS),
-        DIMS_REUSE,
-        "{} joints x 48 parameters, S = 100",
+    "dims": ReuseComparison(
+        "j", "joints", "joints=", tuple(float(n) for n in DIMS_JOINTS), DIMS_REUSE,
+        "{} joints x 48 parameters, S = 100", "with fewer policy parameters",
     ),
-    "batch": (
-        "n",
-        "trials",
-        "N=",
-        BATCH_TRIALS,
-        BATCH_REUSE,
-        "N = {} trials per iteration, S = 100",
+    "batch": ReuseComparison(
+        "n", "trials", "N=", BATCH_TRIALS, BATCH_REUSE,
+        "N = {} trials per iteration, S = 100", "with 5 or 20 trials per iteration",
     ),
-}
+}  # fmt: skip
+
 #: the ablation's tuning grids, run on seeds that are never evaluation seeds (those are
 #: 0 .. seeds-1): PGPE's learning rate, and the default R-IW-PGPE's learning rate and sigma
 #: bound (at the largest L and S); the same seeds and criterion for both (:func:`choose`)
@@ -173,22 +187,6 @@ def experiment_task(experiment: str, task: str | None) -> str:
     raise ValueError(f"experiment: expected one of {EXPERIMENTS}, got {experiment!r}")
 
 
-def _comparison_setting(key: str, x: float) -> dict[str, Any]:
-    """The task parameter of a reuse comparison's column ``x`` (``joints``: the joints of
-    :data:`DIMS_JOINTS` for ``x`` joints)."""
-    if key == "joints":
-        return {"joints": list(DIMS_JOINTS[int(x)])}
-    if key == "trials":
-        return {"trials": int(x)}
-    return {key: x}
-
-
-def _comparison_iterations(key: str, x: float, iterations: int) -> int:
-    """Iterations of a reuse comparison's run: ``iterations`` of 10 trials, as many trials
-    for the batch experiment's N = ``x``."""
-    return iterations * 10 // int(x) if key == "trials" else iterations
-
-
 def plan(
     experiment: str,
     *,
@@ -237,19 +235,19 @@ def plan(
             for s in range(seeds)
         ]
     if experiment in REUSE_COMPARISONS:
-        prefix, key, label, values, reuses, _ = REUSE_COMPARISONS[experiment]
+        c = REUSE_COMPARISONS[experiment]
         return [
             RunSpec(
-                f"{prefix}{x:g}_L{L:03d}_seed{s}",
+                f"{c.prefix}{x:g}_L{L:03d}_seed{s}",
                 name,
                 "riwpgpe",
                 s,
-                _comparison_iterations(key, x, iterations),
-                {**v, "reuse": L, "recursions": 100, **_comparison_setting(key, x)},
-                group=f"{label}{x:g} L={L}",
+                c.iterations(x, iterations),
+                {**v, "reuse": L, "recursions": 100, **c.setting(x)},
+                group=f"{c.label}{x:g} L={L}",
             )
-            for x in values
-            for L in reuses
+            for x in c.values
+            for L in c.reuses
             for s in range(seeds)
         ]
     # ablation
@@ -831,10 +829,11 @@ def summarise(
     if experiment == "fig4":
         metrics["ratios_pgpe_over_riwpgpe"] = _ratios(groups, "pgpe", "riwpgpe")
     if experiment in REUSE_COMPARISONS:
-        _, _, label, values, (lo, hi), _ = REUSE_COMPARISONS[experiment]
+        c = REUSE_COMPARISONS[experiment]
+        lo, hi = c.reuses
         metrics["reuse_ratio_L0_over_Lmax"] = {
-            f"{label}{x:g}": _ratios(groups, f"{label}{x:g} L={lo}", f"{label}{x:g} L={hi}")
-            for x in values
+            f"{c.label}{x:g}": _ratios(groups, f"{c.label}{x:g} L={lo}", f"{c.label}{x:g} L={hi}")
+            for x in c.values
         }
     if experiment == "ablation":
         reuse, recursions = ABLATION_GRID[task]
@@ -1027,19 +1026,13 @@ def plot_ablation(task: str, specs: list[RunSpec], rows: list[dict[str, Any]], p
 def plot_reuse_comparison(
     experiment: str, specs: list[RunSpec], rows: list[dict[str, Any]], png: Path
 ) -> Path:
-    """``trust`` or ``bound``: one column per step-control setting, L = 0 against L = 100
-    in each; layout as :func:`plot_ablation`."""
-    _, _, label, values, reuses, column = REUSE_COMPARISONS[experiment]
-    columns = [[f"{label}{x:g} L={L}" for L in reuses] for x in values]
-    titles = [column.format(f"{x:g}") for x in values]
+    """A reuse comparison (:data:`REUSE_COMPARISONS`): one column per setting, L = 0 against
+    L = 100 in each; layout as :func:`plot_ablation`."""
+    c = REUSE_COMPARISONS[experiment]
+    columns = [[f"{c.label}{x:g} L={L}" for L in c.reuses] for x in c.values]
+    titles = [c.column.format(f"{x:g}") for x in c.values]
     n_seeds = len({s.seed for s in specs})
-    what = {
-        "trust": "at the same trust region",
-        "bound": "with a data-driven recursion",
-        "dims": "with fewer policy parameters",
-        "batch": "with 5 or 20 trials per iteration",
-    }
-    title = f"Reuse {what[experiment]} (cart-pole; {n_seeds} seeds each: thin lines; thick: median)"
+    title = f"Reuse {c.question} (cart-pole; {n_seeds} seeds each: thin lines; thick: median)"
     return _plot_columns(columns, titles, specs, rows, title, png)
 
 
