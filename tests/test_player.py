@@ -329,10 +329,12 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
     tmp_path: Path, listener_factory: Any, domain_id: int
 ) -> None:
     """A bag holds everything a tracker needs (the latched camera pose, each frame's
-    camera_info before its images, the flight's end on sim/trial_done): a learned shot
-    recorded in-process, played into a fresh tracker_node (at half pace: DDS does not order
-    messages across topics), gives the crossing the in-process tracker recorded, to the
-    last bit."""
+    camera_info and images, the flight's end on sim/trial_done): a learned shot recorded
+    in-process, played into a fresh tracker_node, gives the crossing the in-process tracker
+    recorded, to the last bit. As in the lockstep protocol, sim/trial_done goes out only once
+    the tracker has acknowledged the last pair: in the bag both carry the same stamp, and
+    DDS does not order messages across topics (a trial_done that overtook the last pair gave
+    another crossing in one run of the suite)."""
     import json
 
     from rpgpe_learner.bringup import Bringup
@@ -355,20 +357,46 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
         b.wait_ready(timeout=40)
         topic = {"/ball/crossing": R.TOPIC_TYPES["/ball/crossing"]}
         listener = listener_factory(topic, latched=True)
+        acks = listener_factory({"/ball/frame_ack": "std_msgs/msg/Header"})
+        (*_, (_, last_image)) = R.read_episode(
+            bag, topics=["/stereo/right/image_raw"], raw=True
+        ).messages["/stereo/right/image_raw"]
+        last_stamp = bytes(last_image)[4:12]  # CDR: encapsulation, then header.stamp
+
+        def last_pair_acked() -> bool:
+            with acks.lock:
+                return any(d[4:12] == last_stamp for _, d in acks.received["/ball/frame_ack"])
+
+        deadline = time.monotonic() + 20
+        while acks.node.count_publishers("/ball/frame_ack") < 1:
+            assert time.monotonic() < deadline, "the tracker's ball/frame_ack never appeared"
+            time.sleep(0.05)
         # only what the tracker takes in (the bag's own crossing is what it must find)
-        inputs = ["/stereo/left/pose", "/sim/trial_done", *(
+        frames = ["/stereo/left/pose", *(
             f"/stereo/{s}/{t}" for s in ("left", "right") for t in ("camera_info", "image_raw")
         )]  # fmt: skip
         proc = start_player(
             domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1", "--rate", "0.5",
-            "--topics", *inputs,
+            "--topics", *frames,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 60
+            while not last_pair_acked() and time.monotonic() < deadline:
+                time.sleep(0.02)
+        finally:
+            out = finish(proc, timeout_s=60)
+        assert proc.returncode == 0, out
+        assert last_pair_acked(), f"the tracker never acknowledged the last pair:\n{out}"
+        done = start_player(
+            domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1",
+            "--topics", "/sim/trial_done",
         )  # fmt: skip
         try:
             listener.wait_for({"/ball/crossing": 1}, timeout_s=60)
         finally:
-            out = finish(proc, timeout_s=60)
+            out += finish(done, timeout_s=60)
         b.check_alive()
-    assert proc.returncode == 0, out
+    assert done.returncode == 0, out
     got = listener.received["/ball/crossing"]
     assert len(got) == 1, out
     # the same point and stamp (CDR may differ in trailing padding only)
