@@ -307,12 +307,17 @@ def test_ctrl_c_shuts_down_cleanly(
 
 
 def test_rejects_bad_arguments(tmp_path: Path) -> None:
-    from rpgpe_learner.player import collect_bags, message_class, parse_remaps
+    from rpgpe_learner.player import collect_bags, message_class, parse_handshake, parse_remaps
 
     with pytest.raises(ValueError, match="expected '/old:=/new'"):
         parse_remaps(["/a=/b"])
     with pytest.raises(ValueError, match="expected an episode bag or a run directory"):
         collect_bags([tmp_path])
+    with pytest.raises(ValueError, match="expected '/ack_topic:/after_topic'"):
+        parse_handshake("/ball/frame_ack")
+    with pytest.raises(ValueError, match="expected '/ack_topic:/after_topic'"):
+        parse_handshake("ball/frame_ack:/stereo/right/image_raw")
+    assert parse_handshake("/a:/b") == ("/a", "/b")
     with pytest.raises(ValueError, match="no Python message class"):
         message_class("nonexistent_msgs/msg/Thing")
     assert message_class("sensor_msgs/msg/JointState").__name__ == "JointState"
@@ -331,10 +336,11 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
     """A bag holds everything a tracker needs (the latched camera pose, each frame's
     camera_info and images, the flight's end on sim/trial_done): a learned shot recorded
     in-process, played into a fresh tracker_node, gives the crossing the in-process tracker
-    recorded, to the last bit. As in the lockstep protocol, sim/trial_done goes out only once
-    the tracker has acknowledged the last pair: in the bag both carry the same stamp, and
-    DDS does not order messages across topics (a trial_done that overtook the last pair gave
-    another crossing in one run of the suite)."""
+    recorded, to the last bit. The player keeps the lockstep protocol's order
+    (``--handshake``: each pair acknowledged before it goes on), so sim/trial_done, recorded
+    with the last pair's stamp, comes after that pair: DDS does not order messages across
+    topics, and a trial_done that overtook the last pair gave another crossing in one run of
+    the suite before the handshake existed."""
     import json
 
     from rpgpe_learner.bringup import Bringup
@@ -357,46 +363,25 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
         b.wait_ready(timeout=40)
         topic = {"/ball/crossing": R.TOPIC_TYPES["/ball/crossing"]}
         listener = listener_factory(topic, latched=True)
-        acks = listener_factory({"/ball/frame_ack": "std_msgs/msg/Header"})
-        (*_, (_, last_image)) = R.read_episode(
-            bag, topics=["/stereo/right/image_raw"], raw=True
-        ).messages["/stereo/right/image_raw"]
-        last_stamp = bytes(last_image)[4:12]  # CDR: encapsulation, then header.stamp
-
-        def last_pair_acked() -> bool:
-            with acks.lock:
-                return any(d[4:12] == last_stamp for _, d in acks.received["/ball/frame_ack"])
-
-        deadline = time.monotonic() + 20
-        while acks.node.count_publishers("/ball/frame_ack") < 1:
-            assert time.monotonic() < deadline, "the tracker's ball/frame_ack never appeared"
-            time.sleep(0.05)
         # only what the tracker takes in (the bag's own crossing is what it must find)
-        frames = ["/stereo/left/pose", *(
+        inputs = ["/stereo/left/pose", "/sim/trial_done", *(
             f"/stereo/{s}/{t}" for s in ("left", "right") for t in ("camera_info", "image_raw")
         )]  # fmt: skip
         proc = start_player(
-            domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1", "--rate", "0.5",
-            "--topics", *frames,
-        )  # fmt: skip
-        try:
-            deadline = time.monotonic() + 60
-            while not last_pair_acked() and time.monotonic() < deadline:
-                time.sleep(0.02)
-        finally:
-            out = finish(proc, timeout_s=60)
-        assert proc.returncode == 0, out
-        assert last_pair_acked(), f"the tracker never acknowledged the last pair:\n{out}"
-        done = start_player(
-            domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1",
-            "--topics", "/sim/trial_done",
+            domain_id, str(bag), "--no-clock", "--wait-for-subscribers", "1", "--topics",
+            *inputs, "--handshake", "/ball/frame_ack:/stereo/right/image_raw",
         )  # fmt: skip
         try:
             listener.wait_for({"/ball/crossing": 1}, timeout_s=60)
         finally:
-            out += finish(done, timeout_s=60)
+            out = finish(proc, timeout_s=60)
         b.check_alive()
-    assert done.returncode == 0, out
+    assert proc.returncode == 0, out
+    assert "acknowledgements did not come" not in out, out
+    pairs = len(R.read_episode(bag, topics=["/stereo/right/image_raw"]).messages[
+        "/stereo/right/image_raw"
+    ])  # fmt: skip
+    assert f"({pairs} acknowledged in all)" in out, out  # every pair waited for
     got = listener.received["/ball/crossing"]
     assert len(got) == 1, out
     # the same point and stamp (CDR may differ in trailing padding only)

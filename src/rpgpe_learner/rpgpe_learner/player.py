@@ -3,6 +3,7 @@
     episode_player DIR/episodes/iter0003_trial07            # one episode, recorded pace
     episode_player DIR --rate 0                             # every episode of a run, flat out
     episode_player BAG --rate 2 --topics /joint_states /psmove/imu --remap /psmove/imu:=/imu
+    episode_player BAG --handshake /ball/frame_ack:/stereo/right/image_raw   # into tracker_node
 
 Messages are published as the recorded CDR bytes (rclpy ``Publisher.publish(bytes)``),
 with publishers of the recorded types. The recorded timestamps drive the pace
@@ -11,6 +12,12 @@ and ``/clock``: before the first message of each new timestamp a
 ``rosgraph_msgs/msg/Clock`` with that time is published, replacing any recorded
 ``/clock`` (``--no-clock`` publishes none and replays a recorded ``/clock`` as is).
 Episodes of a run are played one after the other, each with its own timestamps.
+
+DDS does not order messages across topics, so messages of one timestamp may arrive in any
+order. ``--handshake`` restores the order a lockstep simulator keeps: after each message of
+one topic the player waits for its acknowledgement (for the basketball: the tracker's
+``/ball/frame_ack`` of each pair, so that ``/sim/trial_done``, recorded with the last pair's
+stamp, arrives after it).
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import re
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -44,6 +52,18 @@ def message_class(msgtype: str) -> Any:
         return getattr(importlib.import_module(f"{package}.msg"), name)
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"msgtype: no Python message class for {msgtype!r} ({exc})") from exc
+
+
+def parse_handshake(item: str) -> tuple[str, str]:
+    """``"/ack:/after"`` -> ``("/ack", "/after")``.
+
+    Raises:
+        ValueError: not two absolute topic names joined by ``:``.
+    """
+    ack, sep, after = item.partition(":")
+    if not sep or not ack.startswith("/") or not after.startswith("/") or ":" in after:
+        raise ValueError(f"--handshake: expected '/ack_topic:/after_topic', got {item!r}")
+    return ack, after
 
 
 def parse_remaps(items: Sequence[str]) -> dict[str, str]:
@@ -118,16 +138,27 @@ class EpisodePlayer:
         remap: dict[str, str] | None = None,
         publish_clock: bool = True,
         qos_depth: int = 1000,
+        handshake: tuple[str, str] | None = None,
+        ack_timeout: float = 2.0,
     ) -> None:
         """Wrap ``node``; ``rate`` 0 plays as fast as possible.
 
+        ``handshake = (ack_topic, after_topic)`` plays as a lockstep simulator does: after
+        each message of the bag's ``after_topic`` (a message that starts with a
+        std_msgs/Header, e.g. ``/stereo/right/image_raw``) the player waits until a
+        std_msgs/Header on ``ack_topic`` (e.g. ``/ball/frame_ack``) acknowledges a stamp at
+        or after that message's, at most ``ack_timeout`` seconds (then it goes on and
+        counts the miss in ``ack_misses``).
+
         Raises:
-            ValueError: ``rate`` < 0 or ``qos_depth`` < 1.
+            ValueError: ``rate`` < 0, ``qos_depth`` < 1 or ``ack_timeout`` <= 0.
         """
         if not rate >= 0.0:
             raise ValueError(f"rate: expected >= 0 (0: as fast as possible), got {rate}")
         if qos_depth < 1:
             raise ValueError(f"qos_depth: expected >= 1, got {qos_depth}")
+        if not ack_timeout > 0.0:
+            raise ValueError(f"ack_timeout: expected seconds > 0, got {ack_timeout}")
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
@@ -144,6 +175,50 @@ class EpisodePlayer:
         self._clock_pub = (
             node.create_publisher(Clock, CLOCK_TOPIC, self._qos) if publish_clock else None
         )
+        self.ack_timeout = float(ack_timeout)
+        self.ack_misses = 0
+        self.acknowledged = 0  # messages of the handshake's topic acknowledged in time
+        self._acked_ns = -1
+        self._after_topic: str | None = None
+        self._ack_topic: str | None = None
+        self._executor: Any = None
+        if handshake is not None:
+            from rclpy.executors import SingleThreadedExecutor
+            from std_msgs.msg import Header
+
+            self._ack_topic, self._after_topic = handshake
+            node.create_subscription(Header, self._ack_topic, self._on_ack, self._qos)
+            self._executor = SingleThreadedExecutor(context=node.context)
+            self._executor.add_node(node)
+
+    def _on_ack(self, msg: Any) -> None:
+        ns = int(msg.stamp.sec) * 1_000_000_000 + int(msg.stamp.nanosec)
+        self._acked_ns = max(self._acked_ns, ns)
+
+    def _wait_for_ack(self, topic: str, data: bytes) -> None:
+        """Wait until the stamp of ``data`` (a CDR message that starts with a Header) is
+        acknowledged, or ``ack_timeout`` passes."""
+        if len(data) < 12 or data[:2] != b"\x00\x01":
+            raise ValueError(
+                f"{topic}: expected a little-endian CDR message starting with a std_msgs/Header "
+                f"to wait for its acknowledgement, got {len(data)} bytes starting {data[:4]!r}"
+            )
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        stamp = sec * 1_000_000_000 + nanosec
+        deadline = time.monotonic() + self.ack_timeout
+        while self._acked_ns < stamp:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                self.ack_misses += 1
+                if self.ack_misses == 1:
+                    self.node.get_logger().warning(
+                        f"no acknowledgement of {topic} at {stamp / 1e9:.3f} s within "
+                        f"{self.ack_timeout:g} s; going on (misses are counted)"
+                    )
+                return
+            self._executor.spin_once(timeout_sec=min(left, 0.01))
+        if self._acked_ns >= stamp:
+            self.acknowledged += 1
 
     def _selected(self, topic: str) -> bool:
         if self.publish_clock and topic == CLOCK_TOPIC:
@@ -190,13 +265,15 @@ class EpisodePlayer:
         )
 
     def wait_for_subscribers(self, count: int, timeout_s: float) -> bool:
-        """Wait until every publisher (and /clock) has ``count`` subscribers."""
+        """Wait until every publisher (and /clock) has ``count`` subscribers, and, with a
+        handshake, the acknowledgements' topic a publisher."""
         publishers = [p for _, p in self._publishers.values()]
         if self._clock_pub is not None:
             publishers.append(self._clock_pub)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if all(p.get_subscription_count() >= count for p in publishers):
+            acks = self._ack_topic is None or self.node.count_publishers(self._ack_topic) > 0
+            if acks and all(p.get_subscription_count() >= count for p in publishers):
                 return True
             time.sleep(0.02)
         return False
@@ -233,6 +310,8 @@ class EpisodePlayer:
                     last_clock = t_ns
                 self._publisher(topic, msgtype).publish(bytes(data))
                 sent += 1
+                if topic == self._after_topic:
+                    self._wait_for_ack(topic, bytes(data))
         return sent
 
     def flush(self, timeout_s: float = 1.0) -> None:
@@ -283,6 +362,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds to wait for acknowledgements before exiting (default 1)",
     )
     parser.add_argument(
+        "--handshake",
+        metavar="ACK_TOPIC:AFTER_TOPIC",
+        default=None,
+        help="play as a lockstep simulator: after each message of AFTER_TOPIC wait for a "
+        "std_msgs/Header on ACK_TOPIC with its stamp (e.g. /ball/frame_ack:/stereo/right/"
+        "image_raw for tracker_node)",
+    )
+    parser.add_argument(
+        "--ack-timeout", type=float, default=2.0, help="seconds per acknowledgement (default 2)"
+    )
+    parser.add_argument(
         "--qos-depth",
         type=int,
         default=1000,
@@ -331,6 +421,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         bags = collect_bags(args.bags)
         if args.rate < 0:
             raise ValueError(f"--rate: expected >= 0, got {args.rate}")
+        handshake = parse_handshake(args.handshake) if args.handshake else None
+        if not args.ack_timeout > 0:
+            raise ValueError(f"--ack-timeout: expected seconds > 0, got {args.ack_timeout}")
     except ValueError as exc:
         parser.error(str(exc))
 
@@ -348,6 +441,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             remap=remap,
             publish_clock=not args.no_clock,
             qos_depth=args.qos_depth,
+            handshake=handshake,
+            ack_timeout=args.ack_timeout,
         )
         for bag in bags:
             player.prepare(bag)
@@ -361,7 +456,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             sent = player.play(bag, should_stop=lambda: not rclpy.ok())
             if not rclpy.ok():
                 break  # SIGINT/SIGTERM shut the context down
-            node.get_logger().info(f"played {sent} messages from {bag}")
+            acked = f" ({player.acknowledged} acknowledged in all)" if handshake else ""
+            node.get_logger().info(f"played {sent} messages from {bag}{acked}")
+        if player.ack_misses:
+            node.get_logger().warning(f"{player.ack_misses} acknowledgements did not come")
         if rclpy.ok():
             player.flush(args.flush_timeout)
     except (KeyboardInterrupt, ExternalShutdownException):
