@@ -306,6 +306,36 @@ def test_ctrl_c_shuts_down_cleanly(
     assert "Traceback" not in out and "Failed" not in out, out
 
 
+def test_the_handshake_waits_for_each_episodes_own_stamps(tmp_path: Path) -> None:
+    """Episodes of a run restart their timestamps: an acknowledgement from the previous
+    episode must not let the next one's frames through unacknowledged. Nobody acks here,
+    so every image of every episode waits out its timeout and is counted as a miss."""
+    from rpgpe_learner.player import EpisodePlayer
+    from std_msgs.msg import Header
+
+    bag = tmp_path / "ep"
+    write_bag(bag, steps=30)  # images at steps 0, 10, 20
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=41)
+    node = rclpy.create_node("handshake_test", context=ctx)
+    try:
+        player = EpisodePlayer(
+            node, rate=0.0, publish_clock=False, topics=["/stereo/left/image_raw"],
+            handshake=("/ack", "/stereo/left/image_raw"), ack_timeout=0.05,
+        )  # fmt: skip
+        player.prepare(bag)
+        player.play(bag)
+        assert (player.ack_misses, player.acknowledged) == (3, 0)
+        last = Header()
+        last.stamp.sec = 10**6  # an ack past every stamp of the first episode
+        player._on_ack(last)
+        player.play(bag)  # the same timestamps again, as the next episode of a run
+        assert (player.ack_misses, player.acknowledged) == (6, 0)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
 def test_rejects_bad_arguments(tmp_path: Path) -> None:
     from rpgpe_learner.player import collect_bags, message_class, parse_handshake, parse_remaps
 

@@ -286,6 +286,7 @@ class EpisodePlayer:
             ValueError: see :meth:`prepare`.
         """
         sent = 0
+        self._acked_ns = -1  # each episode has its own timestamps, starting again
         last_clock: int | None = None
         t_first: int | None = None
         wall_first = time.monotonic()
