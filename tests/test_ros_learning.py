@@ -569,7 +569,7 @@ def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -
     summary = learn_over_ros(
         task_name="cartpole",
         method="riwpgpe",
-        iterations=2,
+        iterations=3,  # trials enough after the trigger for the e-stop to land mid-run
         seed=8,
         run_dir=run,
         overrides=overrides,
@@ -581,8 +581,8 @@ def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -
     assert seen["during"] <= 1  # at most the bag being finished when it was engaged
     assert sum("learning paused" in ln for ln in lines) == 1, lines  # one pause, waited
     assert any("the interrupted trial runs again" in ln for ln in lines), lines
-    assert [row["valid"] for row in summary["iterations"]] == [4, 4]
-    assert_as_uninterrupted(tmp_path, run, 8, 2, overrides)
+    assert [row["valid"] for row in summary["iterations"]] == [4, 4, 4]
+    assert_as_uninterrupted(tmp_path, run, 8, 3, overrides)
 
 
 @pytest.mark.parametrize(
