@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import pytest
-
-from rpgpe_learner import bench_inprocess
+from rpgpe_learner.benchmarks import inprocess as bench_inprocess
 
 
 def test_the_floor_times_the_physics_inside_the_batch_and_a_full_tell() -> None:

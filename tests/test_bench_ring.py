@@ -6,8 +6,8 @@ import os
 from typing import Any
 
 import numpy as np
-from rpgpe_learner.bench_ring import ring
-from rpgpe_learner.ros_transport import choose_domain_id
+from rpgpe_learner.benchmarks.ring import ring
+from rpgpe_learner.ros.transport import choose_domain_id
 
 
 def test_messages_go_round_the_ring_one_at_a_time_and_the_relays_end() -> None:

@@ -1,4 +1,4 @@
-"""The process supervisor (rpgpe_learner.bringup) on small real processes.
+"""The process supervisor (rpgpe_learner.ros.bringup) on small real processes.
 
 Fake "install spaces" under tmp_path hold Python scripts at ``<pkg>/lib/<pkg>/<exe>``, the
 layout ``ros2 run`` resolves; they print a readiness line, record the signals they get and
@@ -15,12 +15,9 @@ import time
 from pathlib import Path
 
 import pytest
-from rpgpe_learner.bringup import (
-    Bringup,
+from rpgpe_learner.ros.bringup import Bringup, NodeDied, NodeStopped, NotReady
+from rpgpe_learner.ros.workspace import (
     BringupError,
-    NodeDied,
-    NodeStopped,
-    NotReady,
     format_param_value,
     package_prefix,
     resolve_executable,
@@ -274,7 +271,7 @@ def test_nodes_die_with_a_supervisor_killed_by_sigkill(tmp_path: Path, install: 
     script.write_text(
         textwrap.dedent(f"""
         import sys, time
-        from rpgpe_learner.bringup import Bringup
+        from rpgpe_learner.ros.bringup import Bringup
         with Bringup({str(tmp_path / "run")!r}, install_dir={str(install)!r}) as b:
             node = b.start("pkg_a", "node_a")
             b.wait_ready(timeout=20.0)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 from psmove_bridge.cartpole import CartPole, CartPoleParams, force_from_gyro, success
-from rpgpe_learner.tasks import CARTPOLE_JOINTS, CartPoleTask, cartpole_step_reward
+from rpgpe_learner.learning.tasks import CARTPOLE_JOINTS, CartPoleTask, cartpole_step_reward
 from test_cartpole import _lqr_upright
 
 from robot_sim_bridge import sim as simmod

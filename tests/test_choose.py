@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner import reproduce
+from rpgpe_learner.experiments import reproduce
 
 N = 10  # trials per iteration of the hand-made runs
 ITERATIONS = 100

@@ -61,10 +61,10 @@ def test_bad_task_parameters_are_one_line_and_exit_2(
     ],
 )
 def test_bad_basketball_geometry_is_refused(override: dict[str, float], message: str) -> None:
-    from rpgpe_learner import runner
+    from rpgpe_learner.learning import tasks
 
     with pytest.raises(ValueError, match=re.escape(message)):
-        runner.make_task("basketball", override)
+        tasks.make_task("basketball", override)
 
 
 def test_resume_refuses_conflicting_options_and_fewer_iterations(
@@ -96,7 +96,7 @@ def test_a_run_that_fails_in_iteration_0_resumes(
 ) -> None:
     """The summary exists before the first trial: a rerun into the folder is refused with
     the resume hint, and --resume completes the run."""
-    from rpgpe_learner import runner
+    from rpgpe_learner.runtime import loop
 
     run = tmp_path / "r"
 
@@ -105,7 +105,7 @@ def test_a_run_that_fails_in_iteration_0_resumes(
             raise OSError(28, "No space left on device")
 
     with pytest.raises(OSError, match="No space left"):
-        runner.learn(
+        loop.learn(
             task_name="cartpole",
             method="riwpgpe",
             iterations=2,
@@ -165,9 +165,9 @@ def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
     import threading
     import time
 
-    from rpgpe_learner.recording import list_episodes
-
-    from rpgpe_learner import episodes, runner
+    from rpgpe_learner.experience import episodes
+    from rpgpe_learner.experience.store import list_episodes
+    from rpgpe_learner.runtime import loop
 
     real = episodes.record_batch
     threads: list[str] = []
@@ -179,7 +179,7 @@ def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
 
     monkeypatch.setattr(episodes, "record_batch", slow)
     run = tmp_path / "r"
-    runner.learn(
+    loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=3,
@@ -195,13 +195,13 @@ def test_bags_are_written_behind_the_trials_and_all_are_there_at_the_end(
 def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from rpgpe_learner.recording import RecordingError
-
-    from rpgpe_learner import episodes, runner
+    from rpgpe_learner.experience import episodes
+    from rpgpe_learner.experience.store import RecordingError
+    from rpgpe_learner.runtime import loop
 
     real = episodes.record_batch
     overrides = {"trials": 2, "recursions": 1, "duration": 0.2}
-    ref = runner.learn(
+    ref = loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=4,
@@ -220,7 +220,7 @@ def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
     monkeypatch.setattr(episodes, "record_batch", broken)
     run = tmp_path / "r"
     with pytest.raises(RecordingError, match="No space left"):
-        runner.learn(
+        loop.learn(
             task_name="cartpole",
             method="riwpgpe",
             iterations=4,
@@ -244,7 +244,8 @@ def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
     import shutil as sh
     from collections import namedtuple
 
-    from rpgpe_learner import recording, runner
+    from rpgpe_learner.experience import store
+    from rpgpe_learner.runtime import loop
 
     Usage = namedtuple("Usage", "total used free")
     real = sh.disk_usage
@@ -253,10 +254,10 @@ def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
     def filling(path: object) -> object:
         calls["n"] += 1
         u = real(path)  # type: ignore[arg-type]
-        free = u.free if calls["n"] <= 2 else recording.FREE_SPACE_RESERVE + 1000
+        free = u.free if calls["n"] <= 2 else store.FREE_SPACE_RESERVE + 1000
         return Usage(u.total, u.total - free, free)
 
-    monkeypatch.setattr(recording.shutil, "disk_usage", filling)
+    monkeypatch.setattr(store.shutil, "disk_usage", filling)
     run = tmp_path / "r"
     args = ["--set", "trials=2", "--set", "recursions=1", "--set", "duration=0.2", "--quiet"]
     code = cli.main(["learn", "--iterations", "4", "--run-dir", str(run), *args])
@@ -265,11 +266,11 @@ def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
     assert "MiB free, expected at least" in err and "--resume" in err
     doc = json.loads((run / "summary.json").read_text())
     assert len(doc["iterations"]) == 2  # two iterations fitted, the third was not started
-    assert len(recording.list_episodes(run)) == 4
+    assert len(store.list_episodes(run)) == 4
     assert not [p for p in (run / "episodes").iterdir() if p.name.startswith(".")]
-    monkeypatch.setattr(recording.shutil, "disk_usage", real)
+    monkeypatch.setattr(store.shutil, "disk_usage", real)
     assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
-    ref = runner.learn(
+    ref = loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=4,
@@ -293,7 +294,8 @@ def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_complete
     import subprocess
     import sys
 
-    from rpgpe_learner import recording, runner
+    from rpgpe_learner.experience import store
+    from rpgpe_learner.runtime import loop
 
     run = tmp_path / "r"
     overrides = {"trials": 3, "duration": 1.0, "recursions": 5}
@@ -310,10 +312,10 @@ def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_complete
     assert p.returncode == 1, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "bag: [Errno 27] File too large" in lines[0], lines
-    assert recording.list_episodes(run) == []  # no torn bag left as an episode
+    assert store.list_episodes(run) == []  # no torn bag left as an episode
     assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
     ref = tmp_path / "ref"
-    runner.learn(
+    loop.learn(
         task_name="cartpole", method="riwpgpe", iterations=2, seed=0, run_dir=ref,
         overrides=overrides, progress=None, record=False,
     )  # fmt: skip
@@ -322,7 +324,7 @@ def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_complete
         return [r["returns"] for r in json.loads((d / "summary.json").read_text())["iterations"]]
 
     assert returns(run) == returns(ref)
-    assert len(recording.list_episodes(run)) == 6
+    assert len(store.list_episodes(run)) == 6
 
 
 def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
@@ -336,7 +338,8 @@ def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
     import os
     import subprocess
 
-    from rpgpe_learner import recording, runner
+    from rpgpe_learner.experience import reader, store
+    from rpgpe_learner.runtime import loop
 
     mnt = tmp_path / "small"
     mnt.mkdir()
@@ -344,14 +347,14 @@ def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
     if os.geteuid() != 0 or subprocess.run(mount, capture_output=True).returncode != 0:
         pytest.skip("needs to mount a small tmpfs (root)")
     try:
-        monkeypatch.setattr(recording, "check_free_space", lambda *a, **k: 0)
+        monkeypatch.setattr(store, "check_free_space", lambda *a, **k: 0)
         run = mnt / "r"
         sets = ["--set", "trials=2", "--set", "duration=0.5", "--set", "recursions=1"]
         code = cli.main(["learn", "--iterations", "4", "--run-dir", str(run), "--quiet", *sets])
         err = capsys.readouterr().err
         assert code == 1 and err.count("\n") == 1, err
         assert "No space left on device" in err, err
-        scan = recording.scan_run(run)
+        scan = reader.scan_run(run)
         assert scan.skipped == []  # every bag left is whole
         assert not [p for p in (run / "episodes").iterdir() if p.name.startswith(".")]
         done = json.loads((run / "summary.json").read_text())["iterations"]
@@ -360,10 +363,10 @@ def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
         subprocess.run(remount, check=True, capture_output=True)
         assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
         got = json.loads((run / "summary.json").read_text())["iterations"]
-        assert len(recording.list_episodes(run)) == 8
+        assert len(store.list_episodes(run)) == 8
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
-    ref = runner.learn(
+    ref = loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=4,
@@ -381,9 +384,9 @@ def test_a_full_disk_while_the_summary_is_written_is_one_line_and_resumes(
 ) -> None:
     import errno
 
-    from rpgpe_learner import runner
+    from rpgpe_learner.runtime import loop
 
-    real, calls = runner.write_json, {"n": 0}
+    real, calls = loop.write_json, {"n": 0}
 
     def full(path: Path, doc: dict[str, object]) -> None:
         calls["n"] += 1
@@ -391,12 +394,12 @@ def test_a_full_disk_while_the_summary_is_written_is_one_line_and_resumes(
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         real(path, doc)
 
-    monkeypatch.setattr(runner, "write_json", full)
+    monkeypatch.setattr(loop, "write_json", full)
     run = tmp_path / "r"
     sets = ["--set", "trials=2", "--set", "duration=0.2", "--set", "recursions=1", "--quiet"]
     assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "No space left on device" in err and "--resume" in err
-    monkeypatch.setattr(runner, "write_json", real)
+    monkeypatch.setattr(loop, "write_json", real)
     assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3

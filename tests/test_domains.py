@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from rpgpe_learner.ros_transport import MAX_SAFE_DOMAIN_ID, choose_domain_id, domain_in_use
+from rpgpe_learner.ros.transport import MAX_SAFE_DOMAIN_ID, choose_domain_id, domain_in_use
 
 
 def test_explicit_domain_wins_and_must_be_safe(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -64,7 +64,7 @@ def test_resume_reuses_the_recorded_domain(
     import json
     from pathlib import Path
 
-    from rpgpe_learner.ros_transport import ROS_RUN_FILE, learn_over_ros, resume_over_ros
+    from rpgpe_learner.ros.transport import ROS_RUN_FILE, learn_over_ros, resume_over_ros
 
     monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
     run = Path(str(tmp_path)) / "r"

@@ -8,15 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rpgpe_learner.experiments import evaluate
+from rpgpe_learner.learning import learners, tasks
+from rpgpe_learner.runtime import loop, workers
 
-from rpgpe_learner import cli, evaluate, runner
+from rpgpe_learner import cli
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _learn(tmp_path: Path, task: str, iterations: int, **overrides: object) -> Path:
     run = tmp_path / task
-    runner.learn(
+    loop.learn(
         task_name=task,
         method="riwpgpe",
         iterations=iterations,
@@ -37,9 +40,9 @@ def test_every_iteration_evaluates_the_mean_policy_that_sampled_it(tmp_path: Pat
     rows = doc["iterations"]
     assert all(r["mean_policy_return"] is not None for r in rows)
     # replay the learner to get rho_i's mean at every iteration
-    task = runner.make_task("cartpole", doc["overrides"])
-    learner = runner.make_learner("riwpgpe", task, 3)
-    backend = runner.make_backend(task)
+    task = tasks.make_task("cartpole", doc["overrides"])
+    learner = learners.make_learner("riwpgpe", task, 3)
+    backend = workers.make_backend(task)
     for r in rows:
         mean = learner.rho()[0]
         alone = backend.run(0, mean[None])
@@ -60,7 +63,7 @@ def test_evaluate_every_k_iterations_and_never(tmp_path: Path) -> None:
     rows = json.loads((run / "summary.json").read_text())["iterations"]
     assert [r["mean_policy_return"] is not None for r in rows] == [True, False, True]
     run0 = tmp_path / "never"
-    runner.learn(
+    loop.learn(
         task_name="cartpole",
         method="pgpe",
         iterations=1,
@@ -124,7 +127,7 @@ def test_basketball_test_shots_with_torque_noise_spread_and_repeat(tmp_path: Pat
 
 
 def test_cmaes_peer_runs_with_the_same_policy_and_budget(tmp_path: Path) -> None:
-    runner.learn(
+    loop.learn(
         task_name="cartpole",
         method="cmaes",
         iterations=2,
@@ -137,7 +140,7 @@ def test_cmaes_peer_runs_with_the_same_policy_and_budget(tmp_path: Path) -> None
     doc = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert [r["trials_so_far"] for r in doc["iterations"]] == [4, 8]
     assert doc["iterations"][0]["mean_policy_return"] is not None
-    mean, std = runner.load_rho(tmp_path / "c")
+    mean, std = loop.load_rho(tmp_path / "c")
     assert mean.shape == (240,) and np.all(np.isfinite(mean)) and np.all(std > 0)
 
 
@@ -160,8 +163,7 @@ def test_the_saved_shots_plot_as_fig11(tmp_path: Path) -> None:
     import json
 
     import numpy as np
-
-    from rpgpe_learner import evaluate
+    from rpgpe_learner.experiments import evaluate
 
     run = tmp_path / "run"
     run.mkdir()

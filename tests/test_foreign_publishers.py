@@ -10,8 +10,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from rpgpe_learner.ros_backend import ForeignPublishers, RosLink  # noqa: E402
-from rpgpe_learner.trial_record import TRIAL_TOPIC  # noqa: E402
+from rpgpe_learner.experience.trial_record import TRIAL_TOPIC  # noqa: E402
+from rpgpe_learner.ros.link import ForeignPublishers, RosLink  # noqa: E402
 
 
 def _until(cond, timeout: float = 10.0) -> bool:  # type: ignore[no-untyped-def]
@@ -83,10 +83,10 @@ def test_a_publisher_discovered_before_its_node_name_is_reported_by_name(monkeyp
     says so plainly when it never comes."""
     from types import SimpleNamespace
 
-    from rpgpe_learner import ros_backend
+    from rpgpe_learner.ros import link as ros_link
 
     def info(name: str) -> SimpleNamespace:
-        ns = "_NODE_NAMESPACE_UNKNOWN_" if name == ros_backend.UNKNOWN_NODE_NAME else "/"
+        ns = "_NODE_NAMESPACE_UNKNOWN_" if name == ros_link.UNKNOWN_NODE_NAME else "/"
         return SimpleNamespace(node_name=name, node_namespace=ns)
 
     class Graph:
@@ -95,9 +95,7 @@ def test_a_publisher_discovered_before_its_node_name_is_reported_by_name(monkeyp
 
         def get_publishers_info_by_topic(self, topic: str) -> list[SimpleNamespace]:
             self.queries += 1
-            late = (
-                ros_backend.UNKNOWN_NODE_NAME if self.queries <= self.unnamed_queries else "stray"
-            )
+            late = ros_link.UNKNOWN_NODE_NAME if self.queries <= self.unnamed_queries else "stray"
             return [info("bridge_node"), info(late)]
 
     def link_on(graph: Graph) -> RosLink:
@@ -112,7 +110,7 @@ def test_a_publisher_discovered_before_its_node_name_is_reported_by_name(monkeyp
         link_on(graph).check_publishers()
     assert "/cartpole/joint_states has 2 publishers (/bridge_node, /stray)" in str(err.value)
 
-    monkeypatch.setattr(ros_backend, "NAME_RESOLVE_TIMEOUT", 0.2)
+    monkeypatch.setattr(ros_link, "NAME_RESOLVE_TIMEOUT", 0.2)
     graph = Graph(unnamed_queries=10**9)
     started = time.monotonic()
     with pytest.raises(ForeignPublishers) as err:

@@ -302,11 +302,11 @@ def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> N
 
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
-    from rpgpe_learner import recording as R
-    from rpgpe_learner import runner
+    from rpgpe_learner.experience import reader, store
+    from rpgpe_learner.runtime import loop
 
     run = tmp_path_factory.mktemp("bag")
-    runner.learn(
+    loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=1,
@@ -316,8 +316,8 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
         progress=None,
         clock_origin_ns=1_800_000_000_000_000_000,  # the same bytes every run: derandomize
     )  # reproduces a failure (with the wall clock as origin the bytes changed per run)
-    (path,) = R.list_episodes(run)
-    return path, R.read_episode(path).trial_record
+    (path,) = store.list_episodes(run)
+    return path, reader.read_episode(path).trial_record
 
 
 @SETTINGS
@@ -330,11 +330,11 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
 def test_a_mutated_bag_is_skipped_with_a_reason_or_gives_the_recorded_trial(
     bag: tuple[Path, Any], tmp_path_factory: pytest.TempPathFactory, mutation: Any
 ) -> None:
-    from rpgpe_learner import recording as R
+    from rpgpe_learner.experience import reader, store
 
     src, record = bag
     run = tmp_path_factory.mktemp("mutant")
-    dst = run / R.EPISODES_DIR / src.name
+    dst = run / store.EPISODES_DIR / src.name
     shutil.copytree(src, dst)
     mcap = dst / f"{src.name}.mcap"
     data = bytearray(mcap.read_bytes())
@@ -344,14 +344,14 @@ def test_a_mutated_bag_is_skipped_with_a_reason_or_gives_the_recorded_trial(
         for where, bits in mutation:
             data[int(where * (len(data) - 1))] ^= bits
     mcap.write_bytes(bytes(data))
-    scan = R.scan_run(run)  # never raises on a bag
+    scan = reader.scan_run(run)  # never raises on a bag
     if scan.records:
         assert scan.records == [record]  # accepted only if it is the recorded trial
     else:
         assert len(scan.skipped) == 1 and scan.skipped[0].reason
     try:
-        ep = R.read_episode(dst)
-    except (R.RecordingError, ValueError):
+        ep = reader.read_episode(dst)
+    except (store.RecordingError, ValueError):
         return  # a clear error (IncompleteEpisodeError, CorruptBagError)
     if scan.records:
         assert ep.trial_record == record
@@ -443,7 +443,7 @@ def link(context: Any) -> Iterator[Any]:
     from geometry_msgs.msg import PointStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rpgpe_learner.ros_backend import RosLink
+    from rpgpe_learner.ros.link import RosLink
     from sensor_msgs.msg import JointState
 
     node = Node("fuzz_learner", context=context)
@@ -519,7 +519,7 @@ def test_the_learner_uses_only_sound_messages_and_counts_the_others(
     refused and counted, and the trial waiting on it stops as invalid (run again)."""
     from geometry_msgs.msg import PointStamped
     from rclpy.serialization import deserialize_message, serialize_message
-    from rpgpe_learner.ros_backend import TrialStalled
+    from rpgpe_learner.ros.link import TrialStalled
 
     names, p, v, e = fields
     if topic == "/ball/crossing":

@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, workspace_environment
-
-from rpgpe_learner import recording as R
+from rpgpe_learner.experience import reader, store
+from rpgpe_learner.ros.workspace import DEFAULT_INSTALL_DIR, workspace_environment
 
 pytestmark = pytest.mark.ros
 
@@ -25,7 +24,7 @@ rclpy = pytest.importorskip("rclpy")
 if not (DEFAULT_INSTALL_DIR / "rpgpe_learner" / "lib" / "rpgpe_learner" / "learner_node").exists():
     pytest.skip("the workspace is not built (make build)", allow_module_level=True)
 
-from rpgpe_learner.ros_transport import hardware_profile, learn_over_ros  # noqa: E402
+from rpgpe_learner.ros.transport import hardware_profile, learn_over_ros  # noqa: E402
 
 STANDIN = Path(__file__).resolve().parents[1] / "tools" / "standin_driver.py"
 IGNORED = {"/rosout", "/parameter_events"}
@@ -143,9 +142,9 @@ def test_learner_runs_against_standin_drivers(
     row = summary["iterations"][0]
     assert row["valid"] == 2 and np.isfinite(row["mean_return"])
     assert len(records) == 2  # published on /rpgpe/trials
-    paths = R.list_episodes(run)
+    paths = store.list_episodes(run)
     assert [p.name for p in paths] == ["iter0000_trial00", "iter0000_trial01"]
-    ep = R.read_episode(paths[1])
+    ep = reader.read_episode(paths[1])
     assert "/clock" not in ep.topics
     assert ep.count("/joint_commands") == 100  # 0.2 s of 2 ms steps
     assert ep.count("/cartpole/joint_states") >= 100
@@ -185,8 +184,8 @@ def test_a_nan_from_the_driver_reruns_the_trial_and_the_run_completes(
         text
     ), text[-2000:]
     assert "running it again with the same parameters" in text
-    for path in R.list_episodes(tmp_path / "run"):
-        ep = R.read_episode(path)
+    for path in store.list_episodes(tmp_path / "run"):
+        ep = reader.read_episode(path)
         assert ep.trial_record.valid and np.isfinite(ep.trial_record.ret)
         for _, msg in ep.messages["/joint_states"]:
             assert np.all(np.isfinite(msg.position))  # the refused message is not recorded

@@ -19,7 +19,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, LOCALHOST_PROFILE, Bringup
+from rpgpe_learner.ros.bringup import Bringup
+from rpgpe_learner.ros.workspace import DEFAULT_INSTALL_DIR, LOCALHOST_PROFILE
 
 pytestmark = pytest.mark.ros
 

@@ -1,5 +1,5 @@
 """The ROS 2 XML launch files: one description of each system, read by ``rpgpe learn
---transport ros`` (rpgpe_learner.launch_xml) and by ``ros2 launch`` on a ROS 2 install.
+--transport ros`` (rpgpe_learner.ros.launch_xml) and by ``ros2 launch`` on a ROS 2 install.
 
 The wheels have no ``launch`` package, so the files are checked here against the launch XML
 vocabulary (elements, attributes, substitutions of the ``launch``/``launch_ros`` frontends),
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, executable_path, package_prefix
-from rpgpe_learner.launch_xml import ATTRIBUTES, LaunchFileError, load
+from rpgpe_learner.ros.launch_xml import ATTRIBUTES, LaunchFileError, load
+from rpgpe_learner.ros.workspace import DEFAULT_INSTALL_DIR, executable_path, package_prefix
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = sorted(ROOT.glob("src/*/launch/*.launch.xml"))
@@ -100,7 +100,7 @@ def test_defaults_passed_by_the_files_are_the_nodes_own() -> None:
     """A launch file that sets a parameter to a default must not change the node's."""
     from psmove_bridge.bridge_node import ROS_PARAMETERS as BRIDGE
     from robot_sim_bridge.sim_node import ROS_PARAMETERS as SIM
-    from rpgpe_learner.learner_node import PARAMETERS as LEARNER
+    from rpgpe_learner.ros.learner_node import PARAMETERS as LEARNER
 
     learner_yaml = yaml.safe_load(
         (ROOT / "src/rpgpe_learner/rpgpe_learner/config/learner_node.yaml").read_text()
@@ -134,7 +134,7 @@ def test_defaults_passed_by_the_files_are_the_nodes_own() -> None:
 def test_the_hardware_arguments_give_the_hardware_profile() -> None:
     """The arguments the files document for the drivers set what config/hardware.yaml
     (which `rpgpe learn --profile hardware` applies) says, node by node."""
-    from rpgpe_learner.ros_transport import hardware_profile
+    from rpgpe_learner.ros.transport import hardware_profile
 
     hw = hardware_profile()
     args = dict(sim=False, mode="realtime", reset_sim=False, step_timeout=0.5, use_sim_time=False)
@@ -211,7 +211,7 @@ def test_arguments_conditions_groups_and_includes(tmp_path: Path) -> None:
 
 
 def test_an_install_without_the_launch_files_says_what_to_do(tmp_path: Path) -> None:
-    from rpgpe_learner.ros_transport import system_nodes
+    from rpgpe_learner.ros.transport import system_nodes
 
     with pytest.raises(FileNotFoundError, match=r"cartpole.launch.xml: expected .* \(make build\)"):
         system_nodes("cartpole", {"run_dir": "/tmp/x"}, install_dir=tmp_path)

@@ -10,7 +10,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from rclpy.parameter import Parameter  # noqa: E402
-from rpgpe_learner.learner_node import LearnerNode  # noqa: E402
+from rpgpe_learner.ros.learner_node import LearnerNode  # noqa: E402
 
 
 def _node(tmp_path: Path, *params: Parameter) -> tuple[LearnerNode, object]:

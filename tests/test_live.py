@@ -18,16 +18,19 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from rpgpe_learner.experience import messages, store
+from rpgpe_learner.runtime import loop
+from rpgpe_learner.views import live
 from websockets.sync.client import connect
 
-from rpgpe_learner import cli, live, recording, runner
+from rpgpe_learner import cli
 
-CONFIG = Path(live.__file__).resolve().parent / "config"
+CONFIG = live.LAYOUT_DIR
 
 
 def _run(tmp_path: Path) -> Path:
     run = tmp_path / "cp"
-    runner.learn(
+    loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=2,
@@ -113,13 +116,13 @@ def test_a_foxglove_client_sees_progress_curve_robot_and_the_best_episode(
     assert curves[-1]["mean_return"] == [r["mean_return"] for r in rows]
     assert curves[-1]["iteration"] == [0, 1] and curves[-1]["task"] == "cartpole"
     # the robot description: CDR of std_msgs/String with the model's joints
-    desc = recording.TYPESTORE.deserialize_cdr(
+    desc = messages.TYPESTORE.deserialize_cdr(
         client.got[live.DESCRIPTION_TOPIC][-1], "std_msgs/msg/String"
     ).data
     assert desc.startswith("<") and 'name="r_elbow"' in desc and 'name="l_wrist_roll"' in desc
     # the last iteration's best trial, replayed with its recorded bytes, in order
     best = int(np.argmax(rows[-1]["returns"]))
-    path = recording.episode_path(run, 1, best)
+    path = store.episode_path(run, 1, best)
     with open(next(path.glob("*.mcap")), "rb") as f:
         recorded = [
             bytes(m.data)
@@ -133,7 +136,7 @@ def test_a_foxglove_client_sees_progress_curve_robot_and_the_best_episode(
 
 
 def test_layouts_are_the_generated_ones_and_name_only_topics_the_system_has() -> None:
-    published = set(recording.TOPIC_TYPES) | {
+    published = set(messages.TOPIC_TYPES) | {
         live.PROGRESS_TOPIC,
         live.CURVE_TOPIC,
         live.DESCRIPTION_TOPIC,
@@ -141,7 +144,7 @@ def test_layouts_are_the_generated_ones_and_name_only_topics_the_system_has() ->
     for task in ("cartpole", "basketball"):
         path = CONFIG / f"foxglove_{task}.json"
         assert path.read_text() == live.layout_json(task), (
-            f"{path} is stale: python -m rpgpe_learner.live writes it"
+            f"{path} is stale: python -m rpgpe_learner.views.live writes it"
         )
         text = path.read_text()
         named = set()

@@ -13,7 +13,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from rpgpe_learner.ros_backend import HEARTBEAT_LEASE, NodeHung, RosLink  # noqa: E402
+from rpgpe_learner.ros.link import HEARTBEAT_LEASE, NodeHung, RosLink  # noqa: E402
 
 
 class Spinner(threading.Thread):

@@ -8,18 +8,19 @@ from typing import Any
 
 import numpy as np
 import pytest
-import rpgpe_learner.episodes as E
-import rpgpe_learner.mcap_writer as mw
-import rpgpe_learner.recording as R
 import yaml
 import zstandard
 from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
+from rpgpe_learner.experience import episodes as E
+from rpgpe_learner.experience import mcap_writer as mw
+from rpgpe_learner.experience import messages, store, writer
+from rpgpe_learner.experience import reader as experience_reader
 
 
 def cdr(msg: Any) -> bytes:
-    return bytes(R.TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+    return bytes(messages.TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
 
 
 JOINTS = tuple(f"j{k}" for k in range(15))
@@ -48,11 +49,11 @@ def test_layout_rows_are_what_rosbags_serializes(seed: int) -> None:
     for k in range(n):
         ti = int(t[k])
         want = {
-            "/clock": R.clock(ti),
-            "/joint_states": R.joint_state(ti, JOINTS, q[k], dq[k], tau[k]),
-            "/joint_commands": R.joint_trajectory(ti, TASK_JOINTS, qd[k], qdd[k], 0),
-            "/psmove/imu": R.imu(ti, w[k]),
-            "/cartpole/joint_states": R.joint_state(
+            "/clock": messages.clock(ti),
+            "/joint_states": messages.joint_state(ti, JOINTS, q[k], dq[k], tau[k]),
+            "/joint_commands": messages.joint_trajectory(ti, TASK_JOINTS, qd[k], qdd[k], 0),
+            "/psmove/imu": messages.imu(ti, w[k]),
+            "/cartpole/joint_states": messages.joint_state(
                 ti, ("cart", "pole"), c[k, :2], c[k, 2:4], c[k, 4:]
             ),
         }
@@ -74,11 +75,12 @@ def test_layout_refuses_ambiguous_markers_and_wrong_widths() -> None:
 
 
 def _cartpole_batch() -> tuple[Any, Any, Any]:
-    from rpgpe_learner import runner
+    from rpgpe_learner.learning import learners, tasks
+    from rpgpe_learner.runtime import workers
 
-    task = runner.make_task("cartpole", {"duration": 0.5})
-    backend = runner.make_backend(task, log=True)
-    learner = runner.make_learner("riwpgpe", task, seed=7)
+    task = tasks.make_task("cartpole", {"duration": 0.5})
+    backend = workers.make_backend(task, log=True)
+    learner = learners.make_learner("riwpgpe", task, seed=7)
     params, explorer = learner.ask()
     batch = backend.run(0, params, explorer)
     return backend, params, learner.rho(), batch
@@ -91,34 +93,38 @@ def _per_message_cartpole(path: Path, backend: Any, i: int, record: Any, start: 
     log, task = backend.last_log, backend.task
     joints = list(JOINT_NAMES)
     ns = E._ns
-    with R.EpisodeWriter(path, topics=E.CARTPOLE_TOPICS, start_ns=start) as bag:
+    with writer.EpisodeWriter(path, topics=E.CARTPOLE_TOPICS, start_ns=start) as bag:
         q0, qd0, c0 = log["initial_q"][i], log["initial_qd"][i], log["initial_cartpole"][i]
-        bag.write("/clock", 0, R.clock(0))
-        bag.write("/joint_states", 0, R.joint_state(0, joints, q0, qd0, np.zeros(len(joints))))
+        bag.write("/clock", 0, messages.clock(0))
+        bag.write(
+            "/joint_states", 0, messages.joint_state(0, joints, q0, qd0, np.zeros(len(joints)))
+        )
         bag.write(
             "/cartpole/joint_states",
             0,
-            R.joint_state(0, E.CARTPOLE_JOINT_NAMES, c0[[0, 2]], c0[[1, 3]], [0.0, 0.0]),
+            messages.joint_state(0, E.CARTPOLE_JOINT_NAMES, c0[[0, 2]], c0[[1, 3]], [0.0, 0.0]),
         )
         for k in range(task.steps):
             t_k, t1 = ns(k * task.dt), ns((k + 1) * task.dt)
             bag.write(
                 "/joint_commands",
                 t_k,
-                R.joint_trajectory(t_k, task.joints, log["q_des"][k, i], log["qd_des"][k, i], 0),
+                messages.joint_trajectory(
+                    t_k, task.joints, log["q_des"][k, i], log["qd_des"][k, i], 0
+                ),
             )
-            bag.write("/clock", t1, R.clock(t1))
+            bag.write("/clock", t1, messages.clock(t1))
             bag.write(
                 "/joint_states",
                 t1,
-                R.joint_state(t1, joints, log["q"][k, i], log["qd"][k, i], log["tau"][k, i]),
+                messages.joint_state(t1, joints, log["q"][k, i], log["qd"][k, i], log["tau"][k, i]),
             )
-            bag.write("/psmove/imu", t1, R.imu(t1, log["gyro"][k, i]))
+            bag.write("/psmove/imu", t1, messages.imu(t1, log["gyro"][k, i]))
             c = log["cartpole"][k, i]
             bag.write(
                 "/cartpole/joint_states",
                 t1,
-                R.joint_state(
+                messages.joint_state(
                     t1, E.CARTPOLE_JOINT_NAMES, c[[0, 2]], c[[1, 3]], [log["force"][k, i], 0.0]
                 ),
             )
@@ -143,8 +149,8 @@ def test_cartpole_blocks_equal_one_write_per_message(tmp_path: Path) -> None:
         assert len(got) == 5 * backend.task.steps + 4
         assert got == want  # same bytes, stamps and order in the file
         assert got[0][1] == start and got[-1][1] == start + E._ns(backend.task.duration)
-        episode = R.read_episode(fast)  # the reader gives robot time, and the start
-        assert episode.start_ns == start == R.episode_start(fast)
+        episode = experience_reader.read_episode(fast)  # the reader gives robot time, and the start
+        assert episode.start_ns == start == store.episode_start(fast)
         assert episode.messages["/joint_states"][0][0] == 0
         meta = [yaml.safe_load((p / "metadata.yaml").read_text()) for p in (fast, ref)]
         for m in meta:
@@ -152,15 +158,17 @@ def test_cartpole_blocks_equal_one_write_per_message(tmp_path: Path) -> None:
             info["files"][0].pop("path")
             info.pop("relative_file_paths")
         assert meta[0] == meta[1]
-        assert R.read_episode(fast).trial_record == records[i]
+        assert experience_reader.read_episode(fast).trial_record == records[i]
 
 
 def _bag_with(tmp_path: Path, n: int, *, rows: bool) -> Path:
-    path = R.episode_path(tmp_path, 0, 0)
+    path = store.episode_path(tmp_path, 0, 0)
     rng = np.random.default_rng(5)
     q = rng.normal(size=(n, 15))
     t = np.arange(n, dtype=np.int64) * 2_000_000
-    with R.EpisodeWriter(path, topics={"/joint_states": R.TOPIC_TYPES["/joint_states"]}) as bag:
+    with writer.EpisodeWriter(
+        path, topics={"/joint_states": messages.TOPIC_TYPES["/joint_states"]}
+    ) as bag:
         if rows:
             lay = E.cartpole_layouts(JOINTS, TASK_JOINTS)["/joint_states"]
             bag.write_rows(
@@ -171,7 +179,9 @@ def _bag_with(tmp_path: Path, n: int, *, rows: bool) -> Path:
         else:
             for k in range(n):
                 bag.write(
-                    "/joint_states", int(t[k]), R.joint_state(int(t[k]), JOINTS, q[k], q[k], q[k])
+                    "/joint_states",
+                    int(t[k]),
+                    messages.joint_state(int(t[k]), JOINTS, q[k], q[k], q[k]),
                 )
     return path
 
@@ -185,7 +195,7 @@ def test_many_chunks_in_time_order(tmp_path: Path, rows: bool) -> None:
     assert summary is not None and len(summary.chunk_indexes) >= 4
     times = [t for _, t, _ in _stream(f)]
     assert times == sorted(times) and len(times) == 12000
-    raw = R.read_episode(path, raw=True)
+    raw = experience_reader.read_episode(path, raw=True)
     assert [t for t, _ in raw.messages["/joint_states"]] == times
     with f.open("rb") as s:
         decoded = list(make_reader(s).iter_messages(log_time_order=True))
@@ -246,14 +256,16 @@ def test_a_damaged_zstd_frame_is_an_incomplete_episode_not_a_zstd_error(tmp_path
         bad = bytearray(good)
         bad[magic + offset] ^= 0xFF
         f.write_bytes(bytes(bad))
-        with pytest.raises(R.IncompleteEpisodeError, match="cannot"):
-            R.read_episode(path)
+        with pytest.raises(store.IncompleteEpisodeError, match="cannot"):
+            experience_reader.read_episode(path)
     f.write_bytes(good)
-    assert len(R.read_episode(path).messages["/joint_states"]) == 300
+    assert len(experience_reader.read_episode(path).messages["/joint_states"]) == 300
 
 
 def test_write_rows_validates(tmp_path: Path) -> None:
-    with R.EpisodeWriter(tmp_path / "b", topics={"/clock": R.TOPIC_TYPES["/clock"]}) as bag:
+    with writer.EpisodeWriter(
+        tmp_path / "b", topics={"/clock": messages.TOPIC_TYPES["/clock"]}
+    ) as bag:
         with pytest.raises(ValueError, match="topic: expected one of"):
             bag.write_rows("/nope", np.zeros(1, dtype=np.int64), np.zeros((1, 12), np.uint8))
         with pytest.raises(ValueError, match="timestamps_ns: expected a 1-d array of integers"):
@@ -264,35 +276,36 @@ def test_write_rows_validates(tmp_path: Path) -> None:
             bag.write_rows("/clock", np.array([1]), np.zeros((1, 12)))
         with pytest.raises(ValueError, match="rows: expected"):
             bag.write_rows("/clock", np.array([1, 2]), np.zeros((1, 12), np.uint8))
-    assert R.read_episode(tmp_path / "b").count("/clock") == 0
+    assert experience_reader.read_episode(tmp_path / "b").count("/clock") == 0
 
 
 def test_scan_run_skips_a_bag_with_flipped_bytes(tmp_path: Path) -> None:
     from test_recording import make_record
 
     for k in range(3):
-        with R.EpisodeWriter(R.episode_path(tmp_path, 0, k), topics={}) as bag:
+        with writer.EpisodeWriter(store.episode_path(tmp_path, 0, k), topics={}) as bag:
             bag.write_trial_record(0, make_record(0, k, seed=k))
-    f = R.episode_path(tmp_path, 0, 1) / "iter0000_trial01.mcap"
+    f = store.episode_path(tmp_path, 0, 1) / "iter0000_trial01.mcap"
     bad = bytearray(f.read_bytes())
     bad[len(mw.MAGIC) + 40] ^= 0x01  # inside the first chunk's header fields
     f.write_bytes(bytes(bad))
-    scan = R.scan_run(tmp_path)
+    scan = experience_reader.scan_run(tmp_path)
     assert [(r.iteration, r.trial) for r in scan.records] == [(0, 0), (0, 2)]
     (skipped,) = scan.skipped
     assert skipped.path.name == "iter0000_trial01" and "CRC mismatch" in skipped.reason
 
 
 def test_basketball_bags_carry_the_camera_pose_and_the_arm_joints(tmp_path: Path) -> None:
-    from rpgpe_learner import runner
+    from rpgpe_learner.learning import learners, tasks
+    from rpgpe_learner.runtime import workers
 
-    task = runner.make_task("basketball", {"trials": 1})
-    backend = runner.make_backend(task, log=True)
-    learner = runner.make_learner("riwpgpe", task, seed=2)
+    task = tasks.make_task("basketball", {"trials": 1})
+    backend = workers.make_backend(task, log=True)
+    learner = learners.make_learner("riwpgpe", task, seed=2)
     params, explorer = learner.ask()
     batch = backend.run(0, params, explorer)
     (path,) = E.record_batch(tmp_path, 0, "basketball", backend, params, *learner.rho(), batch)
-    ep = R.read_episode(path)
+    ep = experience_reader.read_episode(path)
     ((t_pose, pose),) = ep.messages["/stereo/left/pose"]
     T = backend.calibration.T_world_left()
     p, q = pose.pose.position, pose.pose.orientation

@@ -1,6 +1,6 @@
 """The installed node executables over DDS: sim_node and bridge_node in lockstep.
 
-Each test starts the nodes as separate processes through rpgpe_learner.bringup (from the
+Each test starts the nodes as separate processes through rpgpe_learner.ros.bringup (from the
 colcon install space: run `make build` first) on its own ROS_DOMAIN_ID, and plays the
 learner from this process with rclpy.
 """
@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup
+from rpgpe_learner.ros.bringup import Bringup
+from rpgpe_learner.ros.workspace import DEFAULT_INSTALL_DIR
 
 pytestmark = pytest.mark.ros
 
@@ -237,7 +238,7 @@ def test_bad_input_is_dropped_logged_and_posture_held(
 def test_estop_holds_the_posture_refuses_commands_until_released(
     system: tuple[Bringup, Learner], tmp_path: Path
 ) -> None:
-    from rpgpe_learner.estop import set_estop
+    from rpgpe_learner.ros.estop import set_estop
 
     b, L = system
     assert L.call("/sim/reset").success
@@ -806,7 +807,7 @@ def test_a_bad_parameter_is_one_line_and_exit_2(
     ends the node with one line on stderr and exit code 2, not a traceback."""
     import subprocess
 
-    from rpgpe_learner.bringup import (
+    from rpgpe_learner.ros.workspace import (
         DEFAULT_INSTALL_DIR,
         resolve_executable,
         workspace_environment,

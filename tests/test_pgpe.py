@@ -1,4 +1,5 @@
-"""R-IW-PGPE (rpgpe_learner.pgpe): estimators against closed forms, recursion, robustness."""
+"""R-IW-PGPE (rpgpe_learner.learning.pgpe): estimators against closed forms, recursion,
+robustness."""
 
 from __future__ import annotations
 
@@ -7,10 +8,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from rpgpe_learner.pgpe import (
-    RIWPGPE,
-    Dataset,
-    _Stack,
+from rpgpe_learner.learning.database import Dataset, StackedDatabase
+from rpgpe_learner.learning.estimators import (
     balance_heuristic_weights,
     gaussian_log_density,
     importance_weights,
@@ -18,7 +17,8 @@ from rpgpe_learner.pgpe import (
     optimal_baseline,
     pgpe_gradient,
 )
-from rpgpe_learner.policies import FeedforwardPolicy
+from rpgpe_learner.learning.pgpe import RIWPGPE
+from rpgpe_learner.learning.policies import FeedforwardPolicy
 
 # ---------------------------------------------------------------------------------------------
 # A problem with a closed-form gradient: R(w) = -||w - a||^2 + c, w ~ N(mu, diag(s^2))
@@ -384,7 +384,7 @@ def test_reference_comparison_catches_a_broken_fast_path(
     name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     attr, fn = MUTANTS[name]
-    target = _Stack if attr == "log_density" else RIWPGPE
+    target = StackedDatabase if attr == "log_density" else RIWPGPE
     monkeypatch.setattr(target, attr, fn)
     worst = max(_reference_mismatch(v, b, S) for v, b, S in REFERENCE_CASES if b == "optimal")
     assert worst > 1e-3, f"the mutant '{name}' went unnoticed"

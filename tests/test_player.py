@@ -14,8 +14,10 @@ from typing import Any
 
 import numpy as np
 import pytest
-import rpgpe_learner.recording as R
-from rpgpe_learner.trial_record import TRIAL_TOPIC, TrialRecord
+from rpgpe_learner.experience import messages, writer
+from rpgpe_learner.experience import reader as experience_reader
+from rpgpe_learner.experience import store as experience_store
+from rpgpe_learner.experience.trial_record import TRIAL_TOPIC, TrialRecord
 
 pytestmark = pytest.mark.ros
 
@@ -34,16 +36,16 @@ RECORDED = {
 
 def write_bag(path: Path, steps: int, step_ns: int = STEP_NS) -> None:
     rng = np.random.default_rng(4)
-    with R.EpisodeWriter(path, topics=RECORDED) as bag:
+    with writer.EpisodeWriter(path, topics=RECORDED) as bag:
         for i in range(steps):
             t = T0_NS + i * step_ns
             q = rng.normal(size=3)
-            bag.write("/clock", t, R.clock(t))
-            bag.write("/joint_states", t, R.joint_state(t, ["a", "b", "c"], q, -q))
-            bag.write("/psmove/imu", t, R.imu(t, q))
+            bag.write("/clock", t, messages.clock(t))
+            bag.write("/joint_states", t, messages.joint_state(t, ["a", "b", "c"], q, -q))
+            bag.write("/psmove/imu", t, messages.imu(t, q))
             if i % 10 == 0:
                 img = rng.integers(0, 256, size=(6, 8, 3), dtype=np.uint8)
-                bag.write("/stereo/left/image_raw", t, R.image_rgb8(t, img, frame_id="cam"))
+                bag.write("/stereo/left/image_raw", t, messages.image_rgb8(t, img, frame_id="cam"))
         record = TrialRecord(0, 0, True, 1.5, np.zeros(3), np.ones(3), q)
         bag.write_trial_record(T0_NS + steps * step_ns, record)
 
@@ -54,7 +56,7 @@ class Listener:
     def __init__(self, domain_id: int, topics: dict[str, str], *, latched: bool = False) -> None:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from rpgpe_learner.player import message_class
+        from rpgpe_learner.ros.player import message_class
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -127,7 +129,7 @@ def listener_factory(domain_id: int) -> Iterator[Any]:
 def start_player(domain_id: int, *args: str) -> subprocess.Popen[str]:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     return subprocess.Popen(
-        [sys.executable, "-m", "rpgpe_learner.player", "--flush-timeout", "0.1", *args],
+        [sys.executable, "-m", "rpgpe_learner.ros.player", "--flush-timeout", "0.1", *args],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -148,9 +150,9 @@ def finish(proc: subprocess.Popen[str], timeout_s: float = 20.0) -> str:
 def test_replays_recorded_messages_and_clock(
     tmp_path: Path, listener_factory: Any, domain_id: int
 ) -> None:
-    bag = R.episode_path(tmp_path, 0, 0)
+    bag = experience_store.episode_path(tmp_path, 0, 0)
     write_bag(bag, steps=30)
-    recorded = R.read_episode(bag, raw=True)
+    recorded = experience_reader.read_episode(bag, raw=True)
     topics = {
         "/replay/joint_states": RECORDED["/joint_states"],
         "/psmove/imu": RECORDED["/psmove/imu"],
@@ -205,7 +207,7 @@ def test_replays_recorded_messages_and_clock(
     from std_msgs.msg import Float64MultiArray
 
     js = deserialize_message(listener.received["/replay/joint_states"][7][1], JointState)
-    want = R.read_episode(bag).messages["/joint_states"][7][1]
+    want = experience_reader.read_episode(bag).messages["/joint_states"][7][1]
     assert list(js.name) == ["a", "b", "c"]
     assert np.array_equal(np.asarray(js.position), want.position)
     assert (js.header.stamp.sec, js.header.stamp.nanosec) == (5, 7 * STEP_NS)
@@ -259,16 +261,16 @@ def test_latched_topics_are_replayed_latched(
     player offers it so too, and a subscriber that joins after it was played still gets it."""
     bag = tmp_path / "latched"
     topics = {
-        "/stereo/left/pose": R.TOPIC_TYPES["/stereo/left/pose"],
+        "/stereo/left/pose": messages.TOPIC_TYPES["/stereo/left/pose"],
         **{"/psmove/imu": RECORDED["/psmove/imu"]},
     }
-    pose = R.pose_stamped(T0_NS, [0.1, -2.0, 1.5], [0.5, -0.5, 0.5, 0.5])
-    with R.EpisodeWriter(bag, topics=topics) as b:
+    pose = messages.pose_stamped(T0_NS, [0.1, -2.0, 1.5], [0.5, -0.5, 0.5, 0.5])
+    with writer.EpisodeWriter(bag, topics=topics) as b:
         b.write("/stereo/left/pose", T0_NS, pose)
         for i in range(80):  # 4 s after the pose
             t = T0_NS + (i + 1) * 50_000_000
-            b.write("/psmove/imu", t, R.imu(t, [float(i), 0.0, 0.0]))
-    with R.EpisodeReader(bag) as reader:
+            b.write("/psmove/imu", t, messages.imu(t, [float(i), 0.0, 0.0]))
+    with experience_reader.EpisodeReader(bag) as reader:
         (offered,) = reader.qos["/stereo/left/pose"]
         assert offered.durability.name == "TRANSIENT_LOCAL" and offered.depth == 1
         assert reader.qos["/psmove/imu"][0].durability.name == "VOLATILE"
@@ -281,7 +283,7 @@ def test_latched_topics_are_replayed_latched(
         late.wait_for({"/stereo/left/pose": 1}, timeout_s=10)
         assert late.counts()["/stereo/left/pose"] == 1, "a late joiner got no latched pose"
         assert late.received["/stereo/left/pose"][0][1] == bytes(
-            R.TYPESTORE.serialize_cdr(pose, pose.__msgtype__)
+            messages.TYPESTORE.serialize_cdr(pose, pose.__msgtype__)
         )
     finally:
         out = finish(proc)
@@ -310,7 +312,7 @@ def test_the_handshake_waits_for_each_episodes_own_stamps(tmp_path: Path) -> Non
     """Episodes of a run restart their timestamps: an acknowledgement from the previous
     episode must not let the next one's frames through unacknowledged. Nobody acks here,
     so every image of every episode waits out its timeout and is counted as a miss."""
-    from rpgpe_learner.player import EpisodePlayer
+    from rpgpe_learner.ros.player import EpisodePlayer
     from std_msgs.msg import Header
 
     bag = tmp_path / "ep"
@@ -337,7 +339,7 @@ def test_the_handshake_waits_for_each_episodes_own_stamps(tmp_path: Path) -> Non
 
 
 def test_rejects_bad_arguments(tmp_path: Path) -> None:
-    from rpgpe_learner.player import collect_bags, message_class, parse_handshake, parse_remaps
+    from rpgpe_learner.ros.player import collect_bags, message_class, parse_handshake, parse_remaps
 
     with pytest.raises(ValueError, match="expected '/old:=/new'"):
         parse_remaps(["/a=/b"])
@@ -352,7 +354,7 @@ def test_rejects_bad_arguments(tmp_path: Path) -> None:
         message_class("nonexistent_msgs/msg/Thing")
     assert message_class("sensor_msgs/msg/JointState").__name__ == "JointState"
     proc = subprocess.run(
-        [sys.executable, "-m", "rpgpe_learner.player", str(tmp_path), "--rate", "-1"],
+        [sys.executable, "-m", "rpgpe_learner.ros.player", str(tmp_path), "--rate", "-1"],
         capture_output=True,
         text=True,
         timeout=30,
@@ -373,25 +375,26 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
     the suite before the handshake existed."""
     import json
 
-    from rpgpe_learner.bringup import Bringup
-
-    from rpgpe_learner import episodes, runner
+    from rpgpe_learner.experience import episodes
+    from rpgpe_learner.learning import tasks
+    from rpgpe_learner.ros.bringup import Bringup
+    from rpgpe_learner.runtime import backends, loop
 
     learned = Path(__file__).resolve().parents[1] / "results/basketball/runs/riwpgpe_seed0"
     summary = json.loads((learned / "summary.json").read_text())
-    task = runner.make_task("basketball", summary.get("overrides") or {})
-    mean, std = runner.load_rho(learned)
-    backend = runner.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
+    task = tasks.make_task("basketball", summary.get("overrides") or {})
+    mean, std = loop.load_rho(learned)
+    backend = backends.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
     batch = backend.run(0, mean[None])
     (bag,) = episodes.record_batch(tmp_path / "run", 0, "basketball", backend, mean[None],
                                    mean, std, batch)  # fmt: skip
-    ((_, recorded),) = R.read_episode(bag, topics=["/ball/crossing"], raw=True).messages[
-        "/ball/crossing"
-    ]
+    ((_, recorded),) = experience_reader.read_episode(
+        bag, topics=["/ball/crossing"], raw=True
+    ).messages["/ball/crossing"]
     with Bringup(tmp_path, domain_id) as b:
         b.start("ball_tracker", "tracker_node")
         b.wait_ready(timeout=40)
-        topic = {"/ball/crossing": R.TOPIC_TYPES["/ball/crossing"]}
+        topic = {"/ball/crossing": messages.TOPIC_TYPES["/ball/crossing"]}
         listener = listener_factory(topic, latched=True)
         # only what the tracker takes in (the bag's own crossing is what it must find)
         inputs = ["/stereo/left/pose", "/sim/trial_done", *(
@@ -408,7 +411,7 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
         b.check_alive()
     assert proc.returncode == 0, out
     assert "acknowledgements did not come" not in out, out
-    pairs = len(R.read_episode(bag, topics=["/stereo/right/image_raw"]).messages[
+    pairs = len(experience_reader.read_episode(bag, topics=["/stereo/right/image_raw"]).messages[
         "/stereo/right/image_raw"
     ])  # fmt: skip
     assert f"({pairs} acknowledged in all)" in out, out  # every pair waited for
@@ -421,7 +424,7 @@ def test_a_recorded_shot_replayed_into_tracker_node_gives_its_recorded_crossing(
 def _offer(reliable: bool = True, latched: bool = False, depth: int = 10) -> Any:
     from rosbags.interfaces import QosReliability
 
-    qos = R.qos_profile(latched=latched, depth=depth)
+    qos = messages.qos_profile(latched=latched, depth=depth)
     if not reliable:
         qos = qos._replace(reliability=QosReliability.BEST_EFFORT)
     return qos
@@ -443,7 +446,7 @@ def _offer(reliable: bool = True, latched: bool = False, depth: int = 10) -> Any
     ],
 )
 def test_playback_qos_follows_the_recorded_offers(offered: list[Any], expected: Any) -> None:
-    from rpgpe_learner.player import playback_qos
+    from rpgpe_learner.ros.player import playback_qos
 
     assert playback_qos(offered, 1000) == expected
 
@@ -457,11 +460,11 @@ def test_a_best_effort_recording_is_played_best_effort(
 
     bag = tmp_path / "best_effort"
     topics = {"/psmove/imu": RECORDED["/psmove/imu"], "/joint_states": RECORDED["/joint_states"]}
-    with R.EpisodeWriter(bag, topics=topics, qos={"/psmove/imu": _offer(reliable=False)}) as b:
+    with writer.EpisodeWriter(bag, topics=topics, qos={"/psmove/imu": _offer(reliable=False)}) as b:
         for i in range(100):
             t = T0_NS + i * 50_000_000
-            b.write("/psmove/imu", t, R.imu(t, [float(i), 0.0, 0.0]))
-            b.write("/joint_states", t, R.joint_state(t, ["a"], [0.0], [0.0]))
+            b.write("/psmove/imu", t, messages.imu(t, [float(i), 0.0, 0.0]))
+            b.write("/joint_states", t, messages.joint_state(t, ["a"], [0.0], [0.0]))
     watcher = listener_factory({})
     proc = start_player(domain_id, str(bag), "--no-clock")
     try:

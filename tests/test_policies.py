@@ -1,4 +1,4 @@
-"""Policies (rpgpe_learner.policies): Table 2 basis functions, eq. 2, 3, 8."""
+"""Policies (rpgpe_learner.learning.policies): Table 2 basis functions, eq. 2, 3, 8."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from rpgpe_learner.policies import FeedbackPolicy, FeedforwardPolicy
+from rpgpe_learner.learning.policies import FeedbackPolicy, FeedforwardPolicy
 
 
 def _random_states(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -14,15 +14,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-import rpgpe_learner.recording as R
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from rpgpe_learner.trial_record import (
-    TRIAL_MSGTYPE,
-    TRIAL_TOPIC,
-    TrialRecord,
-)
+from rpgpe_learner.experience import messages, store, writer
+from rpgpe_learner.experience import reader as experience_reader
+from rpgpe_learner.experience.trial_record import TRIAL_MSGTYPE, TRIAL_TOPIC, TrialRecord
 
 JOINTS = [
     "torso_yaw",
@@ -71,14 +68,14 @@ def sample_messages() -> list[tuple[str, int, Any]]:
         t = 1_000_000_000 + i * STEP_NS
         q = rng.normal(size=15)
         msgs += [
-            ("/clock", t, R.clock(t)),
-            ("/joint_states", t, R.joint_state(t, JOINTS, q, 2 * q, 3 * q)),
-            ("/psmove/imu", t, R.imu(t, q[:3], linear_acceleration=q[3:6])),
-            ("/cartpole/joint_states", t, R.joint_state(t, ["cart", "pole"], q[:2], q[2:4])),
+            ("/clock", t, messages.clock(t)),
+            ("/joint_states", t, messages.joint_state(t, JOINTS, q, 2 * q, 3 * q)),
+            ("/psmove/imu", t, messages.imu(t, q[:3], linear_acceleration=q[3:6])),
+            ("/cartpole/joint_states", t, messages.joint_state(t, ["cart", "pole"], q[:2], q[2:4])),
             (
                 "/joint_commands",
                 t,
-                R.joint_trajectory(
+                messages.joint_trajectory(
                     t,
                     TASK,
                     np.stack([q[:5], q[5:10]]),
@@ -90,29 +87,37 @@ def sample_messages() -> list[tuple[str, int, Any]]:
         if i % 2 == 0:
             img = rng.integers(0, 256, size=(12, 16, 3), dtype=np.uint8)
             msgs += [
-                ("/stereo/left/image_raw", t, R.image_rgb8(t, img, frame_id="left_optical")),
-                ("/stereo/right/image_raw", t, R.image_rgb8(t, img[::-1], frame_id="right_opt")),
-                ("/stereo/left/camera_info", t, R.camera_info(t, K, P_left, 16, 12, frame_id="l")),
+                ("/stereo/left/image_raw", t, messages.image_rgb8(t, img, frame_id="left_optical")),
+                (
+                    "/stereo/right/image_raw",
+                    t,
+                    messages.image_rgb8(t, img[::-1], frame_id="right_opt"),
+                ),
+                (
+                    "/stereo/left/camera_info",
+                    t,
+                    messages.camera_info(t, K, P_left, 16, 12, frame_id="l"),
+                ),
                 (
                     "/stereo/right/camera_info",
                     t,
-                    R.camera_info(t, K, P_right, 16, 12, frame_id="r"),
+                    messages.camera_info(t, K, P_right, 16, 12, frame_id="r"),
                 ),
-                ("/ball/position", t, R.point_stamped(t, q[:3])),
+                ("/ball/position", t, messages.point_stamped(t, q[:3])),
             ]
     t_end = 1_000_000_000 + 5 * STEP_NS
-    msgs.append(("/ball/crossing", t_end, R.point_stamped(t_end, [0.1, 2.0, 0.3])))
+    msgs.append(("/ball/crossing", t_end, messages.point_stamped(t_end, [0.1, 2.0, 0.3])))
     msgs.append((TRIAL_TOPIC, t_end, make_record().to_msg()))
     return msgs
 
 
 def cdr(msg: Any) -> bytes:
-    return bytes(R.TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
+    return bytes(messages.TYPESTORE.serialize_cdr(msg, msg.__msgtype__))
 
 
 def write_sample(path: Path, *, raw_topics: tuple[str, ...] = ("/psmove/imu",)) -> list:
     msgs = sample_messages()
-    with R.EpisodeWriter(path, topics=R.TOPIC_TYPES) as bag:
+    with writer.EpisodeWriter(path, topics=messages.TOPIC_TYPES) as bag:
         for topic, t, msg in msgs:
             # raw CDR bytes (as from a raw=True subscription) and objects both work
             bag.write(topic, t, cdr(msg) if topic in raw_topics else msg)
@@ -120,13 +125,13 @@ def write_sample(path: Path, *, raw_topics: tuple[str, ...] = ("/psmove/imu",)) 
 
 
 def test_episode_path_layout(tmp_path: Path) -> None:
-    assert R.episode_path(tmp_path, 3, 7) == tmp_path / "episodes" / "iter0003_trial07"
+    assert store.episode_path(tmp_path, 3, 7) == tmp_path / "episodes" / "iter0003_trial07"
     with pytest.raises(ValueError, match="iteration: expected"):
-        R.episode_path(tmp_path, -1, 0)
+        store.episode_path(tmp_path, -1, 0)
 
 
 def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
-    path = R.episode_path(tmp_path, 3, 7)
+    path = store.episode_path(tmp_path, 3, 7)
     written = write_sample(path)
 
     # rosbag2 layout: metadata.yaml v9 with mcap storage, and the mcap file it names
@@ -140,14 +145,14 @@ def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
         t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]
     }
     expected_counts = {
-        topic: sum(1 for t, _, _ in written if t == topic) for topic in R.TOPIC_TYPES
+        topic: sum(1 for t, _, _ in written if t == topic) for topic in messages.TOPIC_TYPES
     }
     assert counts == expected_counts
     types = {
         t["topic_metadata"]["name"]: t["topic_metadata"]["type"]
         for t in meta["topics_with_message_count"]
     }
-    assert types == R.TOPIC_TYPES
+    assert types == messages.TOPIC_TYPES
     assert all(
         t["topic_metadata"]["type_description_hash"].startswith("RIHS01_")
         for t in meta["topics_with_message_count"]
@@ -155,12 +160,12 @@ def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
     assert not list(path.parent.glob(".*")), "no partial directory left behind"
 
     # rosbags: same bytes, timestamps and order per topic
-    raw = R.read_episode(path, raw=True)
-    assert raw.topics == R.TOPIC_TYPES
-    for topic in R.TOPIC_TYPES:
+    raw = experience_reader.read_episode(path, raw=True)
+    assert raw.topics == messages.TOPIC_TYPES
+    for topic in messages.TOPIC_TYPES:
         expected = [(t, cdr(m)) for tp, t, m in written if tp == topic]
         assert [(t, bytes(b)) for t, b in raw.messages[topic]] == expected, topic
-    decoded = R.read_episode(path)
+    decoded = experience_reader.read_episode(path)
     js = [m for tp, _, m in written if tp == "/joint_states"]
     for (_, got), want in zip(decoded.messages["/joint_states"], js, strict=True):
         assert got.name == JOINTS
@@ -185,7 +190,7 @@ def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
     assert got_index == sorted((tp, t) for tp, t, _ in written)
     by_topic: dict[str, list[Any]] = {}
     for schema, channel, _, ros_msg in seen:
-        assert schema is not None and schema.name == R.TOPIC_TYPES[channel.topic]
+        assert schema is not None and schema.name == messages.TOPIC_TYPES[channel.topic]
         assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
         by_topic.setdefault(channel.topic, []).append(ros_msg)
     want_js = js[2]
@@ -216,34 +221,34 @@ def test_roundtrip_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
 
 
 def test_refuses_overwrite(tmp_path: Path) -> None:
-    path = R.episode_path(tmp_path, 0, 0)
+    path = store.episode_path(tmp_path, 0, 0)
     write_sample(path)
     before = (path / "iter0000_trial00.mcap").read_bytes()
-    with pytest.raises(R.EpisodeExistsError, match="exists already"):
-        R.EpisodeWriter(path, topics=R.TOPIC_TYPES)
+    with pytest.raises(store.EpisodeExistsError, match="exists already"):
+        writer.EpisodeWriter(path, topics=messages.TOPIC_TYPES)
     assert (path / "iter0000_trial00.mcap").read_bytes() == before
     # and a bag that appears at the final path while writing is not replaced either
-    other = R.episode_path(tmp_path, 0, 1)
-    bag = R.EpisodeWriter(other, topics={"/clock": "rosgraph_msgs/msg/Clock"})
-    bag.write("/clock", 0, R.clock(0))
+    other = store.episode_path(tmp_path, 0, 1)
+    bag = writer.EpisodeWriter(other, topics={"/clock": "rosgraph_msgs/msg/Clock"})
+    bag.write("/clock", 0, messages.clock(0))
     other.mkdir()
-    with pytest.raises(R.EpisodeExistsError, match="appeared while writing"):
+    with pytest.raises(store.EpisodeExistsError, match="appeared while writing"):
         bag.close()
     assert list(other.iterdir()) == []
 
 
 def test_close_is_idempotent_and_errors_discard(tmp_path: Path) -> None:
-    path = R.episode_path(tmp_path, 1, 2)
-    bag = R.EpisodeWriter(path, topics={"/clock": "rosgraph_msgs/msg/Clock"})
-    bag.write("/clock", 5, R.clock(5))
+    path = store.episode_path(tmp_path, 1, 2)
+    bag = writer.EpisodeWriter(path, topics={"/clock": "rosgraph_msgs/msg/Clock"})
+    bag.write("/clock", 5, messages.clock(5))
     bag.close()
     bag.close()
     assert bag.closed and path.is_dir()
-    with pytest.raises(R.RecordingError, match="closed"):
-        bag.write("/clock", 6, R.clock(6))
+    with pytest.raises(store.RecordingError, match="closed"):
+        bag.write("/clock", 6, messages.clock(6))
 
-    failed = R.episode_path(tmp_path, 1, 3)
-    with pytest.raises(RuntimeError, match="boom"), R.EpisodeWriter(failed, topics={}) as bag2:
+    failed = store.episode_path(tmp_path, 1, 3)
+    with pytest.raises(RuntimeError, match="boom"), writer.EpisodeWriter(failed, topics={}) as bag2:
         bag2.write_trial_record(0, make_record(1, 3))
         raise RuntimeError("boom")
     assert not failed.exists()
@@ -251,36 +256,36 @@ def test_close_is_idempotent_and_errors_discard(tmp_path: Path) -> None:
 
 
 def test_write_validates(tmp_path: Path) -> None:
-    with R.EpisodeWriter(
+    with writer.EpisodeWriter(
         tmp_path / "bag", topics={"/joint_states": "sensor_msgs/msg/JointState"}
     ) as bag:
         with pytest.raises(ValueError, match="expected one of"):
-            bag.write("/nope", 0, R.clock(0))
+            bag.write("/nope", 0, messages.clock(0))
         with pytest.raises(ValueError, match="expected sensor_msgs/msg/JointState"):
-            bag.write("/joint_states", 0, R.clock(0))
+            bag.write("/joint_states", 0, messages.clock(0))
         with pytest.raises(ValueError, match="timestamp_ns"):
-            bag.write("/joint_states", -1, R.joint_state(0, ["a"], [0.0]))
+            bag.write("/joint_states", -1, messages.joint_state(0, ["a"], [0.0]))
     with pytest.raises(ValueError, match="expected a ROS 2 Jazzy type"):
-        R.EpisodeWriter(tmp_path / "bag2", topics={"/x": "my_msgs/msg/Custom"})
+        writer.EpisodeWriter(tmp_path / "bag2", topics={"/x": "my_msgs/msg/Custom"})
     with pytest.raises(ValueError, match="positions: expected 2 values, got 3"):
-        R.joint_state(0, ["a", "b"], [1.0, 2.0, 3.0])
+        messages.joint_state(0, ["a", "b"], [1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="pixels: expected"):
-        R.image_rgb8(0, np.zeros((4, 4)), frame_id="x")
+        messages.image_rgb8(0, np.zeros((4, 4)), frame_id="x")
 
 
 KILLED_WRITER = textwrap.dedent(
     """
     import sys
     import numpy as np
-    from rpgpe_learner import recording as R
-    path = R.episode_path(sys.argv[1], 0, 2)
-    bag = R.EpisodeWriter(path, topics=R.TOPIC_TYPES)
+    from rpgpe_learner.experience import messages, store, writer
+    path = store.episode_path(sys.argv[1], 0, 2)
+    bag = writer.EpisodeWriter(path, topics=messages.TOPIC_TYPES)
     names = ["j%d" % k for k in range(15)]
     rng = np.random.default_rng(7)  # values that zstd cannot squeeze to nothing
     t = 0
     while True:
         q, qd = rng.standard_normal(15), rng.standard_normal(15)
-        bag.write("/joint_states", t, R.joint_state(t, names, q, qd))
+        bag.write("/joint_states", t, messages.joint_state(t, names, q, qd))
         t += 2_000_000
         if t == 2_000_000 * 20000:
             print("written", flush=True)
@@ -290,7 +295,7 @@ KILLED_WRITER = textwrap.dedent(
 
 def test_killed_writer_loses_no_completed_trial(tmp_path: Path) -> None:
     for iteration, trial in [(1, 0), (0, 1), (0, 0)]:  # written out of order
-        with R.EpisodeWriter(R.episode_path(tmp_path, iteration, trial), topics={}) as bag:
+        with writer.EpisodeWriter(store.episode_path(tmp_path, iteration, trial), topics={}) as bag:
             bag.write_trial_record(0, make_record(iteration, trial, seed=trial))
     proc = subprocess.Popen(
         [sys.executable, "-c", KILLED_WRITER, str(tmp_path)], stdout=subprocess.PIPE, text=True
@@ -302,30 +307,30 @@ def test_killed_writer_loses_no_completed_trial(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
-    assert not R.episode_path(tmp_path, 0, 2).exists()
+    assert not store.episode_path(tmp_path, 0, 2).exists()
     (partial,) = [p for p in (tmp_path / "episodes").iterdir() if p.name.startswith(".")]
     assert (partial / "iter0000_trial02" / "iter0000_trial02.mcap").stat().st_size > 2**20
 
     # the half-written bag copied under a final name, and a complete bag truncated:
-    shutil.copytree(partial / "iter0000_trial02", R.episode_path(tmp_path, 0, 3))
-    truncated = R.episode_path(tmp_path, 0, 4)
+    shutil.copytree(partial / "iter0000_trial02", store.episode_path(tmp_path, 0, 3))
+    truncated = store.episode_path(tmp_path, 0, 4)
     write_sample(truncated)
     mcap_file = truncated / "iter0000_trial04.mcap"
     mcap_file.write_bytes(mcap_file.read_bytes()[: mcap_file.stat().st_size // 2])
     # a bag whose record disagrees with its name, and one without a record
-    with R.EpisodeWriter(R.episode_path(tmp_path, 2, 0), topics={}) as bag:
+    with writer.EpisodeWriter(store.episode_path(tmp_path, 2, 0), topics={}) as bag:
         bag.write_trial_record(0, make_record(2, 1))
-    with R.EpisodeWriter(R.episode_path(tmp_path, 2, 2), topics={}):
+    with writer.EpisodeWriter(store.episode_path(tmp_path, 2, 2), topics={}):
         pass
 
-    assert R.list_episodes(tmp_path) == [
-        R.episode_path(tmp_path, i, k)
+    assert store.list_episodes(tmp_path) == [
+        store.episode_path(tmp_path, i, k)
         for i, k in [(0, 0), (0, 1), (0, 3), (0, 4), (1, 0), (2, 0), (2, 2)]
     ]
-    scan = R.scan_run(tmp_path)
+    scan = experience_reader.scan_run(tmp_path)
     assert [(r.iteration, r.trial) for r in scan.records] == [(0, 0), (0, 1), (1, 0)]
     assert scan.records[1] == make_record(0, 1, seed=1)
-    assert scan.paths == [R.episode_path(tmp_path, i, k) for i, k in [(0, 0), (0, 1), (1, 0)]]
+    assert scan.paths == [store.episode_path(tmp_path, i, k) for i, k in [(0, 0), (0, 1), (1, 0)]]
     reasons = {s.path.name: s.reason for s in scan.skipped}
     assert set(reasons) == {
         partial.name,
@@ -339,12 +344,12 @@ def test_killed_writer_loses_no_completed_trial(tmp_path: Path) -> None:
     assert "expected an MCAP file with a footer" in reasons["iter0000_trial04"]  # truncated
     assert "trial record says iteration 2 trial 1" in reasons["iter0002_trial00"]
     assert f"expected 1 message on {TRIAL_TOPIC}, got 0" in reasons["iter0002_trial02"]
-    assert R.read_run(tmp_path) == scan.records
-    assert R.read_run(tmp_path / "episodes" / "..") == scan.records
+    assert experience_reader.read_run(tmp_path) == scan.records
+    assert experience_reader.read_run(tmp_path / "episodes" / "..") == scan.records
     with pytest.raises(FileNotFoundError):
-        R.read_run(tmp_path / "missing")
+        experience_reader.read_run(tmp_path / "missing")
     (tmp_path / "fresh").mkdir()
-    assert R.read_run(tmp_path / "fresh") == []
+    assert experience_reader.read_run(tmp_path / "fresh") == []
 
 
 # --- trial record ---------------------------------------------------------------------
@@ -384,8 +389,8 @@ def test_trial_record_roundtrip_bit_exact() -> None:
         assert bits(back.extras["return_components"]) == bits(rec.extras["return_components"])
         assert list(back.extras) == ["return_components", "n_steps"]
     # through CDR, as on the wire and in the bag
-    wire = R.TYPESTORE.serialize_cdr(rec.to_msg(), TRIAL_MSGTYPE)
-    assert TrialRecord.from_msg(R.TYPESTORE.deserialize_cdr(wire, TRIAL_MSGTYPE)) == rec
+    wire = messages.TYPESTORE.serialize_cdr(rec.to_msg(), TRIAL_MSGTYPE)
+    assert TrialRecord.from_msg(messages.TYPESTORE.deserialize_cdr(wire, TRIAL_MSGTYPE)) == rec
     labels = [(d.label, d.size) for d in rec.to_msg().layout.dim]
     assert labels[:7] == [
         ("iteration", 1),
@@ -400,7 +405,7 @@ def test_trial_record_roundtrip_bit_exact() -> None:
 
 
 def _msg(sections: list[tuple[str, int]], data: list[float]) -> Any:
-    types = R.TYPESTORE.types
+    types = messages.TYPESTORE.types
     dims = [
         types["std_msgs/msg/MultiArrayDimension"](label=lb, size=n, stride=n) for lb, n in sections
     ]
@@ -452,7 +457,7 @@ def test_trial_record_rejects_other_messages_and_bad_fields() -> None:
     with pytest.raises(
         ValueError, match="expected a std_msgs/msg/Float64MultiArray, got rosgraph_msgs/msg/Clock"
     ):
-        TrialRecord.from_msg(R.clock(0))
+        TrialRecord.from_msg(messages.clock(0))
     bad_offset = _msg(CORE2, GOOD)
     bad_offset.layout.data_offset = 3
     with pytest.raises(ValueError, match="data_offset 0, got 3"):
@@ -470,41 +475,40 @@ def test_a_runs_episodes_follow_one_another_on_its_clock(tmp_path: Path) -> None
     Foxglove orders by) are disjoint and in (iteration, trial) order; header stamps and
     the reader keep the robot time; resume keeps the run's clock."""
     from mcap.reader import make_reader
-
-    from rpgpe_learner import resume, runner
+    from rpgpe_learner.runtime import loop, resume
 
     origin = 1_765_432_100_000_000_000
     kw = {"task_name": "cartpole", "method": "riwpgpe", "seed": 21, "progress": None}
     over = {"trials": 3, "recursions": 0, "duration": 0.5}
     run = tmp_path / "run"
-    runner.learn(iterations=2, run_dir=run, overrides=over, clock_origin_ns=origin, **kw)
+    loop.learn(iterations=2, run_dir=run, overrides=over, clock_origin_ns=origin, **kw)
     clock = json.loads((run / "summary.json").read_text())["episode_clock"]
     assert clock == {"origin_ns": origin, "slot_ns": 1_000_000_000 * 2, "trials": 3}
     spans = []
-    for path in R.list_episodes(run):
+    for path in store.list_episodes(run):
         i, j = (int(x) for x in path.name.removeprefix("iter").split("_trial"))
         with open(next(path.glob("*.mcap")), "rb") as f:
             msgs = list(make_reader(f).iter_messages(log_time_order=True))
         times = [m.log_time for _, _, m in msgs]
         start = origin + (3 * i + j) * 2_000_000_000
-        assert times[0] == start and R.episode_start(path) == start
+        assert times[0] == start and store.episode_start(path) == start
         spans.append((times[0], times[-1]))
         js = [m for _, c, m in msgs if c.topic == "/joint_states"]
-        stamp = R.TYPESTORE.deserialize_cdr(js[-1].data, "sensor_msgs/msg/JointState")
+        stamp = messages.TYPESTORE.deserialize_cdr(js[-1].data, "sensor_msgs/msg/JointState")
         header_ns = stamp.header.stamp.sec * 1_000_000_000 + stamp.header.stamp.nanosec
         assert header_ns == js[-1].log_time - start == 500_000_000  # robot time
-        ep = R.read_episode(path)
+        ep = experience_reader.read_episode(path)
         assert ep.messages["/joint_states"][-1][0] == 500_000_000
     assert len(spans) == 6
     assert all(a[1] < b[0] for a, b in itertools.pairwise(spans))
     # --resume continues on the same clock
     resume.resume_run(run, iterations=3, progress=None)
-    last = R.episode_path(run, 2, 2)
-    assert R.episode_start(last) == origin + 8 * 2_000_000_000
+    last = store.episode_path(run, 2, 2)
+    assert store.episode_start(last) == origin + 8 * 2_000_000_000
     # a run without a clock (older summaries) and a damaged entry
-    assert R.EpisodeClock.from_dict(None).start_ns(5, 2) == 0
+    assert store.EpisodeClock.from_dict(None).start_ns(5, 2) == 0
     with pytest.raises(ValueError, match=r"episode_clock\.slot_ns: expected an integer >= 0"):
-        R.EpisodeClock.from_dict({"origin_ns": 1, "slot_ns": -2, "trials": 3})
+        store.EpisodeClock.from_dict({"origin_ns": 1, "slot_ns": -2, "trials": 3})
 
 
 def test_the_mean_policy_evaluation_leaves_the_batchs_log_for_its_bags(tmp_path: Path) -> None:
@@ -512,23 +516,25 @@ def test_the_mean_policy_evaluation_leaves_the_batchs_log_for_its_bags(tmp_path:
     not what the bags record: a REINFORCE run records every trial, and a resume that runs
     one last trial of an iteration writes the same bag as the uninterrupted run (before the
     fix: an index error, and the mean policy's states in that trial's bag)."""
-    from rpgpe_learner import cli, runner
+    from rpgpe_learner.runtime import loop
+
+    from rpgpe_learner import cli
 
     small = {"trials": 4, "duration": 0.2}
     origin = 1_700_000_000 * 10**9
-    runner.learn(
+    loop.learn(
         task_name="cartpole", method="reinforce", iterations=1, seed=2, run_dir=tmp_path / "rf",
         overrides=small, progress=None, clock_origin_ns=origin,
     )  # fmt: skip
-    assert len(R.list_episodes(tmp_path / "rf")) == 4
+    assert len(store.list_episodes(tmp_path / "rf")) == 4
     ref = tmp_path / "ref"
-    runner.learn(
+    loop.learn(
         task_name="cartpole", method="riwpgpe", iterations=1, seed=2, run_dir=ref,
         overrides=small, progress=None, clock_origin_ns=origin,
     )  # fmt: skip
     run = tmp_path / "r"
     shutil.copytree(ref, run)
-    shutil.rmtree(R.episode_path(run, 0, 3))  # killed before trial 3's bag
+    shutil.rmtree(store.episode_path(run, 0, 3))  # killed before trial 3's bag
     doc = json.loads((run / "summary.json").read_text())
     doc["iterations"] = []
     (run / "summary.json").write_text(json.dumps(doc))
@@ -537,4 +543,4 @@ def test_the_mean_policy_evaluation_leaves_the_batchs_log_for_its_bags(tmp_path:
     def data(d: Path) -> bytes:
         return b"".join(p.read_bytes() for p in sorted(d.glob("*.mcap")))
 
-    assert data(R.episode_path(run, 0, 3)) == data(R.episode_path(ref, 0, 3))
+    assert data(store.episode_path(run, 0, 3)) == data(store.episode_path(ref, 0, 3))

@@ -1,11 +1,12 @@
-"""REINFORCE (rpgpe_learner.reinforce): gradient against a closed form, learning, inputs."""
+"""REINFORCE (rpgpe_learner.learning.reinforce): gradient against a closed form, learning,
+inputs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from rpgpe_learner.policies import FeedforwardPolicy
-from rpgpe_learner.reinforce import Reinforce, reinforce_gradient
+from rpgpe_learner.learning.policies import FeedforwardPolicy
+from rpgpe_learner.learning.reinforce import Reinforce, reinforce_gradient
 
 
 def test_gradient_matches_closed_form_on_a_gaussian_bandit() -> None:

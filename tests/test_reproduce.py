@@ -8,9 +8,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-from rpgpe_learner.tasks import CARTPOLE_JOINTS
-
-from rpgpe_learner import reproduce, runner
+from rpgpe_learner.experiments import reproduce
+from rpgpe_learner.learning import tasks
+from rpgpe_learner.learning.tasks import CARTPOLE_JOINTS
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -131,7 +131,7 @@ def test_reuse_comparisons_differ_only_in_l(
                 assert len(b.overrides[key]) == x
                 assert set(b.overrides[key]) <= set(CARTPOLE_JOINTS)
                 assert "l_shoulder_pitch" in b.overrides[key]
-                task = runner.make_task("cartpole", {"joints": b.overrides[key]})
+                task = tasks.make_task("cartpole", {"joints": b.overrides[key]})
                 assert task.policy().dim == 48 * x
             elif key == "trials":  # N trials per iteration, the same budget of trials
                 assert a.overrides[key] == b.overrides[key] == x
@@ -216,8 +216,7 @@ def test_record_writes_every_episode_and_changes_no_result(
     bag per trial that the independent mcap reader reads; a disk that cannot take the bags
     is refused before anything runs."""
     from mcap.reader import make_reader
-
-    from rpgpe_learner import recording
+    from rpgpe_learner.experience import store
 
     spec = reproduce.RunSpec("r", "cartpole", "riwpgpe", 3, 2, {}, "g")
     reproduce._run_all([spec], tmp_path / "plain", 1, 0.0)
@@ -231,7 +230,7 @@ def test_record_writes_every_episode_and_changes_no_result(
     assert not list((tmp_path / "plain/runs/r").rglob("*.mcap"))
     for it in range(2):
         for trial in range(10):
-            bag = recording.episode_path(tmp_path / "rec/runs/r", it, trial)
+            bag = store.episode_path(tmp_path / "rec/runs/r", it, trial)
             with open(next(bag.glob("*.mcap")), "rb") as f:
                 topics = {ch.topic for _, ch, _ in make_reader(f).iter_messages()}
             assert {"/joint_states", "/cartpole/joint_states", "/rpgpe/trials"} <= topics

@@ -22,10 +22,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rpgpe_learner.bringup import DEFAULT_INSTALL_DIR, Bringup, NodeDied, NodeStopped
-from rpgpe_learner.trial_record import TRIAL_TOPIC, TrialRecord
-
-from rpgpe_learner import recording as R
+from rpgpe_learner.experience import messages as experience_messages
+from rpgpe_learner.experience import reader, trial_record
+from rpgpe_learner.experience import store as experience_store
+from rpgpe_learner.experience.trial_record import TRIAL_TOPIC, TrialRecord
+from rpgpe_learner.ros.bringup import Bringup, NodeDied, NodeStopped
+from rpgpe_learner.ros.workspace import DEFAULT_INSTALL_DIR
 
 pytestmark = pytest.mark.ros
 
@@ -33,9 +35,8 @@ rclpy = pytest.importorskip("rclpy")
 if not (DEFAULT_INSTALL_DIR / "rpgpe_learner" / "lib" / "rpgpe_learner" / "learner_node").exists():
     pytest.skip("the workspace is not built (make build)", allow_module_level=True)
 
-from rpgpe_learner.ros_transport import learn_over_ros, resume_over_ros  # noqa: E402
-
-from rpgpe_learner import runner  # noqa: E402
+from rpgpe_learner.ros.transport import learn_over_ros, resume_over_ros  # noqa: E402
+from rpgpe_learner.runtime import loop  # noqa: E402
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 _offsets = iter(range(1000))
@@ -55,7 +56,7 @@ class Listener:
     def __init__(self, domain_id: int, topics: dict[str, str]) -> None:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
-        from rpgpe_learner.player import message_class
+        from rpgpe_learner.ros.player import message_class
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -100,11 +101,13 @@ class Listener:
 
 
 def decode_record(data: bytes) -> TrialRecord:
-    return TrialRecord.from_msg(R.TYPESTORE.deserialize_cdr(data, "std_msgs/msg/Float64MultiArray"))
+    return TrialRecord.from_msg(
+        experience_messages.TYPESTORE.deserialize_cdr(data, "std_msgs/msg/Float64MultiArray")
+    )
 
 
 def returns_of(run: Path) -> np.ndarray:
-    return np.array([r.ret for r in R.read_run(run)])
+    return np.array([r.ret for r in reader.read_run(run)])
 
 
 # ---------------------------------------------------------------------------- cart-pole
@@ -115,7 +118,7 @@ def cartpole_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str,
     """Two iterations of the real cart-pole task over ROS, records heard on /rpgpe/trials."""
     run = tmp_path_factory.mktemp("cartpole_ros")
     domain = new_domain()
-    listener = Listener(domain, {TRIAL_TOPIC: R.TRIAL_MSGTYPE})
+    listener = Listener(domain, {TRIAL_TOPIC: trial_record.TRIAL_MSGTYPE})
     lines: list[str] = []
     try:
         t0 = time.monotonic()
@@ -152,7 +155,7 @@ def test_cartpole_over_ros_learns_and_matches_inprocess_bit_for_bit(
     assert [row["iteration"] for row in summary["iterations"]] == [0, 1]
     assert [row["valid"] for row in summary["iterations"]] == [10, 10]
     assert sum("iter    2/2" in line for line in cartpole_run["lines"]) == 1  # progress shown
-    ref = runner.learn(
+    ref = loop.learn(
         task_name="cartpole",
         method="riwpgpe",
         iterations=2,
@@ -171,15 +174,15 @@ def test_cartpole_over_ros_learns_and_matches_inprocess_bit_for_bit(
 
 def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, Any]) -> None:
     run = cartpole_run["run"]
-    paths = R.list_episodes(run)
+    paths = experience_store.list_episodes(run)
     assert [p.name for p in paths] == [
         f"iter{i:04d}_trial{k:02d}" for i in (0, 1) for k in range(10)
     ]
-    ep = R.read_episode(paths[3])
+    ep = reader.read_episode(paths[3])
     steps = 1000
     assert ep.topics == {
         **{
-            t: R.TOPIC_TYPES[t]
+            t: experience_messages.TOPIC_TYPES[t]
             for t in (
                 "/clock",
                 "/joint_states",
@@ -188,7 +191,7 @@ def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, A
                 "/cartpole/joint_states",
             )
         },
-        TRIAL_TOPIC: R.TRIAL_MSGTYPE,
+        TRIAL_TOPIC: trial_record.TRIAL_MSGTYPE,
     }
     counts = {t: ep.count(t) for t in ep.topics}
     # states at t_0 .. t_K (reset + one per command), commands at t_0 .. t_{K-1}; the Imu
@@ -204,11 +207,11 @@ def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, A
     stamps = [t for t, _ in ep.messages["/cartpole/joint_states"]]
     assert stamps == [k * 2_000_000 for k in range(steps + 1)]
     for t, msg in ep.messages["/joint_states"]:
-        assert R.stamp(t) == msg.header.stamp  # bag time = stamp (sim time)
+        assert experience_messages.stamp(t) == msg.header.stamp  # bag time = stamp (sim time)
     # on the run's clock (log times): episode (0, 3) starts three slots after the origin
-    clock = R.EpisodeClock.from_dict(cartpole_run["summary"]["episode_clock"])
+    clock = experience_store.EpisodeClock.from_dict(cartpole_run["summary"]["episode_clock"])
     assert clock.origin_ns > 1_700_000_000 * 10**9 and clock.trials == 10
-    assert ep.start_ns == R.episode_start(paths[3]) == clock.start_ns(0, 3)
+    assert ep.start_ns == experience_store.episode_start(paths[3]) == clock.start_ns(0, 3)
     assert clock.start_ns(0, 3) == clock.origin_ns + 3 * 3_000_000_000
     record = ep.trial_record
     assert (record.iteration, record.trial, record.valid) == (0, 3, True)
@@ -224,9 +227,9 @@ def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, A
 def test_a_ros_recorded_bag_replays_its_messages(
     cartpole_run: dict[str, Any], tmp_path: Path
 ) -> None:
-    bag = R.list_episodes(cartpole_run["run"])[0]
+    bag = experience_store.list_episodes(cartpole_run["run"])[0]
     recorded = [
-        bytes(d) for _, d in R.read_episode(bag, raw=True).messages["/cartpole/joint_states"]
+        bytes(d) for _, d in reader.read_episode(bag, raw=True).messages["/cartpole/joint_states"]
     ]
     domain = new_domain()
     listener = Listener(domain, {"/cartpole/joint_states": "sensor_msgs/msg/JointState"})
@@ -237,7 +240,7 @@ def test_a_ros_recorded_bag_replays_its_messages(
             [
                 sys.executable,
                 "-m",
-                "rpgpe_learner.player",
+                "rpgpe_learner.ros.player",
                 str(bag),
                 "--rate",
                 "0",
@@ -274,7 +277,7 @@ def assert_as_uninterrupted(
 ) -> None:  # fmt: skip
     """``run``'s returns equal those of an uninterrupted in-process run of the same set-up."""
     ref = tmp_path / "uninterrupted"
-    runner.learn(
+    loop.learn(
         task_name=task, method="riwpgpe", iterations=iterations, seed=seed, run_dir=ref,
         overrides=overrides, progress=None,
     )  # fmt: skip
@@ -308,7 +311,7 @@ def _interrupted_then_resumed(
     watchers: list[threading.Thread] = []
 
     def on_started(b: Bringup) -> None:
-        target = R.episode_path(run, *at)
+        target = experience_store.episode_path(run, *at)
 
         def watch() -> None:
             deadline = time.monotonic() + 60
@@ -340,13 +343,13 @@ def _interrupted_then_resumed(
         w.join(timeout=30)
     assert acted, "the interruption never happened"
     took = ended - acted[0]
-    before = {(r.iteration, r.trial): r for r in R.read_run(run)}
+    before = {(r.iteration, r.trial): r for r in reader.read_run(run)}
     assert at in before and len(before) < iterations * trials
     log = (run / "logs" / "learner_node.log").read_text()  # the resume writes a new one
     summary = resume_over_ros(run, progress=None, domain_id=new_domain())
     assert summary["transport"] == "ros"
     assert [row["iteration"] for row in summary["iterations"]] == list(range(iterations))
-    after = {(r.iteration, r.trial): r for r in R.read_run(run)}
+    after = {(r.iteration, r.trial): r for r in reader.read_run(run)}
     assert len(after) == iterations * trials
     for key, record in before.items():  # no completed trial lost or re-run
         assert after[key] == record
@@ -402,7 +405,7 @@ def test_a_disk_filled_mid_run_stops_the_run_over_ros_and_it_resumes(tmp_path: P
     iteration stops it (exit 4), rpgpe says so in one message naming the fix; once the
     space is back, --resume over ROS completes the run bit-identical to an uninterrupted
     one, no completed trial lost."""
-    from rpgpe_learner.ros_transport import RosTransportError
+    from rpgpe_learner.ros.transport import RosTransportError
 
     mnt = tmp_path / "small"
     mnt.mkdir()
@@ -454,7 +457,7 @@ def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: P
            "--domain-id", str(new_domain()), *sets]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        target = R.episode_path(run, 1, 1)
+        target = experience_store.episode_path(run, 1, 1)
         deadline = time.monotonic() + 120
         while not target.exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.005)
@@ -473,14 +476,14 @@ def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: P
     for n in left:
         os.kill(n, signal.SIGKILL)
     assert not left, "nodes outlived the SIGKILLed rpgpe"
-    before = {(r.iteration, r.trial): r for r in R.read_run(run)}
+    before = {(r.iteration, r.trial): r for r in reader.read_run(run)}
     assert (1, 1) in before and len(before) < 12
     out = subprocess.run(
         [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--resume", str(run), "--quiet"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
-    after = {(r.iteration, r.trial): r for r in R.read_run(run)}
+    after = {(r.iteration, r.trial): r for r in reader.read_run(run)}
     assert len(after) == 12
     for key, record in before.items():
         assert after[key] == record
@@ -495,7 +498,7 @@ def test_a_hung_learner_node_is_detected_and_the_run_resumes(
     DDS threads still running). rpgpe sees its pulse stop and ends the run within the hang
     timeout (3 s here, 30 s by default) plus the teardown, in one message naming it;
     --resume completes the run bit-identical to an uninterrupted one."""
-    from rpgpe_learner.ros_transport import RosTransportError
+    from rpgpe_learner.ros.transport import RosTransportError
 
     site = tmp_path / "site"
     site.mkdir()
@@ -514,7 +517,7 @@ def test_a_hung_learner_node_is_detected_and_the_run_resumes(
     assert "learner_node has made no progress for" in str(err), err
     assert "rpgpe learn --resume" in str(err)
     # its last pulse can be up to one PULSE_PERIOD older than the hang (2.969 s was seen)
-    from rpgpe_learner.ros_backend import PULSE_PERIOD
+    from rpgpe_learner.ros.link import PULSE_PERIOD
 
     assert 3.0 - PULSE_PERIOD < took < 12.0, took
 
@@ -524,7 +527,7 @@ def test_a_stopped_sim_node_ends_the_run_in_seconds_and_it_resumes(tmp_path: Pat
     heartbeat's liveliness lease (1 s) expire, or the supervisor its stopped state (2 s
     grace), whichever first; either names sim_node, and --resume completes the run with the
     same returns."""
-    from rpgpe_learner.ros_transport import RosTransportError
+    from rpgpe_learner.ros.transport import RosTransportError
 
     def stop(b: Bringup) -> None:
         os.kill(b.nodes["sim_node"].pid, signal.SIGSTOP)
@@ -543,7 +546,7 @@ def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -
     trial runs, nothing new is recorded while it is engaged) and says so; once released it
     runs the interrupted trial again from a reset and completes the run, without --resume,
     with the returns of an uninterrupted run."""
-    from rpgpe_learner.estop import set_estop
+    from rpgpe_learner.ros.estop import set_estop
 
     domain = new_domain()
     run = tmp_path / "paused"
@@ -553,14 +556,14 @@ def test_an_estop_pauses_learning_and_its_release_continues_it(tmp_path: Path) -
 
     def on_started(b: Bringup) -> None:
         def act() -> None:
-            target = R.episode_path(run, 0, 1)
+            target = experience_store.episode_path(run, 0, 1)
             deadline = time.monotonic() + 60
             while not target.exists() and time.monotonic() < deadline:
                 time.sleep(0.005)
             set_estop(True, domain_id=domain)
-            before = len(R.list_episodes(run))
+            before = len(experience_store.list_episodes(run))
             time.sleep(3.0)
-            seen["during"] = len(R.list_episodes(run)) - before
+            seen["during"] = len(experience_store.list_episodes(run)) - before
             set_estop(False, domain_id=domain)
             seen["released"] = True
 
@@ -598,7 +601,7 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
     could not be told from the run's own), or, when the flood starves sim_node's heartbeat
     timer, names sim_node as hung and stops the same way; sim_node takes none of the flood,
     and --resume completes the run once it is gone, bit-identical to an uninterrupted run."""
-    from rpgpe_learner.ros_transport import RosTransportError
+    from rpgpe_learner.ros.transport import RosTransportError
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -688,9 +691,9 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     rows = summary["iterations"]
     assert [row["iteration"] for row in rows] == [0, 1] and summary["transport"] == "ros"
     assert [row["valid"] for row in rows] == [2, 2]
-    paths = R.list_episodes(tmp_path)
+    paths = experience_store.list_episodes(tmp_path)
     assert len(paths) == 4
-    ep = R.read_episode(paths[0])
+    ep = reader.read_episode(paths[0])
     n_left = ep.count("/stereo/left/image_raw")
     assert n_left >= 10  # 60 Hz over the throw and the flight
     assert ep.count("/stereo/right/image_raw") == n_left
@@ -703,7 +706,7 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     # sim_node's latched camera pose opens every episode (a replayed tracker needs it)
     ((t_pose, pose),) = ep.messages["/stereo/left/pose"]
     assert t_pose == 0 and pose.header.frame_id == "world" and pose.pose.orientation.w != 0
-    assert R.read_episode(paths[-1]).count("/stereo/left/pose") == 1
+    assert reader.read_episode(paths[-1]).count("/stereo/left/pose") == 1
     assert ep.count("/joint_states") >= 251  # every step of the throw (control cost)
     assert ep.count("/ball/crossing") == 1
     img = ep.messages["/stereo/left/image_raw"][0][1]
@@ -714,7 +717,7 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
     assert np.array_equal(record.extras["crossing"], [crossing.x, crossing.y])
     # the in-process runner mirrors the nodes (frames, stamps, end of flight): same returns
     ref = tmp_path / "inprocess"
-    runner.learn(
+    loop.learn(
         task_name="basketball",
         method="riwpgpe",
         iterations=2,

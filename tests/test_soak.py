@@ -11,9 +11,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from rpgpe_learner.soak import check_episode, soak
-
-from rpgpe_learner import recording as R
+from rpgpe_learner.benchmarks.soak import check_episode, soak
+from rpgpe_learner.experience import messages, reader, store, writer
 
 STEPS, DT_NS = 50, 2_000_000
 
@@ -40,12 +39,12 @@ def test_a_short_soak_over_ros_reports_and_loses_nothing(soaked: tuple[Path, Any
 def _rewrite(
     src: Path, dst: Path, drop: tuple[str, int] | None = None, dup: str | None = None
 ) -> Path:
-    ep = R.read_episode(src, raw=True)
+    ep = reader.read_episode(src, raw=True)
     rows = sorted(
         ((t_ns, topic, data) for topic, msgs in ep.messages.items() for t_ns, data in msgs),
         key=lambda r: r[0],
     )
-    with R.EpisodeWriter(dst, topics={t: R.TOPIC_TYPES[t] for t in ep.topics}) as bag:
+    with writer.EpisodeWriter(dst, topics={t: messages.TOPIC_TYPES[t] for t in ep.topics}) as bag:
         for t_ns, topic, data in rows:
             if drop is not None and (topic, t_ns) == drop:
                 continue
@@ -58,7 +57,7 @@ def _rewrite(
 def test_the_check_finds_a_lost_or_repeated_message(
     soaked: tuple[Path, Any], tmp_path: Path
 ) -> None:
-    episode = R.list_episodes(soaked[0])[0]
+    episode = store.list_episodes(soaked[0])[0]
     assert check_episode(episode, STEPS, DT_NS) is None
     lost = _rewrite(episode, tmp_path / "lost", drop=("/psmove/imu", 10 * DT_NS))
     assert check_episode(lost, STEPS, DT_NS) == (

@@ -7,9 +7,8 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-from rpgpe_learner.runner import make_task
-
-from rpgpe_learner import ros_backend
+from rpgpe_learner.learning.tasks import make_task
+from rpgpe_learner.ros import backends as ros_backends
 
 
 def _backend(
@@ -17,7 +16,7 @@ def _backend(
 ) -> tuple[Any, list[tuple[int, float, bool]], list[str]]:
     """A CartPoleOverRos whose trials fail the first ``failures[row]`` times (after being
     interrupted ``pauses[row]`` times by an e-stop pause)."""
-    be = object.__new__(ros_backend.CartPoleOverRos)
+    be = object.__new__(ros_backends.CartPoleOverRos)
     finished: list[tuple[int, float, bool]] = []
     logs: list[str] = []
     paused = {"flag": False}
@@ -27,7 +26,7 @@ def _backend(
         return was
 
     link = SimpleNamespace(log=None, take_paused=take_paused)
-    ros_backend._OverRos.__init__(be, link, "/tmp", record=False, mode="lockstep", log=logs.append)
+    ros_backends._OverRos.__init__(be, link, "/tmp", record=False, mode="lockstep", log=logs.append)
     be.task = make_task("cartpole", {"trials": 3})
     tries: dict[float, int] = {}
 
@@ -90,11 +89,14 @@ def test_a_trial_that_stays_invalid_stops_the_run_and_resume_completes_it(
     the rest, and the run equals an uninterrupted one (every iteration N valid trials)."""
     import json
 
-    from rpgpe_learner import cli, recording, runner
+    from rpgpe_learner.experience import store
+    from rpgpe_learner.runtime import backends, loop, workers
 
-    real = runner.make_backend
+    from rpgpe_learner import cli
 
-    class Flaky(runner.CartPoleInProcess):
+    real = workers.make_backend
+
+    class Flaky(backends.CartPoleInProcess):
         def run(self, iteration: int, params: Any, explorer: Any = None) -> Any:
             batch = super().run(iteration, params, explorer)
             if iteration == 1 and params.shape[0] > 1:  # the learning batch (+ evaluation)
@@ -105,7 +107,7 @@ def test_a_trial_that_stays_invalid_stops_the_run_and_resume_completes_it(
     def flaky(task: Any, **kw: Any) -> Any:
         return Flaky(task, log=kw.get("log", False))
 
-    monkeypatch.setattr(runner, "make_backend", flaky)
+    monkeypatch.setattr(loop, "make_backend", flaky)
     run = tmp_path / "r"
     sets = ["--set", "trials=2", "--set", "duration=0.2", "--set", "recursions=1", "--quiet"]
     assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
@@ -115,16 +117,16 @@ def test_a_trial_that_stays_invalid_stops_the_run_and_resume_completes_it(
     assert "no joint_states" in err and "--resume" in err
     doc = json.loads((run / "summary.json").read_text())
     assert [r["iteration"] for r in doc["iterations"]] == [0]  # iteration 1 never told
-    assert len(recording.list_episodes(run)) == 2  # nor recorded
-    monkeypatch.setattr(runner, "make_backend", real)
+    assert len(store.list_episodes(run)) == 2  # nor recorded
+    monkeypatch.setattr(loop, "make_backend", real)
     assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
-    ref = runner.learn(
+    ref = loop.learn(
         task_name="cartpole", method="riwpgpe", iterations=3, seed=0, run_dir=tmp_path / "ref",
         overrides={"trials": 2, "duration": 0.2, "recursions": 1}, progress=None, record=False,
     )  # fmt: skip
     got = json.loads((run / "summary.json").read_text())["iterations"]
     assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]
-    assert all(r["valid"] == 2 for r in got) and len(recording.list_episodes(run)) == 6
+    assert all(r["valid"] == 2 for r in got) and len(store.list_episodes(run)) == 6
 
 
 def test_resume_runs_again_the_invalid_trials_of_the_last_iteration(tmp_path: Any) -> None:
@@ -132,21 +134,22 @@ def test_resume_runs_again_the_invalid_trials_of_the_last_iteration(tmp_path: An
     --resume moves it aside and runs the trial again."""
     import dataclasses
 
-    from rpgpe_learner import recording, resume, runner
+    from rpgpe_learner.experience import reader, store, writer
+    from rpgpe_learner.runtime import loop, resume
 
     run = tmp_path / "r"
     over = {"trials": 2, "duration": 0.2, "recursions": 1}
     kw = {"task_name": "cartpole", "method": "riwpgpe", "seed": 4, "overrides": over}
-    runner.learn(iterations=2, run_dir=run, progress=None, **kw)
-    bag = recording.episode_path(run, 1, 0)
-    record = recording.read_episode(bag).trial_record
+    loop.learn(iterations=2, run_dir=run, progress=None, **kw)
+    bag = store.episode_path(run, 1, 0)
+    record = reader.read_episode(bag).trial_record
     import shutil
 
     shutil.rmtree(bag)  # as the ROS backend leaves it: the trial recorded as invalid
-    with recording.EpisodeWriter(bag, topics={}) as b:
+    with writer.EpisodeWriter(bag, topics={}) as b:
         b.write_trial_record(0, dataclasses.replace(record, valid=False, ret=float("nan")))
-    shutil.rmtree(recording.episode_path(run, 1, 1))  # and the iteration unfinished
+    shutil.rmtree(store.episode_path(run, 1, 1))  # and the iteration unfinished
     resume.resume_run(run, iterations=2, progress=None)
     assert (run / "quarantine" / bag.name).is_dir()
-    again = recording.read_episode(bag).trial_record
+    again = reader.read_episode(bag).trial_record
     assert again.valid and again.ret == record.ret

@@ -14,15 +14,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rpgpe_learner.experience import reader, store, trial_record
+from rpgpe_learner.experiments import evaluate
+from rpgpe_learner.learning import tasks
+from rpgpe_learner.runtime import backends, loop
+from rpgpe_learner.views import video
 
-from rpgpe_learner import cli, evaluate, recording, runner, video
+from rpgpe_learner import cli
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _learn(tmp_path: Path, task: str, record: bool = True, **overrides: object) -> Path:
     run = tmp_path / task
-    runner.learn(
+    loop.learn(
         task_name=task,
         method="riwpgpe",
         iterations=1,
@@ -35,8 +40,8 @@ def _learn(tmp_path: Path, task: str, record: bool = True, **overrides: object) 
     return run
 
 
-def _record(run: Path, iteration: int, trial: int) -> recording.TrialRecord:
-    return recording.read_episode(recording.episode_path(run, iteration, trial)).trial_record
+def _record(run: Path, iteration: int, trial: int) -> trial_record.TrialRecord:
+    return reader.read_episode(store.episode_path(run, iteration, trial)).trial_record
 
 
 def test_frame_picks_take_the_nearest_instant_at_the_asked_speed() -> None:
@@ -98,13 +103,13 @@ def test_cartpole_films_of_the_mean_policy_and_of_a_recorded_trial(
 
     # a recorded trial: the robot and the cart-pole as a fresh simulation of its parameters
     rec = _record(run, 0, 1)
-    task = runner.make_task("cartpole", summary["overrides"])
-    backend = runner.CartPoleInProcess(task, log=True)  # type: ignore[arg-type]
+    task = tasks.make_task("cartpole", summary["overrides"])
+    backend = backends.CartPoleInProcess(task, log=True)  # type: ignore[arg-type]
     backend.run(0, rec.w[None])
     log = backend.last_log
     q = np.concatenate([log["initial_q"][None, 0], log["q"][:, 0]])
     state = np.concatenate([log["initial_cartpole"][None, 0], log["cartpole"][:, 0]])
-    bag = video.film_episode(recording.episode_path(run, 0, 1))
+    bag = video.film_episode(store.episode_path(run, 0, 1))
     assert bag.qpos is not None and bag.cartpole is not None
     assert bag.qpos.shape == q.shape
     np.testing.assert_array_equal(bag.qpos, q)
@@ -126,7 +131,7 @@ def test_cartpole_films_of_the_mean_policy_and_of_a_recorded_trial(
 def test_basketball_films_of_the_mean_policy_and_of_a_recorded_shot(tmp_path: Path) -> None:
     run = _learn(tmp_path, "basketball", trials=2, recursions=0)
     summary = json.loads((run / "summary.json").read_text())
-    task = runner.make_task("basketball", summary["overrides"])
+    task = tasks.make_task("basketball", summary["overrides"])
     # the mean policy, filmed at every 2 ms step of the throw and the flight
     film = video.film_mean_policy(run)
     res = evaluate.evaluate_run(run, trials=1, save=False)  # the same shot, as evaluated
@@ -136,8 +141,8 @@ def test_basketball_films_of_the_mean_policy_and_of_a_recorded_shot(tmp_path: Pa
         assert f"{100 * dist:.1f} cm from the goal centre" in film.ending
     else:
         assert "no crossing" in film.ending
-    backend = runner.BasketballInProcess(task)  # type: ignore[arg-type]
-    mean, _ = runner.load_rho(run)
+    backend = backends.BasketballInProcess(task)  # type: ignore[arg-type]
+    mean, _ = loop.load_rho(run)
     batch = backend.run(0, mean[None])
     trial_time = float(batch.extras["trial_time"][0])
     assert film.qpos.shape[0] == round(trial_time / task.dt) + 1  # every step, and the reset
@@ -148,16 +153,16 @@ def test_basketball_films_of_the_mean_policy_and_of_a_recorded_shot(tmp_path: Pa
 
     # a recorded shot: the stereo pairs the tracker saw, as a fresh render of its parameters
     rec = _record(run, 0, 1)
-    logged = runner.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
+    logged = backends.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
     logged.run(0, rec.w[None])
     frames = logged.last_log["frames"][0]
-    bag = video.film_episode(recording.episode_path(run, 0, 1))
+    bag = video.film_episode(store.episode_path(run, 0, 1))
     assert bag.pairs is not None and len(bag.pairs) == len(frames)
     for (left, right), (_, want_l, want_r, _) in zip(bag.pairs, frames, strict=True):
         np.testing.assert_array_equal(left, want_l)
         np.testing.assert_array_equal(right, want_r)
     np.testing.assert_allclose(bag.times, [f[0] - frames[0][0] for f in frames], atol=1e-9)
-    out = video.video_run(run, episode=recording.episode_path(run, 0, 1), out=tmp_path / "s.mp4")
+    out = video.video_run(run, episode=store.episode_path(run, 0, 1), out=tmp_path / "s.mp4")
     assert out.stat().st_size > 10_000
 
 

@@ -11,16 +11,18 @@ from typing import Any
 
 import numpy as np
 import pytest
-from rpgpe_learner.workers import ParallelBackend, TrialWorkersFailed
+from rpgpe_learner.learning import tasks
+from rpgpe_learner.runtime import loop
+from rpgpe_learner.runtime.workers import ParallelBackend, TrialWorkersFailed
 
-from rpgpe_learner import cli, runner
+from rpgpe_learner import cli
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _learn(tmp: Path, task: str, workers: int, **kw: Any) -> tuple[dict[str, Any], Path]:
     run = tmp / f"{task}_w{workers}"
-    summary = runner.learn(  # one clock origin: bags comparable byte for byte
+    summary = loop.learn(  # one clock origin: bags comparable byte for byte
         task_name=task, run_dir=run, progress=None, workers=workers,
         clock_origin_ns=1_765_000_000_000_000_000, **kw
     )  # fmt: skip
@@ -71,7 +73,7 @@ def test_per_step_exploration_runs_in_this_process_with_the_same_result(tmp_path
 
 
 def test_a_killed_worker_is_named_and_the_iteration_lost() -> None:
-    task = runner.make_task("cartpole", {"duration": 0.1})
+    task = tasks.make_task("cartpole", {"duration": 0.1})
     dim = task.policy().dim
     params = np.zeros((4, dim))
     with ParallelBackend(task, workers=2, log=False) as backend:
@@ -97,7 +99,7 @@ def test_workers_with_the_ros_transport_is_one_line_and_exit_2(
 def test_the_default_splits_basketball_batches_only(tmp_path: Path) -> None:
     """The cart-pole's step costs mostly per batch (README, measured): 1 process by default;
     the basketball's rendering costs per shot: the usable CPUs."""
-    from rpgpe_learner.workers import default_workers
+    from rpgpe_learner.runtime.workers import default_workers
 
     args = cli.build_parser().parse_args(["learn"])
     assert cli._workers(args, "cartpole") == 1

@@ -25,17 +25,18 @@ import numpy as np
 def main(argv: list[str]) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import cv2
-
-    from rpgpe_learner import episodes, runner
+    from rpgpe_learner.experience import episodes
+    from rpgpe_learner.learning import tasks
+    from rpgpe_learner.runtime import backends, loop
 
     run = Path(argv[0] if argv else "results/basketball/runs/riwpgpe_seed0")
     summary = json.loads((run / "summary.json").read_text())
     if summary["task"] != "basketball":
         print(f"{run}: expected a basketball run, got {summary['task']}", file=sys.stderr)
         return 2
-    task = runner.make_task("basketball", summary.get("overrides") or {})
-    mean, std = runner.load_rho(run)
-    backend = runner.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
+    task = tasks.make_task("basketball", summary.get("overrides") or {})
+    mean, std = loop.load_rho(run)
+    backend = backends.BasketballInProcess(task, log=True)  # type: ignore[arg-type]
     batch = backend.run(0, mean[None])
     images = [im for _, left, right, _ in backend.last_log["frames"][0] for im in (left, right)]
     with tempfile.TemporaryDirectory() as tmp:

@@ -374,11 +374,11 @@ def run_process(args: argparse.Namespace, roles: list[str]) -> int:
 
 
 def run_config(args: argparse.Namespace, wait: str, qos: str) -> dict[str, Any]:
-    from rpgpe_learner.bringup import _FASTDDS_PROFILE_VARS, LOCALHOST_PROFILE
+    from rpgpe_learner.ros.workspace import FASTDDS_PROFILE_VARS, LOCALHOST_PROFILE
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    for var in _FASTDDS_PROFILE_VARS:  # the transport of the system's simulated runs
+    for var in FASTDDS_PROFILE_VARS:  # the transport of the system's simulated runs
         env.setdefault(var, os.environ.get(var) or str(LOCALHOST_PROFILE))
     common = [
         "--wait", wait, "--qos", qos, "--steps", str(args.steps), "--layout", args.layout,
@@ -440,7 +440,7 @@ def main() -> int:
         args.wait, args.qos = args.wait[0], args.qos[0]
         return run_process(args, args.roles.split(","))
     if args.domain is None:
-        from rpgpe_learner.ros_transport import choose_domain_id
+        from rpgpe_learner.ros.transport import choose_domain_id
 
         args.domain = choose_domain_id()[0]
     for _ in range(args.repeat):

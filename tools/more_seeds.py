@@ -20,9 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rpgpe_learner.experiments import reproduce as R
 from wide_tuning import _cell  # its table cell: the median over seeds, then each seed
-
-from rpgpe_learner import reproduce as R
 
 TASK = "cartpole"
 SEEDS = range(5, 10)

@@ -190,7 +190,7 @@ def evaluations_table(d: Path) -> str:
 def all_runs_table(d: Path, task: str) -> str:
     """Every complete evaluation run on disk, grouped by name (also seeds beyond the
     experiment's ``--seeds``), with the same per-run criteria as metrics.json."""
-    from rpgpe_learner import reproduce as rep
+    from rpgpe_learner.experiments import reproduce as rep
 
     groups: dict[str, list[Any]] = {}
     for run in sorted((d / "runs").iterdir()):

@@ -21,20 +21,21 @@ import numpy as np
 
 def main(runs: list[str]) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from rpgpe_learner import runner
+    from rpgpe_learner.learning import tasks
+    from rpgpe_learner.runtime import backends, loop
 
     if not runs:
         print("usage: tools/true_crossings.py RUN_DIR...", file=sys.stderr)
         return 2
-    task = runner.make_task("basketball", {})
+    task = tasks.make_task("basketball", {})
     means = []
     for r in runs:
         summary = json.loads((Path(r) / "summary.json").read_text())
         if summary["task"] != "basketball":
             print(f"{r}: expected a basketball run, got {summary['task']}", file=sys.stderr)
             return 2
-        means.append(runner.load_rho(r)[0])
-    backend = runner.BasketballInProcess(task)
+        means.append(loop.load_rho(r)[0])
+    backend = backends.BasketballInProcess(task)
     backend.run(0, np.array(means))
     log = backend.last_log
     goal = np.array([0.0, task.goal_y])

@@ -47,8 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from more_seeds import KEYS, arm_table  # its table: per arm, the medians and each seed
-
-from rpgpe_learner import reproduce as R
+from rpgpe_learner.experiments import reproduce as R
 
 TASK = "cartpole"
 N = 5

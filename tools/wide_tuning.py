@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner import reproduce as R
+from rpgpe_learner.experiments import reproduce as R
 
 LEARNING_RATES = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 4.0)
 STD_SHIFTS = (1.03, 1.1)

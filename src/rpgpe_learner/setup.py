@@ -33,8 +33,8 @@ setup(
     entry_points={
         "console_scripts": [
             "rpgpe = rpgpe_learner.cli:main",
-            "learner_node = rpgpe_learner.learner_node:main",
-            "episode_player = rpgpe_learner.player:main",
+            "learner_node = rpgpe_learner.ros.learner_node:main",
+            "episode_player = rpgpe_learner.ros.player:main",
         ],
     },
 )

@@ -23,8 +23,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner.reproduce import EXPERIMENTS
-from rpgpe_learner.runner import METHODS, TASKS
+from rpgpe_learner.experiments.reproduce import EXPERIMENTS
+from rpgpe_learner.learning.learners import METHODS
+from rpgpe_learner.learning.tasks import TASKS
 
 
 def _int_at_least(minimum: int, what: str) -> Any:
@@ -311,7 +312,7 @@ def _workers(args: argparse.Namespace, task: str) -> int:
     nothing on 2 cores (README, "Measured performance")."""
     if args.workers is not None:
         return int(args.workers)
-    from rpgpe_learner.workers import default_workers
+    from rpgpe_learner.runtime.workers import default_workers
 
     return default_workers() if task == "basketball" else 1
 
@@ -326,7 +327,7 @@ def _run_task(run_dir: Path) -> str:
 
 
 def cmd_live(args: argparse.Namespace) -> int:
-    from rpgpe_learner.live import LAYOUT_DIR, LiveView
+    from rpgpe_learner.views.live import LAYOUT_DIR, LiveView
 
     view = LiveView(args.run_dir, host=args.host, port=args.port, episodes=not args.no_episodes)
     print(
@@ -350,7 +351,7 @@ def _live_view(port: int | None, run_dir: Path) -> Iterator[None]:
     if port is None:
         yield
         return
-    from rpgpe_learner.live import LAYOUT_DIR, start_in_thread
+    from rpgpe_learner.views.live import LAYOUT_DIR, start_in_thread
 
     view, stop = start_in_thread(run_dir, port)
     print(
@@ -365,11 +366,12 @@ def _live_view(port: int | None, run_dir: Path) -> Iterator[None]:
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
-    from rpgpe_learner import runner
+    from rpgpe_learner.learning import tasks
+    from rpgpe_learner.runtime import loop
 
     overrides = dict(args.set)
     if args.resume is not None:
-        from rpgpe_learner.resume import resume_run
+        from rpgpe_learner.runtime.resume import resumable_summary, resume_run
 
         given = [
             f"--{name.replace('_', '-')}"
@@ -390,17 +392,27 @@ def cmd_learn(args: argparse.Namespace) -> int:
             )
 
         with _live_view(args.live, args.resume):
-            summary = resume_run(
-                args.resume,
-                iterations=args.iterations,
-                record=not args.no_record,
-                progress=None if args.quiet else print,
-                ros_options={} if args.domain_id is None else {"domain_id": args.domain_id},
-                workers=_workers(args, _run_task(args.resume)),
-            )
+            if resumable_summary(args.resume).get("transport") == "ros":
+                from rpgpe_learner.ros.transport import resume_over_ros
+
+                summary = resume_over_ros(
+                    args.resume,
+                    iterations=args.iterations,
+                    record=not args.no_record,
+                    progress=None if args.quiet else print,
+                    **({} if args.domain_id is None else {"domain_id": args.domain_id}),
+                )
+            else:
+                summary = resume_run(
+                    args.resume,
+                    iterations=args.iterations,
+                    record=not args.no_record,
+                    progress=None if args.quiet else print,
+                    workers=_workers(args, _run_task(args.resume)),
+                )
         run_dir = args.resume
     else:
-        defaults = runner.learner_defaults()
+        defaults = tasks.learner_defaults()
         task = args.task or defaults.get("task", "cartpole")
         method = args.method or defaults.get("method", "riwpgpe")
         iterations = args.iterations or int(defaults.get("iterations", 100))
@@ -414,7 +426,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             )
             return 2
         if args.transport == "ros":
-            from rpgpe_learner.ros_transport import learn_over_ros
+            from rpgpe_learner.ros.transport import learn_over_ros
 
             if args.workers is not None:
                 raise ValueError(
@@ -441,7 +453,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
                 f"in-process -> {run_dir}"
             )
             with _live_view(args.live, run_dir):
-                summary = runner.learn(
+                summary = loop.learn(
                     task_name=task,
                     method=method,
                     iterations=iterations,
@@ -469,18 +481,18 @@ def cmd_learn(args: argparse.Namespace) -> int:
             f"{final['return']:.3f}; {verdict}"
         )
     try:
-        from rpgpe_learner.plots import plot_run
+        from rpgpe_learner.views.plots import plot_run
 
         png = plot_run(run_dir)
         print(f"rpgpe: learning curve: {png}")
         if summary["task"] == "cartpole" and final is not None:
-            from rpgpe_learner.show import show_run
+            from rpgpe_learner.views.show import show_run
 
             print(f"rpgpe: the mean policy's swing-up: {show_run(run_dir)}")
     except ImportError as exc:  # matplotlib missing: the run itself is complete
         print(f"rpgpe: no plot ({exc})", file=sys.stderr)
     if final is not None:
-        from rpgpe_learner.video import VideoError, video_run
+        from rpgpe_learner.views.video import VideoError, video_run
 
         try:
             print(f"rpgpe: the mean policy on video: {video_run(run_dir)}")
@@ -508,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "learn":
             return cmd_learn(args)
         if args.command == "reproduce":
-            from rpgpe_learner.reproduce import run_experiment
+            from rpgpe_learner.experiments.reproduce import run_experiment
 
             seeds, iterations, shots = args.seeds, args.iterations or 100, args.test_shots
             if args.smoke:
@@ -537,7 +549,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 0
         if args.command == "evaluate":
-            from rpgpe_learner import evaluate
+            from rpgpe_learner.experiments import evaluate
 
             res = evaluate.evaluate_run(
                 args.run_dir, trials=args.trials, torque_noise=args.torque_noise, seed=args.seed
@@ -549,12 +561,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"rpgpe evaluate: the joint angles over the shots (Fig. 11): {png}")
             return 0
         if args.command == "show":
-            from rpgpe_learner.show import show_run
+            from rpgpe_learner.views.show import show_run
 
             print(f"rpgpe show: {show_run(args.run_dir, args.out)}")
             return 0
         if args.command == "video":
-            from rpgpe_learner.video import video_run
+            from rpgpe_learner.views.video import video_run
 
             path = video_run(
                 args.run_dir,
@@ -570,18 +582,18 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "live":
             return cmd_live(args)
         if args.command == "plot":
-            from rpgpe_learner.plots import plot_run
+            from rpgpe_learner.views.plots import plot_run
 
             print(plot_run(args.run_dir))
             return 0
         if args.command == "bench":
-            from rpgpe_learner import bench as bench_mod
+            from rpgpe_learner.benchmarks import suite
 
-            return bench_mod.main(args.what)
+            return suite.main(args.what)
         if args.command == "estop":
             import os
 
-            from rpgpe_learner.estop import set_estop
+            from rpgpe_learner.ros.estop import set_estop
 
             domain = args.domain_id
             if domain is None:
@@ -591,7 +603,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"rpgpe estop: {what} on domain {domain} (confirmed in {seconds:.2f} s)")
             return 0
         if args.command == "soak":
-            from rpgpe_learner.soak import soak as run_soak
+            from rpgpe_learner.benchmarks.soak import soak as run_soak
 
             r = run_soak(
                 args.out,
@@ -613,7 +625,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 1 if lost or r["invalid_trials"] else 0
         if args.command == "replay":
-            from rpgpe_learner import player
+            from rpgpe_learner.ros import player
 
             player.main(args.args)
             return 0

@@ -13,6 +13,12 @@ from typing import Any
 
 import yaml
 
+#: this package's own files beside its parameter file: the hardware profile, the Fast DDS
+#: profile of simulated runs, the Foxglove layouts
+CONFIG_DIR = Path(__file__).resolve().parent / "config"
+#: the repository this package runs from (its colcon workspace and committed results)
+REPOSITORY_ROOT = Path(__file__).resolve().parents[3]
+
 
 class ConfigError(ValueError):
     """A parameter file is missing or malformed."""

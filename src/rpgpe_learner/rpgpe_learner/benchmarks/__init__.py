@@ -1,0 +1,1 @@
+"""``rpgpe bench`` and ``rpgpe soak``: speed against the targets, and long-run health."""

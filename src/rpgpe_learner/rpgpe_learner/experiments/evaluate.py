@@ -1,0 +1,190 @@
+"""``rpgpe evaluate RUN_DIR``: run a run's current mean policy without exploration.
+
+The policy is the mean of ``rho`` saved after the run's last update (``RUN_DIR/rho.npz``);
+the task, its parameters and the simulator are the run's own (``summary.json``).  The
+trials run in-process and are not told to any learner.  The result is printed and saved
+as ``RUN_DIR/evaluation.json`` (and, for the basketball, the measured right-arm joint angles
+of every shot as ``RUN_DIR/evaluation_joints.npz``, plotted by :func:`plot_joint_spread`).
+
+The simulated robot has no noise, so ``K`` trials of one policy are identical unless
+``torque_noise`` adds execution noise (``CBiSimBatch.set_torque_noise``: a Gaussian torque
+disturbance per joint and control step, a fraction of each joint's torque limit, seeded
+per trial).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rpgpe_learner import jsonio
+from rpgpe_learner.learning import tasks
+from rpgpe_learner.runtime import loop, workers
+
+
+class EvaluationError(ValueError):
+    """The run directory cannot be evaluated (what was expected and what was found)."""
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    *,
+    trials: int | None = None,
+    torque_noise: float = 0.0,
+    seed: int = 0,
+    save: bool = True,
+) -> dict[str, Any]:
+    """Run the mean policy of the run in ``run_dir`` ``trials`` times (default: 50 shots for
+    the basketball, 1 trial for the cart-pole); returns (and saves) the result."""
+    run = Path(run_dir)
+    try:
+        summary = json.loads((run / "summary.json").read_text())
+    except FileNotFoundError:
+        raise EvaluationError(f"{run / 'summary.json'}: expected the summary of a run") from None
+    except json.JSONDecodeError as exc:
+        raise EvaluationError(f"{run / 'summary.json'}: expected JSON, got {exc}") from exc
+    try:
+        mean, _ = loop.load_rho(run)
+    except FileNotFoundError as exc:
+        raise EvaluationError(str(exc)) from None
+    task_name = summary.get("task")
+    if task_name not in tasks.TASKS:
+        raise EvaluationError(f"{run}: expected a task in {tasks.TASKS}, got {task_name!r}")
+    task = tasks.make_task(task_name, summary.get("overrides") or {})
+    if mean.shape != (task.policy().dim,):
+        raise EvaluationError(
+            f"{run / 'rho.npz'}: expected a mean of {task.policy().dim} parameters for "
+            f"the {task_name} policy, got shape {mean.shape}"
+        )
+    if trials is None:
+        trials = 50 if task_name == "basketball" else 1
+    if trials < 1:
+        raise EvaluationError(f"trials: expected an integer >= 1, got {trials}")
+    backend = workers.make_backend(task, log=task_name == "basketball")
+    backend.torque_noise = float(torque_noise)
+    backend.noise_seed = int(seed)
+    t0 = time.perf_counter()
+    batch = backend.run(0, np.repeat(mean[None], trials, axis=0))
+    wall = time.perf_counter() - t0
+    rows = summary.get("iterations") or []
+    result: dict[str, Any] = {
+        "run": str(run),
+        "task": task_name,
+        "method": summary.get("method"),
+        "policy": "mean of rho after the run's last update",
+        "after_iterations": len(rows),
+        "after_trials": int(rows[-1]["trials_so_far"]) if rows else 0,
+        "trials": trials,
+        "torque_noise": float(torque_noise),
+        "noise_seed": int(seed),
+        "returns": [float(r) for r in batch.returns],
+        "mean_return": float(np.mean(batch.returns)),
+        "successes": int(np.sum(batch.success)),
+        "success_rate": float(np.mean(batch.success)),
+        "wall_s": round(wall, 3),
+        "robot_time_s": float(batch.robot_time),
+    }
+    if task_name == "basketball":
+        dist = np.asarray(batch.extras["distance"], dtype=float)
+        finite = dist[np.isfinite(dist)]
+        result["distance_m"] = {
+            "mean": float(np.mean(finite)) if finite.size else None,
+            "std": float(np.std(finite)) if finite.size else None,
+            "max": float(np.max(finite)) if finite.size else None,
+            "shots_without_crossing": int(np.sum(~np.isfinite(dist))),
+        }
+        log = backend.last_log
+        result["_joints"] = {
+            "times": np.asarray(log["plan"].times),
+            "q": np.asarray(log["q"]),
+            "q_des": np.asarray(log["plan"].positions),
+            "names": list(task.joints),
+        }
+    if save:
+        doc = {k: v for k, v in result.items() if not k.startswith("_")}
+        jsonio.write_json(run / "evaluation.json", doc)
+        if "_joints" in result:
+            j = result["_joints"]
+            np.savez(run / "evaluation_joints.npz", times=j["times"], q=j["q"], q_des=j["q_des"])
+    return result
+
+
+def format_result(res: dict[str, Any]) -> str:
+    what = "shots" if res["task"] == "basketball" else "trials"
+    line = (
+        f"rpgpe evaluate: {res['run']}: mean policy after {res['after_trials']} trials: "
+        f"{res['successes']} of {res['trials']} {what} successful, mean return "
+        f"{res['mean_return']:.3f}"
+    )
+    if res["task"] == "basketball" and res["distance_m"]["mean"] is not None:
+        d = res["distance_m"]
+        line += f", {d['mean']:.3f} +- {d['std']:.3f} m from the goal centre"
+    if res["torque_noise"] > 0:
+        line += f" (torque noise {100 * res['torque_noise']:g} % of the limits)"
+    return line
+
+
+def plot_joint_spread(res: dict[str, Any], png: str | Path) -> Path:
+    """Mean and standard deviation over the shots of the measured right-arm joint angles
+    (cf. the paper's Fig. 11), with the desired trajectory dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    j = res["_joints"]
+    t, q, q_des = j["times"], j["q"], j["q_des"]
+    if q.ndim != 3 or q.shape[2] != len(j["names"]) or q.shape[1] != len(t):
+        raise ValueError(
+            f"joints: expected (shots, {len(t)} steps, {len(j['names'])} joints) of angles, "
+            f"got shape {q.shape}"
+        )
+    fig, axes = plt.subplots(len(j["names"]), 1, figsize=(6, 9), sharex=True)
+    for k, ax in enumerate(axes):
+        m, sd = q[:, :, k].mean(0), q[:, :, k].std(0)
+        ax.plot(t, m, color="tab:red", lw=1.2)
+        ax.fill_between(t, m - sd, m + sd, color="tab:red", alpha=0.25, lw=0)
+        ax.plot(t, q_des[:, :, k].mean(0), color="k", lw=0.8, ls="--")
+        ax.set_ylabel(j["names"][k].removeprefix("r_") + "\n(rad)", fontsize=7)
+        ax.tick_params(labelsize=7)
+    axes[-1].set_xlabel("time (s)")
+    noise = res["torque_noise"]
+    fig.suptitle(
+        f"measured right-arm joint angles over {res['trials']} test shots of the mean policy:\n"
+        f"mean and std (red), desired (dashed); {res['successes']} of {res['trials']} scored"
+        + (f"; torque noise {100 * noise:g} % of the limits" if noise else "; no noise: std 0"),
+        fontsize=8,
+    )
+    fig.tight_layout()
+    out = Path(png)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def plot_saved_joint_spread(run_dir: str | Path) -> Path:
+    """:func:`plot_joint_spread` of the shots an earlier ``rpgpe evaluate`` saved in
+    ``run_dir`` (``evaluation.json`` and ``evaluation_joints.npz``), as
+    ``run_dir/evaluation_joints.png`` (the paper's Fig. 11).
+
+    Raises:
+        FileNotFoundError: the run has no saved basketball evaluation.
+    """
+    run = Path(run_dir)
+    doc_path, npz_path = run / "evaluation.json", run / "evaluation_joints.npz"
+    if not (doc_path.is_file() and npz_path.is_file()):
+        raise FileNotFoundError(
+            f"{run}: expected evaluation.json and evaluation_joints.npz of rpgpe evaluate "
+            "(basketball), found none"
+        )
+    res: dict[str, Any] = json.loads(doc_path.read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    task = tasks.make_task(summary["task"], summary.get("overrides") or {})
+    with np.load(npz_path) as j:
+        res["_joints"] = {k: j[k] for k in ("times", "q", "q_des")}
+    res["_joints"]["names"] = list(task.joints)
+    return plot_joint_spread(res, run / "evaluation_joints.png")

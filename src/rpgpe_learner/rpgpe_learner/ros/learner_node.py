@@ -1,0 +1,254 @@
+"""ROS node of the learner: the R-IW-PGPE loop of ``runner.run_loop`` over topics.
+
+The trials run through :mod:`rpgpe_learner.ros.backends` (docs/ros_protocol.md); the loop,
+``summary.json`` and the progress lines are the in-process runner's (``"transport": "ros"``).
+The node exits with code 0 when the requested iterations are done. Parameters (one block):
+
+    task, method, iterations, seed, run_dir, record   as ``rpgpe learn``
+    overrides            JSON object of task parameters (``--set KEY=VALUE``)
+    resume               continue the run in run_dir from its episode bags (resume.resume_run)
+    ros.mode             lockstep (simulation) | realtime (hardware drivers)
+    ros.reset_sim        call sim/reset before each trial (false: no simulator)
+    ros.step_timeout     s without an awaited message before a trial is invalid (watchdog)
+
+Progress lines are logged as ``progress: <line>`` (ros_transport shows them).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from rpgpe_learner.experience.store import RecordingError
+from rpgpe_learner.learning import learners, tasks
+from rpgpe_learner.learning.tasks import BasketballTask, CartPoleTask
+from rpgpe_learner.ros.backends import BasketballOverRos, CartPoleOverRos
+from rpgpe_learner.ros.link import (
+    EXIT_FOREIGN,
+    EXIT_HUNG,
+    EXIT_INCOMPLETE,
+    EXIT_RECORDING,
+    PULSE_FILE,
+    ForeignPublishers,
+    NodeHung,
+    PulsingExecutor,
+)
+from rpgpe_learner.runtime import loop
+
+PARAMETERS: tuple[tuple[str, Any], ...] = (
+    ("task", "cartpole"),
+    ("method", "riwpgpe"),
+    ("iterations", 1),
+    ("seed", 0),
+    ("run_dir", ""),
+    ("record", True),
+    ("overrides", "{}"),
+    ("resume", False),
+    ("ros.mode", "lockstep"),
+    ("ros.reset_sim", True),
+    ("ros.step_timeout", 5.0),
+)
+#: declared ranges (inclusive) of the learner's scalar keys: ros2 param describe shows them
+#: and a value outside is refused at start-up (one line, exit 2); the task's own keys are
+#: checked by the task (nested keys are dynamically typed, so they carry no range)
+BOUNDS: dict[str, tuple[float, float]] = {
+    "iterations": (1, 1_000_000),
+    "seed": (0, 2**63 - 1),  # numpy's default_rng takes any non-negative integer
+    "ros.step_timeout": (0.01, 3600.0),
+}
+#: descriptions of the parameters (ros2 param describe); all are read once at start-up
+DESCRIPTIONS = {
+    "task": "cartpole | basketball",
+    "method": "reinforce | pgpe | iwpgpe | riwpgpe",
+    "iterations": "total iterations of N trials",
+    "seed": "seed of the run (iteration k samples with default_rng([seed, k]))",
+    "run_dir": "output directory (summary.json, episodes/)",
+    "record": "write one rosbag2/MCAP bag per trial",
+    "overrides": "JSON object of task parameters (rpgpe learn --set KEY=VALUE)",
+    "resume": "continue the run in run_dir from its episode bags",
+    "ros.mode": "lockstep (simulation) | realtime (hardware drivers)",
+    "ros.reset_sim": "call sim/reset before each trial (false: no simulator)",
+    "ros.step_timeout": "s without an awaited message before a trial is retried (watchdog)",
+}
+
+
+def _plain(value: Any) -> Any:
+    """A parameter value as JSON-able Python (rclpy gives arrays for list parameters)."""
+    return list(value) if not isinstance(value, (str, bytes, bool, int, float)) else value
+
+
+class LearnerNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("learner_node", **kwargs)
+        for key, value in PARAMETERS:
+            descriptor = ParameterDescriptor(
+                description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
+            )
+            bounds = BOUNDS.get(key)
+            if bounds is not None and isinstance(value, int):
+                low, high = int(bounds[0]), int(bounds[1])
+                descriptor.integer_range = [IntegerRange(from_value=low, to_value=high)]
+            elif bounds is not None:
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=bounds[0], to_value=bounds[1])
+                ]
+            self.declare_parameter(key, value, descriptor)
+        # task parameters as nested keys of a params file (cartpole.trials: 3); read-only,
+        # no default (the task's own defaults apply); `overrides` (--set) wins over them
+        nested: dict[str, dict[str, Any]] = {}
+        for task_name, cls in (("cartpole", CartPoleTask), ("basketball", BasketballTask)):
+            for f in fields(cls):
+                name = f"{task_name}.{f.name}"
+                self.declare_parameter(
+                    name,
+                    None,
+                    ParameterDescriptor(
+                        description=f"task parameter {f.name} of the {task_name} (read at "
+                        "start-up; learner_node.yaml gives the defaults)",
+                        read_only=True,
+                        dynamic_typing=True,
+                    ),
+                )
+                value = self.get_parameter(name).value
+                if value is not None:
+                    nested.setdefault(task_name, {})[f.name] = _plain(value)
+        p = {key: self.get_parameter(key).value for key, _ in PARAMETERS}
+        if not p["run_dir"]:
+            raise ValueError("run_dir: expected a directory, got an empty string")
+        try:
+            overrides = json.loads(p["overrides"] or "{}")
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"overrides: expected a JSON object, got {p['overrides']!r}") from exc
+        if not isinstance(overrides, dict):
+            raise ValueError(f"overrides: expected a JSON object, got {p['overrides']!r}")
+        self.params = p
+        self.overrides: dict[str, Any] = {**nested.get(p["task"], {}), **overrides}
+        self.run_dir = Path(p["run_dir"]).resolve()
+        if p["resume"]:  # the run's own task, method and seed
+            summary_path = self.run_dir / "summary.json"
+            try:
+                summary = json.loads(summary_path.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ValueError(
+                    f"resume: expected the summary of a run at {summary_path}: {exc}"
+                ) from None
+            self.task_name = summary["task"]
+            self.overrides = summary.get("overrides") or {}
+        else:
+            self.task_name = p["task"]
+            if p["method"] not in learners.METHODS:
+                raise ValueError(f"method: expected one of {learners.METHODS}, got {p['method']!r}")
+        tasks.make_task(self.task_name, self.overrides)  # every value checked before a trial
+
+    def backend(self, executor: Any) -> CartPoleOverRos | BasketballOverRos:
+        task = tasks.make_task(self.task_name, self.overrides)
+        logs = self.run_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        executor = PulsingExecutor(executor, logs / PULSE_FILE)  # rpgpe sees a hang by it
+        kwargs = dict(
+            record=bool(self.params["record"]),
+            mode=str(self.params["ros.mode"]),
+            reset_sim=bool(self.params["ros.reset_sim"]),
+            step_timeout=float(self.params["ros.step_timeout"]),
+            log=self.get_logger().warning,
+        )
+        backend: CartPoleOverRos | BasketballOverRos
+        if isinstance(task, tasks.CartPoleTask):
+            backend = CartPoleOverRos(task, self, executor, self.run_dir, **kwargs)
+        else:
+            backend = BasketballOverRos(task, self, executor, self.run_dir, **kwargs)
+        backend.link.log = self.progress  # an e-stop pause is shown where rpgpe learn runs
+        return backend
+
+    def progress(self, line: str) -> None:
+        self.get_logger().info(f"progress: {line}")
+
+    def run(self, executor: Any) -> dict[str, Any]:
+        backend = self.backend(executor)
+        p = self.params
+        self.get_logger().info(
+            f"learner_node ready: {self.task_name} / {p['method']} / seed {p['seed']}, "
+            f"{p['iterations']} iterations, mode {p['ros.mode']} -> {self.run_dir}"
+        )
+        if p["resume"]:
+            from rpgpe_learner.runtime.resume import resume_run
+
+            return resume_run(
+                self.run_dir,
+                iterations=int(p["iterations"]),
+                record=bool(p["record"]),
+                progress=self.progress,
+                backend=backend,
+            )
+        return loop.learn(
+            task_name=self.task_name,
+            method=str(p["method"]),
+            iterations=int(p["iterations"]),
+            seed=int(p["seed"]),
+            run_dir=self.run_dir,
+            record=bool(p["record"]),
+            overrides=self.overrides,
+            backend=backend,
+            progress=self.progress,
+            transport="ros",
+        )
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
+
+    node = None
+    code = 0
+    try:
+        try:
+            node = LearnerNode()
+        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
+            print(f"learner_node: error: {exc}", file=sys.stderr)
+            code = 2
+            return
+        executor = EventsExecutor()
+        executor.add_node(node)
+        summary = node.run(executor)
+        last = summary["iterations"][-1] if summary["iterations"] else {}
+        node.get_logger().info(
+            f"learner_node done: {last.get('trials_so_far', 0)} trials -> "
+            f"{node.run_dir / 'summary.json'}"
+        )
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    except NodeHung as exc:
+        if node is not None:
+            node.get_logger().error(f"hung node: {exc}")
+        code = EXIT_HUNG
+    except ForeignPublishers as exc:
+        if node is not None:
+            node.get_logger().error(f"foreign publishers: {exc}")
+        code = EXIT_FOREIGN
+    except loop.IterationIncomplete as exc:  # a trial stayed invalid after its retries
+        if node is not None:
+            node.get_logger().error(f"incomplete iteration: {exc}")
+        code = EXIT_INCOMPLETE
+    except RecordingError as exc:  # a bag could not be written, or the disk is nearly full
+        if node is not None:
+            node.get_logger().error(f"recording: {exc}")
+        code = EXIT_RECORDING
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        if code:  # 0: return normally (an unexpected exception keeps its traceback)
+            sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

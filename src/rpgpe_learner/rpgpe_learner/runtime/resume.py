@@ -1,0 +1,196 @@
+"""``rpgpe learn --resume DIR``: rebuild the database and rho from the recorded episodes.
+
+The trial records in the episode bags hold, per trial, the sampling rho, the sampled w and
+the return. Sampling is seeded per iteration (``default_rng([seed, k])``) and ``tell`` is
+deterministic, so replaying the recorded iterations in order reproduces rho and the database
+bit for bit (``RIWPGPE.replay`` checks that every recorded w is what ``ask`` draws). Trials of
+an iteration that was cut short are kept; only the missing trials run again.
+
+A run made over ROS (``"transport": "ros"`` in its summary) continues over ROS
+(``ros.transport.resume_over_ros``: the nodes are started again and learner_node resumes
+through :func:`resume_run` with its ROS backend).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rpgpe_learner.experience.reader import scan_run
+from rpgpe_learner.experience.store import episode_path
+from rpgpe_learner.learning import learners, tasks
+from rpgpe_learner.runtime import backends, loop
+from rpgpe_learner.runtime import workers as runtime_workers
+
+
+class ResumeError(ValueError):
+    """The run directory cannot be resumed (what was expected and what was found)."""
+
+
+def resumable_summary(run_dir: str | Path) -> dict[str, Any]:
+    """The ``summary.json`` of a run that ``--resume`` can continue.
+
+    Raises :class:`ResumeError` naming what is wrong: no summary, or a method whose state
+    the episode bags do not hold (REINFORCE, CMA-ES).
+    """
+    summary_path = Path(run_dir) / "summary.json"
+    try:
+        summary: dict[str, Any] = json.loads(summary_path.read_text())
+    except FileNotFoundError:
+        raise ResumeError(
+            f"{summary_path}: expected the summary.json of a run, found none"
+        ) from None
+    method = summary["method"]
+    if method in ("reinforce", "cmaes"):
+        why = {
+            "reinforce": "its per-step exploration noise is not recorded",
+            "cmaes": "its evolution paths and covariance are not recorded",
+        }[method]
+        raise ResumeError(
+            f"method: resume needs a PGPE-family run (pgpe, iwpgpe, riwpgpe), got {method!r} "
+            f"({why})"
+        )
+    return summary
+
+
+def resume_run(
+    run_dir: str | Path,
+    *,
+    iterations: int | None = None,
+    record: bool = True,
+    progress: Callable[[str], None] | None = print,
+    backend: backends.TrialBackend | None = None,
+    workers: int = 1,
+) -> dict[str, Any]:
+    """Continue the run in ``run_dir`` up to ``iterations`` in total (default: as before), on
+    ``backend``, or in-process on ``workers`` processes (the same results with any number).
+
+    A run made over ROS continues over ROS (``ros.transport.resume_over_ros``, which starts
+    the nodes; learner_node calls this function with its ROS backend); without a backend such
+    a run is refused here.
+    """
+    run = Path(run_dir)
+    summary = resumable_summary(run)
+    method, task_name, seed = summary["method"], summary["task"], int(summary["seed"])
+    if backend is None and summary.get("transport") == "ros":
+        raise ResumeError(
+            f"{run}: the run was made over ROS; continue it over ROS (rpgpe learn --resume "
+            f"{run}, or rpgpe_learner.ros.transport.resume_over_ros)"
+        )
+    scan = scan_run(run)
+    quarantine = run / "quarantine"
+
+    def move_aside(path: Path, reason: str) -> None:
+        # moved aside (not deleted: a person may want to look at it); its trial runs again
+        quarantine.mkdir(exist_ok=True)
+        target = quarantine / path.name
+        k = 1
+        while target.exists():
+            target, k = quarantine / f"{path.name}.{k}", k + 1
+        path.rename(target)
+        if progress is not None:
+            progress(f"resume: moved {path.name} to {target.relative_to(run)}: {reason}")
+
+    for skipped in scan.skipped:
+        move_aside(skipped.path, skipped.reason)
+    # the invalid trials of the last recorded iteration (the run stopped there because they
+    # stayed invalid: runner.IterationIncomplete) run again; invalid trials of earlier
+    # iterations (runs before that rule) were told to the learner and stay
+    last_it = max((r.iteration for r in scan.records), default=-1)
+    for r in [r for r in scan.records if r.iteration == last_it and not r.valid]:
+        move_aside(episode_path(run, r.iteration, r.trial), "an invalid trial: run again")
+        scan.records.remove(r)
+    task = tasks.make_task(task_name, summary.get("overrides") or {})
+    learner = learners.make_learner(method, task, seed)
+    assert isinstance(learner, learners.PGPELearner)
+    by_iter: dict[int, dict[int, Any]] = {}
+    for r in scan.records:
+        by_iter.setdefault(r.iteration, {})[r.trial] = r
+    n = task.trials
+    k = 0
+    partial: dict[int, tuple[float, bool, bool]] = {}
+    while k in by_iter:
+        trials = by_iter[k]
+        if len(trials) < n:
+            partial = {
+                i: (float(r.ret), bool(r.valid), bool(r.extras.get("success", [0.0])[0] > 0.5))
+                for i, r in trials.items()
+            }
+            # check the kept trials against what ask() draws at this iteration
+            expected = learner.opt.ask()
+            for i, r in trials.items():
+                if not np.array_equal(expected[i], r.w):
+                    raise ResumeError(
+                        f"{run}: trial {i} of iteration {k} does not match what the learner "
+                        f"samples with seed {seed}; the recorded run differs from its summary"
+                    )
+            break
+        ordered = [trials[i] for i in range(n)]
+        samples = np.array([r.w for r in ordered])
+        returns = np.array([r.ret if r.valid else np.nan for r in ordered])
+        valid = np.array([r.valid for r in ordered])
+        try:
+            learner.opt.replay(samples, returns, valid=valid)
+        except ValueError as exc:
+            raise ResumeError(f"{run}: cannot replay iteration {k}: {exc}") from exc
+        k += 1
+    later = sorted(i for i in by_iter if i > k)
+    if later:
+        raise ResumeError(
+            f"{run}: expected contiguous iterations, iteration {k} is incomplete or missing "
+            f"but iterations {later[:5]} exist"
+        )
+    rows = {row["iteration"]: row for row in summary["iterations"] if row["iteration"] < k}
+    trials_so_far = 0
+    for i in range(k):  # rows lost when the run was killed between its bags and its summary
+        recs = [r for r in by_iter[i].values() if r.valid]
+        trials_so_far += len(recs)
+        if i not in rows:
+            rets = [r.ret for r in recs]
+            rows[i] = {
+                "iteration": i,
+                "trials_so_far": trials_so_far,
+                "mean_return": float(np.mean(rets)) if rets else float("nan"),
+                "max_return": float(np.max(rets)) if rets else float("nan"),
+                "success_rate": float(np.mean([r.extras.get("success", [0.0])[0] for r in recs]))
+                if recs
+                else 0.0,
+                "valid": len(recs),
+                "elapsed_s": float("nan"),
+                "robot_time_s": 0.0,
+                "diagnostics": {"rebuilt_from_episodes": True},
+            }
+    summary["iterations"] = [rows[i] for i in range(k)]
+    total = (
+        iterations
+        if iterations is not None
+        else int(summary.get("requested_iterations", len(summary["iterations"])))
+    )
+    if progress is not None:
+        progress(
+            f"resume: {run}: replayed {k} iterations ({k * n} trials)"
+            + (f", {len(partial)} trials of iteration {k} kept" if partial else "")
+            + f"; continuing to {total} iterations"
+        )
+    own = backend is None
+    if backend is None:
+        backend = runtime_workers.make_backend(task, log=record, workers=workers)
+    try:
+        return loop.run_loop(
+            learner,
+            backend,
+            task_name,
+            summary,
+            run,
+            total,
+            record=record,
+            progress=progress,
+            done_trials=partial or None,
+        )
+    finally:
+        if own:
+            runtime_workers.close_backend(backend)
