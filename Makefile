@@ -61,10 +61,10 @@ reproduce: build
 	$(BIN)/rpgpe reproduce bound --seeds 5 --iterations 100 --out results/bound $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce dims --seeds 5 --iterations 100 --out results/dims $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce batch --seeds 5 --iterations 100 --out results/batch $(REPRO_ARGS)
-	$(BIN)/python tools/wide_tuning.py --out results/wide_tuning
-	$(BIN)/python tools/more_seeds.py --out results/more_seeds
-	$(BIN)/python tools/batch5_peers.py --out results/batch5_peers
-	$(BIN)/python tools/tuned_reuse.py --out results/tuned_reuse
+	$(BIN)/rpgpe reproduce wide_tuning --out results/wide_tuning $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce more_seeds --out results/more_seeds $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce batch5_peers --out results/batch5_peers $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce tuned_reuse --out results/tuned_reuse $(REPRO_ARGS)
 	for r in results/ablation_basketball/runs/L010_S010_*; do $(BIN)/rpgpe evaluate $$r --trials 50 --torque-noise 0.02; done
 	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4 $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper $(REPRO_ARGS)

@@ -1,4 +1,4 @@
-"""The tuning criterion (``reproduce.choose``) on hand-made runs: which setting it picks.
+"""The tuning criterion (``metrics.choose``) on hand-made runs: which setting it picks.
 
 Every tuned peer of docs/results.md is chosen by it, so a wrong median, a wrong order of the
 criteria, "never" counted as fast, or settings pooled across the grid would change what the
@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner.experiments import reproduce
+from rpgpe_learner.experiments import metrics, protocol
 
 N = 10  # trials per iteration of the hand-made runs
 ITERATIONS = 100
@@ -57,7 +57,7 @@ def _write_run(
 
 def _specs(
     out: Path, grid: dict[float, list[dict[str, Any]]], key: str = "learning_rate"
-) -> list[reproduce.RunSpec]:
+) -> list[protocol.RunSpec]:
     specs = []
     for value, runs in grid.items():
         for seed, times in enumerate(runs, start=200):  # seeds no learner run here uses
@@ -65,7 +65,7 @@ def _specs(
             _write_run(out, name, **times)
             overrides = {} if math.isinf(value) else {key: value}
             specs.append(
-                reproduce.RunSpec(name, "cartpole", "pgpe", seed, ITERATIONS, overrides, str(value))
+                protocol.RunSpec(name, "cartpole", "pgpe", seed, ITERATIONS, overrides, str(value))
             )
     return specs
 
@@ -79,7 +79,7 @@ def test_choose_takes_the_median_over_seeds_not_the_mean_or_the_best_seed(tmp_pa
         # two seeds of three never succeed: the median is "never", not fast
         4.0: [{"success_at": 20}, {"success_at": None}, {"success_at": None}],
     }
-    c = reproduce.choose(tmp_path, _specs(tmp_path, grid), "cartpole")
+    c = metrics.choose(tmp_path, _specs(tmp_path, grid), "cartpole")
     assert c["chosen"] == {"learning_rate": 2.0}
     assert c["seeds"] == [200, 201, 202]
     med = {k: v["median_trials"]["trials_to_mean_policy_success"] for k, v in c["grid"].items()}
@@ -94,14 +94,14 @@ def test_choose_breaks_ties_by_return_300_then_250_then_the_grid_order(tmp_path:
         1.0: [{**never, "r300_at": 400, "r250_at": 300}] * 3,  # first to 300: chosen
         8.0: [{**never, "r300_at": 400, "r250_at": 350}] * 3,  # 300 tied, later to 250
     }
-    c = reproduce.choose(tmp_path, _specs(tmp_path, grid), "cartpole")
+    c = metrics.choose(tmp_path, _specs(tmp_path, grid), "cartpole")
     assert c["chosen"] == {"learning_rate": 1.0}
     tied = {
         0.2: [{**never, "r300_at": 400, "r250_at": 200}] * 3,  # tied with 1.0: first in the grid
         1.0: [{**never, "r300_at": 400, "r250_at": 200}] * 3,
     }
     other = tmp_path / "tied"
-    c = reproduce.choose(other, _specs(other, tied), "cartpole")
+    c = metrics.choose(other, _specs(other, tied), "cartpole")
     assert c["chosen"] == {"learning_rate": 0.2}
 
 
@@ -111,9 +111,9 @@ def test_choose_groups_by_the_keys_it_is_given_and_names_the_default(tmp_path: P
         math.inf: [{"success_at": 200}] * 3,  # the key left out: the task's default
     }
     specs = _specs(tmp_path, grid, key="max_mean_kl")
-    c = reproduce.choose(tmp_path, specs, "cartpole", ("max_mean_kl",))
+    c = metrics.choose(tmp_path, specs, "cartpole", ("max_mean_kl",))
     assert c["chosen"] == {}
     assert set(c["grid"]) == {"max_mean_kl=0.5", "defaults"}
     # with the default keys, every run is one setting: nothing to choose between
-    pooled = reproduce.choose(tmp_path, specs, "cartpole")
+    pooled = metrics.choose(tmp_path, specs, "cartpole")
     assert set(pooled["grid"]) == {"defaults"}

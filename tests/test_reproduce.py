@@ -8,7 +8,18 @@ import shutil
 from pathlib import Path
 
 import pytest
-from rpgpe_learner.experiments import reproduce
+from rpgpe_learner.experiments import (
+    ablation,
+    bound,
+    engine,
+    fig4,
+    fig5,
+    metrics,
+    plots,
+    protocol,
+    reproduce,
+    trust,
+)
 from rpgpe_learner.learning import tasks
 from rpgpe_learner.learning.tasks import CARTPOLE_JOINTS
 
@@ -24,10 +35,10 @@ def test_fig4_smoke_is_fair_and_complete(tmp_path: Path) -> None:
     assert len(rows) == 4 * (2 + 1)  # two iterations and the final evaluation per run
     assert (tmp_path / "fig4.png").stat().st_size > 10_000
     first = {r["method"]: float(r["mean_return"]) for r in rows if r["iteration"] == "1"}
-    assert reproduce.RETURN_THRESHOLDS["cartpole"] == (250.0, 300.0)
+    assert protocol.RETURN_THRESHOLDS["cartpole"] == (250.0, 300.0)
     # same seed, same initial rho: the PGPE family samples the same first trials
     assert first["pgpe"] == first["iwpgpe"] == first["riwpgpe"]
-    assert set(m["groups"]) == set(reproduce.FIG4_METHODS)
+    assert set(m["groups"]) == set(fig4.FIG4_METHODS)
     assert set(m["ratios_pgpe_over_riwpgpe"]) == {
         "trials_to_return_250",
         "trials_to_return_300",
@@ -47,7 +58,7 @@ def test_fig4_smoke_is_fair_and_complete(tmp_path: Path) -> None:
 def test_fig5_smoke_covers_every_s(tmp_path: Path) -> None:
     reproduce.run_experiment("fig5", tmp_path, seeds=1, iterations=1, workers=2)
     rows = _rows(tmp_path / "fig5.csv")
-    assert sorted({r["group"] for r in rows}) == sorted(f"S={s}" for s in reproduce.FIG5_S)
+    assert sorted({r["group"] for r in rows}) == sorted(f"S={s}" for s in fig5.FIG5_S)
 
 
 @pytest.mark.slow
@@ -70,10 +81,10 @@ def test_ablation_smoke_tunes_both_methods_on_seeds_it_never_evaluates(tmp_path:
     assert set(tuning) == {"pgpe", "riwpgpe"}
     for t in tuning.values():
         assert t["seeds"] == [100]  # never an evaluation seed (0)
-    assert tuning["pgpe"]["chosen"]["learning_rate"] in reproduce.PGPE_LEARNING_RATES["cartpole"]
+    assert tuning["pgpe"]["chosen"]["learning_rate"] in ablation.PGPE_LEARNING_RATES["cartpole"]
     chosen = tuning["riwpgpe"]["chosen"]
-    assert chosen["learning_rate"] in reproduce.RIW_TUNING["cartpole"][0]
-    assert chosen["max_std_shift"] in reproduce.RIW_TUNING["cartpole"][1]
+    assert chosen["learning_rate"] in ablation.RIW_TUNING["cartpole"][0]
+    assert chosen["max_std_shift"] in ablation.RIW_TUNING["cartpole"][1]
     assert len(tuning["riwpgpe"]["grid"]) == 4
     groups = set(m["groups"])
     assert {"L=0 S=0", "L=100 S=100", "CMA-ES", "paper variant (eq. 4-7)"} <= groups
@@ -93,7 +104,7 @@ def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
     tuning runs (one setting), and L in {0, 10} at S=10 beside tuned PGPE and CMA-ES."""
     tune = reproduce.plan("ablation", seeds=5, iterations=3, task="basketball")
     assert {s.method for s in tune} == {"pgpe"}
-    assert len(tune) == len(reproduce.PGPE_LEARNING_RATES["basketball"]) * 3 >= 12
+    assert len(tune) == len(ablation.PGPE_LEARNING_RATES["basketball"]) * 3 >= 12
     assert not {s.seed for s in tune} & set(range(5))
     chosen = {
         "pgpe": {"learning_rate": 1.0},
@@ -108,8 +119,8 @@ def test_basketball_ablation_plan_tunes_pgpe_only_and_compares_reuse_at_s10():
 @pytest.mark.parametrize(
     ("experiment", "key", "label", "values"),
     [
-        ("trust", "max_mean_kl", "KL<=", reproduce.TRUST_KL),
-        ("bound", "bound_penalty", "lambda=", reproduce.BOUND_PENALTIES),
+        ("trust", "max_mean_kl", "KL<=", trust.TRUST_KL),
+        ("bound", "bound_penalty", "lambda=", bound.BOUND_PENALTIES),
         ("dims", "joints", "joints=", (2.0, 5.0)),
         ("batch", "trials", "N=", (5.0, 20.0)),
     ],
@@ -181,31 +192,31 @@ def test_a_run_whose_estimator_diverges_is_a_result_not_a_failure(tmp_path: Path
     is recorded as diverged with the iterations before, the experiment goes on, its tables
     count the run as never reaching a threshold, its plot draws the run apart, and resume
     does not run it again."""
-    paper = {"variant": "paper", "learning_rate": reproduce.PAPER_LEARNING_RATE}
-    ok = reproduce.RunSpec("ok", "cartpole", "riwpgpe", 0, 2, paper, "g")
-    bad = reproduce.RunSpec(
+    paper = {"variant": "paper", "learning_rate": protocol.PAPER_LEARNING_RATE}
+    ok = protocol.RunSpec("ok", "cartpole", "riwpgpe", 0, 2, paper, "g")
+    bad = protocol.RunSpec(
         "bad", "cartpole", "riwpgpe", 1, 2, {"variant": "paper", "learning_rate": 1e300}, "g"
     )
     specs = [ok, bad]
-    reproduce._run_all(specs, tmp_path, 2, 0.0)
+    engine.run_all(specs, tmp_path, 2, 0.0)
     doc = json.loads((tmp_path / "runs" / "bad" / "summary.json").read_text())
     assert doc["diverged"]["iteration"] == 0 and "finite rho" in doc["diverged"]["message"]
     assert doc["iterations"] == []
-    assert reproduce._complete(tmp_path / "runs" / "bad", 2)
-    assert reproduce._complete(tmp_path / "runs" / "ok", 2)
-    rows = reproduce.collect(tmp_path, specs)
-    m = reproduce.summarise("fig5", "cartpole", specs, rows, tmp_path)
+    assert engine.complete(tmp_path / "runs" / "bad", 2)
+    assert engine.complete(tmp_path / "runs" / "ok", 2)
+    rows = metrics.collect(tmp_path, specs)
+    m = metrics.summarise("fig5", "cartpole", specs, rows, tmp_path)
     g = m["groups"]["g"]
     assert g["seeds_diverged"] == 1
     per = {p["seed"]: p for p in g["seeds"]}
     assert per[1]["diverged_in_iteration"] == 0 and "diverged_in_iteration" not in per[0]
     assert per[1]["trials_to_return_250"] is None and per[1]["final_mean_return_last10"] is None
     assert g["final_mean_return_last10"]["mean"] == per[0]["final_mean_return_last10"]
-    png = reproduce.plot_experiment("fig5", "cartpole", specs, rows, tmp_path / "p.png")
+    png = plots.plot_experiment("fig5", fig5.TITLE, specs, rows, tmp_path / "p.png")
     assert png.stat().st_size > 10_000
     # resume: nothing left to run (the diverged run is not started again)
     stamp = (tmp_path / "runs" / "bad" / "summary.json").stat().st_mtime_ns
-    reproduce._run_all(specs, tmp_path, 2, 0.0)
+    engine.run_all(specs, tmp_path, 2, 0.0)
     assert (tmp_path / "runs" / "bad" / "summary.json").stat().st_mtime_ns == stamp
 
 
@@ -218,9 +229,9 @@ def test_record_writes_every_episode_and_changes_no_result(
     from mcap.reader import make_reader
     from rpgpe_learner.experience import store
 
-    spec = reproduce.RunSpec("r", "cartpole", "riwpgpe", 3, 2, {}, "g")
-    reproduce._run_all([spec], tmp_path / "plain", 1, 0.0)
-    reproduce._run_all([spec], tmp_path / "rec", 1, 0.0, record=True)
+    spec = protocol.RunSpec("r", "cartpole", "riwpgpe", 3, 2, {}, "g")
+    engine.run_all([spec], tmp_path / "plain", 1, 0.0)
+    engine.run_all([spec], tmp_path / "rec", 1, 0.0, record=True)
     docs = [
         json.loads((tmp_path / d / "runs/r/summary.json").read_text()) for d in ("plain", "rec")
     ]
@@ -237,7 +248,7 @@ def test_record_writes_every_episode_and_changes_no_result(
     # 2 iterations x 10 trials need up to 20 MiB of bags: a disk with 50 MiB free is refused
     # (the reserve is 64 MiB), before any run starts
     usage = shutil.disk_usage(tmp_path)
-    monkeypatch.setattr(reproduce.shutil, "disk_usage", lambda p: usage._replace(free=50 * 2**20))
+    monkeypatch.setattr(engine.shutil, "disk_usage", lambda p: usage._replace(free=50 * 2**20))
     with pytest.raises(ValueError, match=r"--record: expected room for the bags of 1 runs"):
-        reproduce._run_all([spec], tmp_path / "full", 1, 0.0, record=True)
+        engine.run_all([spec], tmp_path / "full", 1, 0.0, record=True)
     assert not (tmp_path / "full" / "runs").exists()

@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner.experiments.reproduce import EXPERIMENTS
+from rpgpe_learner.experiments.reproduce import EXPERIMENTS, REGISTRY
 from rpgpe_learner.learning.learners import METHODS
 from rpgpe_learner.learning.tasks import TASKS
 
@@ -140,7 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="serve the run to Foxglove on ws://127.0.0.1:PORT while it learns (rpgpe live)",
     )
 
-    rep = sub.add_parser("reproduce", help="run one of the paper's experiments (in-process)")
+    rep = sub.add_parser(
+        "reproduce",
+        help="run an experiment of docs/results.md (in-process), or print its tables",
+        description="Run (or resume) an experiment of docs/results.md in-process and print its "
+        "tables; with --report, print the tables of a complete one from its files. "
+        "Experiments: " + "; ".join(f"{name}: {e.question}" for name, e in REGISTRY.items()) + ".",
+    )
     rep.add_argument("experiment", choices=EXPERIMENTS)
     rep.add_argument(
         "--variant",
@@ -154,12 +160,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="ablation only: the task (default cartpole)",
     )
-    rep.add_argument("--seeds", type=_positive_int, default=5, help="seeds per curve (5)")
+    rep.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=None,
+        help="seeds per curve (default 5; fixed by the protocol of wide_tuning, more_seeds, "
+        "batch5_peers and tuned_reuse)",
+    )
     rep.add_argument(
         "--iterations",
         type=_positive_int,
         default=None,
-        help="iterations per run (default: fig4/fig5 100, basketball 100)",
+        help="iterations per run (default 100; fixed likewise)",
     )
     rep.add_argument(
         "--workers",
@@ -193,6 +205,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.add_argument(
         "--smoke", action="store_true", help="a few iterations of one seed, to check the pipeline"
+    )
+    rep.add_argument(
+        "--report",
+        action="store_true",
+        help="print the tables of the complete experiment in --out from its files (runs and "
+        "writes nothing)",
+    )
+    rep.add_argument(
+        "--results",
+        type=Path,
+        default=Path("results"),
+        help="where the experiments that this one reads are (default: results)",
     )
     rep.add_argument(
         "--record",
@@ -520,9 +544,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "learn":
             return cmd_learn(args)
         if args.command == "reproduce":
-            from rpgpe_learner.experiments.reproduce import run_experiment
+            from rpgpe_learner.experiments import reproduce
 
-            seeds, iterations, shots = args.seeds, args.iterations or 100, args.test_shots
+            seeds, iterations, shots = args.seeds, args.iterations, args.test_shots
             if args.smoke:
                 seeds, iterations, shots = 1, args.iterations or 2, min(shots, 2)
             stem = args.experiment + (f"_{args.task}" if args.task else "")
@@ -530,9 +554,10 @@ def main(argv: list[str] | None = None) -> int:
             out = args.out or Path("results") / (stem + ("_smoke" if args.smoke else ""))
             if args.address is not None and args.engine != "ray":
                 raise ValueError(f"--address: expected only with --engine ray, got {args.engine}")
-            if args.task is not None and args.experiment != "ablation":
-                raise ValueError(f"--task: expected only with 'ablation', got {args.experiment}")
-            run_experiment(
+            if args.report:
+                print(reproduce.report(args.experiment, out, results=args.results), end="")
+                return 0
+            reproduce.run_experiment(
                 args.experiment,
                 out,
                 seeds=seeds,
@@ -546,6 +571,7 @@ def main(argv: list[str] | None = None) -> int:
                 engine=args.engine,
                 address=args.address,
                 record=args.record,
+                results=args.results,
             )
             return 0
         if args.command == "evaluate":

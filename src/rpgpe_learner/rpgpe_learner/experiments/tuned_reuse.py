@@ -1,22 +1,23 @@
-"""R-IW-PGPE with its step tuned like its peers, at N = 5, with and without reuse (cart-pole).
+"""``rpgpe reproduce tuned_reuse``: R-IW-PGPE with its step tuned like its peers, at N = 5,
+with and without reuse (cart-pole; docs/investigations/tuned_reuse.md).
 
-    .venv/bin/python tools/tuned_reuse.py [--out results/tuned_reuse] [--workers 2]
+    .venv/bin/rpgpe reproduce tuned_reuse --out results/tuned_reuse [--workers 2]
 
 The question: does the proposed method pay for its stored trials once its own step control
 is tuned as carefully as PGPE's learning rate was? `rpgpe reproduce trust` found that reuse
 pays only under a per-tell bound on the mean's KL (and that bounded runs were slower), and
-`tools/batch5_peers.py` found N = 5 faster than N = 10 for every method; neither tuned the
+`rpgpe reproduce batch5_peers` found N = 5 faster than N = 10 for every method; neither tuned the
 bound. This tunes it, at N = 5, the same way the peers were tuned (fixed before the runs):
 
 - every run: N = 5, 200 iterations (1000 trials), S = 100, the default estimator ("mis"),
   epsilon 0.2 and sigma bound 1.03, the mean policy evaluated every iteration;
 - tuning, on the tuning seeds 100-104: L in {0, 100} x the bound in {0.5, 2, 8 nats,
   unbounded} (`max_mean_kl`; unbounded is the default); for each L separately the bound
-  with the best :func:`reproduce.choose` criterion (median trials to a successful mean
+  with the best :func:`metrics.choose` criterion (median trials to a successful mean
   policy, then to return 300, then 250);
 - evaluation, on seeds 0-9: L = 100 at its chosen bound; L = 0 at the same bound (the
   issue's "at the same S and step control"); L = 0 at its own chosen bound; and, read from
-  ``--peers`` (results/batch5_peers, not rerun), PGPE with its learning rate tuned at N = 5
+  ``RESULTS/batch5_peers`` (not rerun), PGPE with its learning rate tuned at N = 5
   and CMA-ES with population 5 on the same seeds and budget. Unbounded runs at N = 5 on
   seeds 0-9 are those of results/batch and results/batch5_peers (the same specification)
   and are read, not rerun.
@@ -38,16 +39,25 @@ successful mean policy than L = 0 unbounded.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from more_seeds import KEYS, arm_table  # its table: per arm, the medians and each seed
-from rpgpe_learner.experiments import reproduce as R
+from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
+from rpgpe_learner.experiments.metrics import (
+    choose,
+    clean,
+    collect,
+    median_inf,
+    run_metrics,
+    run_times,
+)
+from rpgpe_learner.experiments.plots import plot_columns
+from rpgpe_learner.experiments.protocol import TUNING_SEEDS, Experiment, Options, RunSpec
+from rpgpe_learner.experiments.tables import KEYS, arm_table
 
 TASK = "cartpole"
 N = 5
@@ -66,16 +76,16 @@ def _kl_label(bound: float) -> str:
     return "unbounded" if math.isinf(bound) else f"kl{bound:g}"
 
 
-def spec(prefix: str, reuse: int, bound: float, seed: int) -> R.RunSpec:
+def spec(prefix: str, reuse: int, bound: float, seed: int) -> RunSpec:
     """One R-IW-PGPE run at N = 5; unbounded runs keep the name and overrides of
-    `rpgpe reproduce batch` / tools/batch5_peers.py (``n5_L000_seed0``)."""
+    `rpgpe reproduce batch` / `batch5_peers` (``n5_L000_seed0``)."""
     overrides: dict[str, Any] = {"variant": "mis", "trials": N, "reuse": reuse, "recursions": 100}
     name = f"{prefix}n{N}_L{reuse:03d}"
     if not math.isinf(bound):
         overrides["max_mean_kl"] = bound
         name += f"_{_kl_label(bound)}"
     group = f"L={reuse} {_kl_label(bound)}"
-    return R.RunSpec(f"{name}_seed{seed}", TASK, "riwpgpe", seed, ITERATIONS, overrides, group)
+    return RunSpec(f"{name}_seed{seed}", TASK, "riwpgpe", seed, ITERATIONS, overrides, group)
 
 
 def _bound_of(choice: dict[str, Any]) -> float:
@@ -145,26 +155,28 @@ def reuse_bound(chosen: dict[int, dict[str, Any]]) -> float:
 
 
 def _inf(v: float | str | None) -> float | None:
-    """A median as :func:`reproduce.choose` stores it (``"inf"``: never in the median)."""
+    """A median as :func:`metrics.choose <rpgpe_learner.experiments.metrics.choose>` stores it
+    (``"inf"``: never in the median)."""
     return math.inf if v == "inf" else (None if v is None else float(v))
 
 
 def plot(
     out: Path,
     peers: Path,
-    specs: dict[str, list[R.RunSpec]],
+    specs: dict[str, list[RunSpec]],
     where: dict[str, Path],
     paid: float,
     bound: dict[int, float],
 ) -> Path:
-    """The evaluation seeds' curves (:func:`reproduce._plot_columns`' layout): reuse at the
-    bound where it paid most when tuning, reuse at the tuned bounds, and the fastest arm
-    against the peers (tuned PGPE and CMA-ES read from ``peers``)."""
+    """The evaluation seeds' curves (the layout of :func:`plots.plot_columns
+    <rpgpe_learner.experiments.plots.plot_columns>`): reuse at the bound where it paid most
+    when tuning, reuse at the tuned bounds, and the fastest arm against the peers (tuned PGPE
+    and CMA-ES read from ``peers``)."""
     pgpe = float(
         json.loads((peers / "metrics.json").read_text())["pgpe_tuning"]["chosen"]["learning_rate"]
     )
     peer_specs = [
-        R.RunSpec(f"{name}_seed{s}", TASK, method, s, ITERATIONS, {}, group)
+        RunSpec(f"{name}_seed{s}", TASK, method, s, ITERATIONS, {}, group)
         for name, method, group in (
             (f"pgpe_n{N}_lr{pgpe:g}", "pgpe", f"PGPE lr {pgpe:g}"),
             (f"cmaes_n{N}", "cmaes", "CMA-ES"),
@@ -172,8 +184,8 @@ def plot(
         for s in EVAL_SEEDS
     ]
     runs = list({s.name: s for r in specs.values() for s in r}.values())
-    rows = [r for s in runs for r in R.collect(where[s.name], [s])]
-    rows += [r for s in peer_specs for r in R.collect(peers, [s])]
+    rows = [r for s in runs for r in collect(where[s.name], [s])]
+    rows += [r for s in peer_specs for r in collect(peers, [s])]
     group = {L: f"L={L} {_kl_label(bound[L])}" for L in REUSE}
     columns = [
         [f"L={L} {_kl_label(paid)}" for L in (100, 0)],
@@ -190,31 +202,33 @@ def plot(
         "thin lines; thick: median)"
     )
     return Path(
-        R._plot_columns(columns, titles, [*runs, *peer_specs], rows, title, out / "tuned_reuse.png")
+        plot_columns(columns, titles, [*runs, *peer_specs], rows, title, out / "tuned_reuse.png")
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default="results/tuned_reuse")
-    parser.add_argument("--results", default="results", help="where batch/ and batch5_peers/ are")
-    parser.add_argument("--peers", default="results/batch5_peers")
-    parser.add_argument("--workers", type=int, default=None)
-    args = parser.parse_args(argv)
-    out, results = Path(args.out), Path(args.results)
-    peers = json.loads((Path(args.peers) / "metrics.json").read_text())
+def _experiment(
+    options: Options, run: bool, say: Callable[[str], None]
+) -> tuple[dict[str, Any], list[str], Callable[[], Path]]:
+    """Its metrics, its table lines and a function drawing its figure; ``run``: run what is
+    missing (else only read)."""
+    out, results = Path(options.out), Path(options.results)
+    peers_dir = results / "batch5_peers"
+    peers = json.loads((peers_dir / "metrics.json").read_text())
     t0 = time.perf_counter()
     tuning = {
-        reuse: [spec("tune_", reuse, b, s) for b in BOUNDS for s in R.TUNING_SEEDS[TASK]]
+        reuse: [spec("tune_", reuse, b, s) for b in BOUNDS for s in TUNING_SEEDS[TASK]]
         for reuse in REUSE
     }
-    R._run_all([s for runs in tuning.values() for s in runs], out, args.workers, t0)
-    chosen = {r: R.choose(out, runs, TASK, ("max_mean_kl",)) for r, runs in tuning.items()}
+    if run:
+        run_all([s for runs in tuning.values() for s in runs], out, options.workers, t0)
+    else:
+        require_complete([s for runs in tuning.values() for s in runs], out, "tuned_reuse")
+    chosen = {r: choose(out, runs, TASK, ("max_mean_kl",)) for r, runs in tuning.items()}
     bound = {reuse: _bound_of(c) for reuse, c in chosen.items()}
     for reuse in REUSE:
-        print(f"tuned_reuse: L = {reuse}: chosen on the tuning seeds: {_kl_label(bound[reuse])}")
+        say(f"tuned_reuse: L = {reuse}: chosen on the tuning seeds: {_kl_label(bound[reuse])}")
     paid = reuse_bound(chosen)
-    print(f"tuned_reuse: where reuse paid most on the tuning seeds: {_kl_label(paid)}")
+    say(f"tuned_reuse: where reuse paid most on the tuning seeds: {_kl_label(paid)}")
     arms = {
         f"R-IW-PGPE L=100, {_kl_label(bound[100])} (tuned for L=100)": (100, bound[100]),
         f"R-IW-PGPE L=0, {_kl_label(bound[100])} (the same step control)": (0, bound[100]),
@@ -235,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
                 results / d for d in UNBOUNDED_SOURCES if (results / d / "runs" / s.name).exists()
             ]
             if not found:
-                raise SystemExit(
+                raise ValueError(
                     f"tuned_reuse: expected the unbounded run {s.name} under "
                     f"{results}/{{{','.join(UNBOUNDED_SOURCES)}}}, found none"
                 )
@@ -243,15 +257,18 @@ def main(argv: list[str] | None = None) -> int:
     todo = list(
         {s.name: s for runs in specs.values() for s in runs if where[s.name] == out}.values()
     )
-    R._run_all(todo, out, args.workers, t0)
+    if run:
+        run_all(todo, out, options.workers, t0, **engine_options(options))
+    else:
+        require_complete(todo, out, "tuned_reuse")
     per_arm: dict[str, dict[int, dict[str, Any]]] = {}
     for label, runs in specs.items():
-        per_arm[label] = {s.seed: R._run_metrics(R.collect(where[s.name], [s]), TASK) for s in runs}
+        per_arm[label] = {s.seed: run_metrics(collect(where[s.name], [s]), TASK) for s in runs}
     for label in PEER_ARMS:
         per_arm[label] = {int(k): v for k, v in peers["arms"][label].items()}
     lines = [*_tuning_table(chosen), "", *arm_table(per_arm, "0-4", SHOWN_SEEDS)]
     med = {
-        label: [R._median_inf([m[k] for m in per_seed.values()]) for k in KEYS]
+        label: [median_inf([m[k] for m in per_seed.values()]) for k in KEYS]
         for label, per_seed in per_arm.items()
     }
     labels = list(per_arm)
@@ -282,15 +299,31 @@ def main(argv: list[str] | None = None) -> int:
         "medians": med,
         "ratios": ratios,
         "sources": {name: str(p) for name, p in sorted(where.items())},
-        "tuning_run_wall_seconds": R._run_times(out, [s for r in tuning.values() for s in r]),
+        "tuning_run_wall_seconds": run_times(out, [s for r in tuning.values() for s in r]),
         "wall_seconds_this_invocation": round(time.perf_counter() - t0, 1),
     }
-    (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
-    png = plot(out, Path(args.peers), specs, where, paid, bound)
+    return doc, lines, lambda: plot(out, peers_dir, specs, where, paid, bound)
+
+
+def run(options: Options) -> dict[str, Any]:
+    doc, lines, draw = _experiment(options, True, print)
+    (Path(options.out) / "metrics.json").write_text(json.dumps(clean(doc), indent=1))
+    png = draw()
     print(f"tuned_reuse: wrote {png}")
     print("\n".join(lines))
-    return 0
+    return doc
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def report(options: Options) -> str:
+    said: list[str] = []
+    lines = _experiment(options, False, said.append)[1]
+    return "\n".join([*said, *lines]) + "\n"
+
+
+EXPERIMENT = Experiment(
+    "tuned_reuse",
+    "R-IW-PGPE's per-tell KL bound tuned at N = 5 for L = 0 and L = 100, evaluated on seeds 0-9",
+    run,
+    report,
+    fixed=True,
+)

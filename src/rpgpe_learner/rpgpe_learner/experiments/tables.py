@@ -1,21 +1,57 @@
-#!/usr/bin/env python3
-"""Markdown tables of docs/results.md from the committed ``results/*/metrics.json``.
-
-    .venv/bin/python tools/results_tables.py results/ablation_cartpole results/fig4 ...
-
-Every number of the tables in docs/results.md is printed by this script from the metrics
-that ``rpgpe reproduce`` wrote; nothing is typed in by hand.
-"""
+"""The experiments' tables (Markdown), printed from their files: every number of the tables
+in docs/results.md and docs/investigations/ comes from one of these, nothing is typed in by
+hand. :func:`grid_report` gives every table of an experiment of runs in groups (fig4, fig5,
+basketball, the ablations, the reuse comparisons) from its ``metrics.json`` and runs."""
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rpgpe_learner.experiments.metrics import collect, median_inf, run_metrics
+from rpgpe_learner.experiments.protocol import RunSpec, threshold_keys
+
+#: the per-seed criteria of the arm tables (to the two return thresholds and to a
+#: successful mean policy)
+KEYS = ("trials_to_return_250", "trials_to_return_300", "trials_to_mean_policy_success")
+
+
+def cell(values: list[float | None]) -> str:
+    median = median_inf(values)
+    shown = "never" if median is None else f"{median:g}"
+    return f"**{shown}** ({', '.join('never' if v is None else f'{v:g}' for v in values)})"
+
+
+def arm_table(
+    per_arm: dict[str, dict[int, dict[str, Any]]], name: str, seeds: list[int]
+) -> list[str]:
+    """Markdown rows: per arm, the median (and each seed) of ``KEYS`` over ``seeds`` (named
+    ``name``) and over all its seeds, and how many seeds reach / end with a successful mean
+    policy (``per_arm``: arm label -> seed -> :func:`metrics.run_metrics
+    <rpgpe_learner.experiments.metrics.run_metrics>`)."""
+    head = (
+        "| arm | seeds | "
+        + " | ".join(f"median trials to {k.replace('trials_to_', '').replace('_', ' ')}"
+                     f" (per seed)" for k in KEYS)
+        + " | seeds with a successful mean policy | ending with one |"
+    )  # fmt: skip
+    lines = [head, "|---" * (len(KEYS) + 4) + "|"]
+    for label, per_seed in per_arm.items():
+        all_seeds = sorted(per_seed)
+        for shown, chosen in ((name, seeds), (f"{all_seeds[0]}-{all_seeds[-1]}", all_seeds)):
+            ms = [per_seed[k] for k in chosen]
+            hit = sum(m["trials_to_mean_policy_success"] is not None for m in ms)
+            end = sum(bool(m["final_mean_policy_success"]) for m in ms)
+            cells = [cell([m[k] for m in ms]) for k in KEYS]
+            lines.append(
+                f"| {label} | {shown} | " + " | ".join(cells) + f" | {hit} of {len(ms)} | "
+                f"{end} of {len(ms)} |"
+            )
+    return lines
 
 
 def _t(x: Any) -> str:
@@ -190,28 +226,26 @@ def evaluations_table(d: Path) -> str:
 def all_runs_table(d: Path, task: str) -> str:
     """Every complete evaluation run on disk, grouped by name (also seeds beyond the
     experiment's ``--seeds``), with the same per-run criteria as metrics.json."""
-    from rpgpe_learner.experiments import reproduce as rep
-
     groups: dict[str, list[Any]] = {}
     for run in sorted((d / "runs").iterdir()):
         doc = json.loads((run / "summary.json").read_text())
         if run.name.startswith("tune_") or "final_mean_policy" not in doc:
             continue
         group, seed = run.name.rsplit("_seed", 1)
-        spec = rep.RunSpec(run.name, task, "x", int(seed), len(doc["iterations"]), {}, group)
+        spec = RunSpec(run.name, task, "x", int(seed), len(doc["iterations"]), {}, group)
         groups.setdefault(group, []).append(spec)
-    keys = [*rep._threshold_keys(task), "trials_to_mean_policy_success"]
+    keys = [*threshold_keys(task), "trials_to_mean_policy_success"]
     lines = [
         "| runs on disk | seeds | " + " | ".join(k.replace("trials_to_", "median trials to ")
         .replace("_", " ") for k in keys) + " |",
         "|---|---|" + "---|" * len(keys),
     ]  # fmt: skip
     for group, specs in groups.items():
-        rows = rep.collect(d, specs)
-        per = [rep._run_metrics([r for r in rows if r["run"] == s.name], task) for s in specs]
+        rows = collect(d, specs)
+        per = [run_metrics([r for r in rows if r["run"] == s.name], task) for s in specs]
         cells = []
         for k in keys:
-            med = rep._median_inf([m[k] for m in per])
+            med = median_inf([m[k] for m in per])
             seeds = ", ".join(_t(m[k]) for m in per)
             cells.append(f"**{_med(med, specs[0].iterations * 10)}** ({seeds})")
         seeds = ",".join(str(s.seed) for s in specs)
@@ -284,9 +318,9 @@ def reuse_diagnostics(d: Path) -> str:
         "| KL(rho_new, rho_old) per tell (nats) | recursions per tell |",
         "|---|---|---|---|---|",
     ]
-    for label, runs in groups.items():
+    for label, per_run in groups.items():
         cells = [
-            np.median([r[k] for r in runs])
+            np.median([r[k] for r in per_run])
             for k in ("old_data_weight", "ess_total", "kl", "recursions")
         ]
         lines.append(
@@ -323,32 +357,26 @@ def joint_spread_table(d: Path) -> str:
     return "\n".join(head + lines) + "\n\nRadians, from `runs/*/evaluation_joints.npz`."
 
 
-def main(argv: list[str]) -> int:
-    for d in argv:
-        path = Path(d) / "metrics.json"
-        m = json.loads(path.read_text())
-        cost = m.get("run_wall_seconds", {})
-        print(f"### {d}: {m['experiment']} on the {m['task']} ({m.get('variant', 'mis')})\n")
-        print(
-            f"Budget {m['budget_trials']} trials per run; {cost.get('sum_over_runs', 0):.0f} s "
-            f"of run time in total, median {cost.get('median_run', 0):.0f} s per run.\n"
-        )
-        print(group_table(m) + "\n")
-        extras = (
-            ratio_table(m),
-            tuning_table(m),
-            shots_table(m),
-            first_tell_table(Path(d), m) if m["experiment"] == "basketball" else "",
-            reuse_diagnostics(Path(d)),
-            joint_spread_table(Path(d)),
-            evaluations_table(Path(d)),
-            all_runs_table(Path(d), m["task"]) if m["experiment"] == "ablation" else "",
-        )
-        for extra in extras:
-            if extra:
-                print(extra + "\n")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+def grid_report(out: Path, label: str | None = None) -> str:
+    """Every table of the experiment in ``out`` (its ``metrics.json`` and runs), headed by
+    ``label`` (default: the folder's path)."""
+    m = json.loads((out / "metrics.json").read_text())
+    cost = m.get("run_wall_seconds", {})
+    parts = [
+        f"### {label or out}: {m['experiment']} on the {m['task']} ({m.get('variant', 'mis')})",
+        f"Budget {m['budget_trials']} trials per run; {cost.get('sum_over_runs', 0):.0f} s "
+        f"of run time in total, median {cost.get('median_run', 0):.0f} s per run.",
+        group_table(m),
+    ]
+    extras = (
+        ratio_table(m),
+        tuning_table(m),
+        shots_table(m),
+        first_tell_table(out, m) if m["experiment"] == "basketball" else "",
+        reuse_diagnostics(out),
+        joint_spread_table(out),
+        evaluations_table(out),
+        all_runs_table(out, m["task"]) if m["experiment"] == "ablation" else "",
+    )
+    parts += [extra for extra in extras if extra]
+    return "".join(p + "\n\n" for p in parts)

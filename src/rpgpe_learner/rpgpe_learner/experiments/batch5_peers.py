@@ -1,29 +1,32 @@
-"""The peers at N = 5 trials per iteration (cart-pole), for the note of `rpgpe reproduce batch`.
+"""``rpgpe reproduce batch5_peers``: the peers at N = 5 trials per iteration (cart-pole), for
+the note of `rpgpe reproduce batch` (docs/investigations/batch5_peers.md).
 
-    .venv/bin/python tools/batch5_peers.py [--out results/batch5_peers] [--workers 2]
+    .venv/bin/rpgpe reproduce batch5_peers --out results/batch5_peers [--workers 2]
 
 `rpgpe reproduce batch` found R-IW-PGPE with N = 5 and L = 0 (the default's estimator and
 step control, S = 100) the fastest setting of docs/results.md to a successful mean policy on
 seeds 0-4, but its peers ran at N = 10. This gives them N = 5 too, tuned alike: PGPE's
-learning rate on the ablation's grid and tuning seeds (100-104, :func:`reproduce.choose`'s
+learning rate on the ablation's grid and tuning seeds (100-104, :func:`metrics.choose`'s
 criterion), then on the evaluation seeds 0-9: tuned PGPE, CMA-ES with population 5, and
 R-IW-PGPE at N = 5 with L = 0 and L = 100 (seeds 0-4 of these two read from
-``--batch``, not run again; the R-IW-PGPE setting is not retuned for N = 5). The same
+``RESULTS/batch``, not run again; the R-IW-PGPE setting is not retuned for N = 5). The same
 budget of 1000 trials (200 iterations), thresholds and success criterion as the ablation.
 It changes no default.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from more_seeds import arm_table  # its table: per arm, the medians and each seed
-from rpgpe_learner.experiments import reproduce as R
+from rpgpe_learner.experiments import ablation, batch
+from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
+from rpgpe_learner.experiments.metrics import choose, clean, collect, run_metrics
+from rpgpe_learner.experiments.protocol import TUNING_SEEDS, Experiment, Options, RunSpec
+from rpgpe_learner.experiments.tables import arm_table
 
 TASK = "cartpole"
 N = 5
@@ -32,32 +35,32 @@ EVAL_SEEDS = range(10)
 BATCH_SEEDS = range(5)  # the seeds `rpgpe reproduce batch --seeds 5` ran
 
 
-def _spec(name: str, method: str, seed: int, overrides: dict[str, Any], group: str) -> R.RunSpec:
-    return R.RunSpec(
+def _spec(name: str, method: str, seed: int, overrides: dict[str, Any], group: str) -> RunSpec:
+    return RunSpec(
         f"{name}_seed{seed}", TASK, method, seed, ITERATIONS,
         {"variant": "mis", "trials": N, **overrides}, group=group,
     )  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default="results/batch5_peers")
-    parser.add_argument("--batch", default="results/batch")
-    parser.add_argument("--workers", type=int, default=None)
-    args = parser.parse_args(argv)
-    out, batch = Path(args.out), Path(args.batch)
+def _experiment(
+    options: Options, run: bool, say: Callable[[str], None]
+) -> tuple[dict[str, Any], list[str]]:
+    out, source = Path(options.out), Path(options.results) / "batch"
     t0 = time.perf_counter()
     tuning = [
         _spec(f"tune_pgpe_n{N}_lr{lr:g}", "pgpe", s, {"learning_rate": lr}, f"lr={lr:g}")
-        for lr in R.PGPE_LEARNING_RATES[TASK]
-        for s in R.TUNING_SEEDS[TASK]
+        for lr in ablation.PGPE_LEARNING_RATES[TASK]
+        for s in TUNING_SEEDS[TASK]
     ]
-    R._run_all(tuning, out, args.workers, t0)
-    chosen = R.choose(out, tuning, TASK)
+    if run:
+        run_all(tuning, out, options.workers, t0, **engine_options(options))
+    else:
+        require_complete(tuning, out, "batch5_peers")
+    chosen = choose(out, tuning, TASK)
     lr = float(chosen["chosen"]["learning_rate"])
-    print(f"batch5_peers: PGPE at N = {N}: learning rate {lr:g} chosen on the tuning seeds")
+    say(f"batch5_peers: PGPE at N = {N}: learning rate {lr:g} chosen on the tuning seeds")
     riw = {"reuse": 0, "recursions": 100}
-    arms: dict[str, list[R.RunSpec]] = {
+    arms: dict[str, list[RunSpec]] = {
         f"R-IW-PGPE N={N} L=0 S=100 (default step control)": [
             _spec(f"n{N}_L000", "riwpgpe", s, riw, "riw L0") for s in EVAL_SEEDS
         ],
@@ -76,27 +79,46 @@ def main(argv: list[str] | None = None) -> int:
     for runs in list(arms.values())[:2]:
         for s in runs:
             if s.seed in BATCH_SEEDS:
-                ref = R.plan("batch", seeds=len(BATCH_SEEDS), iterations=100)
+                ref = batch.COMPARISON.plan(seeds=len(BATCH_SEEDS), iterations=100)
                 (same,) = [r for r in ref if r.name == s.name]
                 assert same.overrides == s.overrides and same.iterations == s.iterations, s.name
     done = {s.name for runs in list(arms.values())[:2] for s in runs if s.seed in BATCH_SEEDS}
     todo = [s for runs in arms.values() for s in runs if s.name not in done]
-    R._run_all(todo, out, args.workers, t0)
+    if run:
+        run_all(todo, out, options.workers, t0, **engine_options(options))
+    else:
+        require_complete(todo, out, "batch5_peers")
     doc: dict[str, Any] = {"pgpe_tuning": chosen, "arms": {}}
     per_arm: dict[str, dict[int, dict[str, Any]]] = {}
     for label, runs in arms.items():
         per_seed = {}
         for s in runs:
-            d = batch if s.name in done else out
-            per_seed[s.seed] = R._run_metrics(R.collect(d, [s]), TASK)
+            d = source if s.name in done else out
+            per_seed[s.seed] = run_metrics(collect(d, [s]), TASK)
         doc["arms"][label] = {str(k): v for k, v in per_seed.items()}
         per_arm[label] = per_seed
     lines = arm_table(per_arm, "0-4", list(BATCH_SEEDS))
     doc["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
-    (out / "metrics.json").write_text(json.dumps(R._clean(doc), indent=1))
+    return doc, lines
+
+
+def run(options: Options) -> dict[str, Any]:
+    doc, lines = _experiment(options, True, print)
+    (Path(options.out) / "metrics.json").write_text(json.dumps(clean(doc), indent=1))
     print("\n".join(lines))
-    return 0
+    return doc
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def report(options: Options) -> str:
+    said: list[str] = []
+    lines = _experiment(options, False, said.append)[1]
+    return "\n".join([*said, *lines]) + "\n"
+
+
+EXPERIMENT = Experiment(
+    "batch5_peers",
+    "the peers at N = 5 too: PGPE retuned at N = 5, CMA-ES population 5, on seeds 0-9",
+    run,
+    report,
+    fixed=True,
+)
