@@ -29,8 +29,17 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-def test_fig4_smoke_is_fair_and_complete(tmp_path: Path) -> None:
+def test_fig4_smoke_is_fair_and_complete(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     m = reproduce.run_experiment("fig4", tmp_path, seeds=1, iterations=2, workers=2)
+    printed = capsys.readouterr().out
+    # the run prints its tables; --report prints the same from its files and writes nothing
+    files = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")}
+    tables = reproduce.report("fig4", tmp_path)
+    assert tables and printed.endswith(tables)
+    assert "| pgpe | **" in tables and "PGPE over R-IW-PGPE" in tables
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")} == files
     rows = _rows(tmp_path / "fig4.csv")
     assert len(rows) == 4 * (2 + 1)  # two iterations and the final evaluation per run
     assert (tmp_path / "fig4.png").stat().st_size > 10_000
@@ -252,3 +261,52 @@ def test_record_writes_every_episode_and_changes_no_result(
     with pytest.raises(ValueError, match=r"--record: expected room for the bags of 1 runs"):
         engine.run_all([spec], tmp_path / "full", 1, 0.0, record=True)
     assert not (tmp_path / "full" / "runs").exists()
+
+
+def test_fixed_protocols_refuse_what_they_fix_and_report_needs_a_complete_experiment(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rpgpe_learner import cli
+
+    for extra in (["--seeds", "3"], ["--iterations", "20"], ["--variant", "paper"]):
+        code = cli.main(["reproduce", "wide_tuning", "--out", str(tmp_path / "w"), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and "fixed by its protocol" in err, err
+        assert extra[0] in err
+    assert not (tmp_path / "w").exists()  # refused before anything ran or was written
+    code = cli.main(["reproduce", "fig5", "--out", str(tmp_path / "none"), "--report"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "metrics.json" not in err, err
+    (tmp_path / "empty").mkdir()
+    code = cli.main(["reproduce", "more_seeds", "--out", str(tmp_path / "empty"), "--report"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "missing or incomplete" in err, err
+    assert list((tmp_path / "empty").iterdir()) == []
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(
+    ("experiment", "folder", "page"),
+    [
+        ("fig4", "fig4", "fig4"),
+        ("fig5", "fig5_paper", "fig5"),
+        ("dims", "dims", "dims"),
+        ("batch", "batch", "batch"),
+        ("wide_tuning", "wide_tuning", "wide_tuning"),
+        ("more_seeds", "more_seeds", "more_seeds"),
+        ("batch5_peers", "batch5_peers", "batch5_peers"),
+    ],
+)
+def test_the_published_tables_are_what_the_committed_files_give(
+    experiment: str, folder: str, page: str
+) -> None:
+    """Every table row that --report prints from results/<folder> is on its page of
+    docs/investigations/ as printed: a changed result or a hand-edited number fails here."""
+    tables = reproduce.report(experiment, ROOT / "results" / folder, results=ROOT / "results")
+    text = (ROOT / "docs" / "investigations" / f"{page}.md").read_text()
+    rows = [line for line in tables.splitlines() if line.startswith("| ")]
+    assert rows, tables
+    missing = [row for row in rows if row not in text]
+    assert not missing, f"docs/investigations/{page}.md lacks rows of {folder}: {missing[:3]}"
