@@ -101,8 +101,10 @@ def test_the_default_splits_basketball_batches_only(tmp_path: Path) -> None:
     the basketball's rendering costs per shot: the usable CPUs."""
     from rpgpe_learner.runtime.workers import default_workers
 
+    from rpgpe_learner import commands
+
     args = cli.build_parser().parse_args(["learn"])
-    assert cli._workers(args, "cartpole") == 1
-    assert cli._workers(args, "basketball") == default_workers()
+    assert commands._workers(args, "cartpole") == 1
+    assert commands._workers(args, "basketball") == default_workers()
     args = cli.build_parser().parse_args(["learn", "--workers", "3"])
-    assert cli._workers(args, "cartpole") == 3
+    assert commands._workers(args, "cartpole") == 3
