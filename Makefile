@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 BIN := $(VENV)/bin
-PKGS := rpgpe_learner robot_sim_bridge psmove_bridge ball_tracker
+PKGS := rpgpe_common rpgpe_learner robot_sim_bridge psmove_bridge ball_tracker
 PKG_SRC := $(shell find src -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name 'setup.cfg' | sort)
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
@@ -19,7 +19,8 @@ REPRO_ARGS ?=
 .PHONY: venv build run test lint typecheck pytest bench reproduce clean
 
 venv: $(VENV)/.installed
-$(VENV)/.installed: requirements.txt
+# each package's setup.py too: a package added to PKGS is installed into an existing venv
+$(VENV)/.installed: requirements.txt $(addsuffix /setup.py,$(addprefix src/,$(PKGS)))
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet pip==26.3
 	$(PY) -m pip install --quiet -r requirements.txt

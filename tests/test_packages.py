@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-PACKAGES = ("rpgpe_learner", "robot_sim_bridge", "psmove_bridge", "ball_tracker")
+PACKAGES = ("rpgpe_learner", "robot_sim_bridge", "psmove_bridge", "ball_tracker", "rpgpe_common")
 ROS_MODULES = {
     "rclpy", "std_msgs", "std_srvs", "sensor_msgs", "geometry_msgs", "trajectory_msgs",
     "rosgraph_msgs", "diagnostic_msgs", "ament_index_python", "rcl_interfaces",

@@ -45,7 +45,7 @@ def new_domain() -> int:
     """A ROS domain per run (41..80), apart from the other test files' domains (all within
     0..101, the domains that are safe on Linux): test_nodes 1..30, test_player 31..40,
     test_liveliness 83, test_foreign_publishers 84, test_fuzz 85, test_domains 86..87,
-    test_hardware_profile 91..100."""
+    test_node_common 88..89, test_hardware_profile 91..100."""
     return 41 + (os.getpid() + next(_offsets)) % 40
 
 

@@ -1,0 +1,1 @@
+"""What the project's ROS nodes share (:mod:`rpgpe_common.node`); no node logic."""
