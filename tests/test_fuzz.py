@@ -92,14 +92,14 @@ def test_bridge_never_lets_a_bad_imu_into_the_cartpole(bridge: Any, stream: list
     out = _Capture()
     bridge.pub = out
     for sec, nanosec, w in stream:
-        dropped, before = bridge.dropped, len(out.sent)
+        dropped, before = bridge.drop.count, len(out.sent)
         bridge.on_imu(_imu(sec, nanosec, w))
         assert np.all(np.isfinite(bridge.cartpole.state))
         used = len(out.sent) - before
         stamp = sec * 10**9 + nanosec
         # each message: integrated (one state published), dropped (counted) or, stamped 0,
         # the reset's state that has no step to take
-        assert used + (bridge.dropped - dropped) == (0 if stamp == 0 else 1)
+        assert used + (bridge.drop.count - dropped) == (0 if stamp == 0 else 1)
     for m in out.sent:
         assert all(math.isfinite(v) for v in (*m.position, *m.velocity, *m.effort))
         assert abs(m.effort[0]) <= bridge.params.force_limit
@@ -110,13 +110,13 @@ def test_one_future_stamp_does_not_block_the_stream(bridge: Any) -> None:
 
     bridge.on_reset(Trigger.Request(), Trigger.Response())
     now = bridge.get_clock().now().nanoseconds
-    dropped = bridge.dropped
+    dropped = bridge.drop.count
     bridge.on_imu(_imu((now // 10**9) + 3600, 0, (0.0, 1.0, 0.0)))  # an hour ahead
-    assert bridge.dropped == dropped + 1
+    assert bridge.drop.count == dropped + 1
     out = _Capture()
     bridge.pub = out
     bridge.on_imu(_imu(now // 10**9, now % 10**9, (0.0, 1.0, 0.0)))
-    assert len(out.sent) == 1 and bridge.dropped == dropped + 1
+    assert len(out.sent) == 1 and bridge.drop.count == dropped + 1
 
 
 # ------------------------------------------------------------------------- sim_node
@@ -187,7 +187,7 @@ def test_sim_node_never_lets_a_bad_command_into_the_simulator(sim: Any, command:
         )
     if not now:
         msg.header.stamp.sec = 7
-    dropped = sim.dropped
+    dropped = sim.drop.count
     sim.on_command(msg)
     q_des, qd_des = sim.sim.targets()
     assert np.all(np.isfinite(q_des)) and np.all(np.isfinite(qd_des))
@@ -195,8 +195,8 @@ def test_sim_node_never_lets_a_bad_command_into_the_simulator(sim: Any, command:
     lo, hi = sim.sim.batch.q_min - sim.tol, sim.sim.batch.q_max + sim.tol
     assert np.all(q_des >= lo) and np.all(q_des <= hi)
     assert np.all(np.abs(qd_des) <= sim.max_velocity)
-    accepted = sim.dropped == dropped
-    assert accepted or sim.dropped == dropped + 1  # used, or dropped and counted once
+    accepted = sim.drop.count == dropped
+    assert accepted or sim.drop.count == dropped + 1  # used, or dropped and counted once
     values = [v for q, qd, _ in points for v in (*q, *qd)]
     if not all(math.isfinite(v) for v in values):
         assert not accepted  # never used, never passed on silently: dropped and counted
@@ -227,15 +227,15 @@ def test_sim_node_takes_only_acks_of_published_frames(
     sim.on_reset(Trigger.Request(), Trigger.Response())
     sim.last_frame_ns = last_frame_ns  # as if the frames up to it were published
     for sec, nanosec in acks:
-        before, dropped = sim.acked_ns, sim.dropped
+        before, dropped = sim.acked_ns, sim.drop.count
         msg = Header()
         msg.stamp.sec, msg.stamp.nanosec = sec, nanosec
         sim.on_ack(msg)
         t_ns = sec * 1_000_000_000 + nanosec
         if t_ns > last_frame_ns:
-            assert sim.dropped == dropped + 1 and sim.acked_ns == before
+            assert sim.drop.count == dropped + 1 and sim.acked_ns == before
         else:
-            assert sim.dropped == dropped and sim.acked_ns == max(before, t_ns)
+            assert sim.drop.count == dropped and sim.acked_ns == max(before, t_ns)
         assert sim.acked_ns <= last_frame_ns
 
 
@@ -280,17 +280,17 @@ def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> N
                 assert sim.estopped == stopped
                 continue
             held = [a.copy() for a in sim.sim.targets()]
-            dropped = sim.dropped
+            dropped = sim.drop.count
             msg = JointTrajectory(joint_names=["r_elbow"])
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(sim.k * 2_000_000, 10**9)
             msg.points.append(JointTrajectoryPoint(positions=[1.0 + value], velocities=[0.0]))
             sim.on_command(msg)
             if stopped:
-                assert sim.dropped == dropped + 1
+                assert sim.drop.count == dropped + 1
                 for a, b in zip(sim.sim.targets(), held, strict=True):
                     assert np.array_equal(a, b)
             else:
-                assert sim.dropped == dropped, "a valid command was refused after the release"
+                assert sim.drop.count == dropped, "a valid command was refused after the release"
         assert [m.data for m in announced.sent] == expected_announcements
     finally:
         sim.pub_estopped = real
@@ -415,7 +415,7 @@ def test_tracker_never_raises_and_publishes_only_finite_positions(
     tracker.pub_pos, tracker.pub_ack = positions, acks
     waiting: list[dict[int, Any]] = [{}, {}]  # the specs of the frames the node keeps
     for side, spec in stream:
-        pending, dropped, ack = len(tracker.pending[1 - side]), tracker.dropped, len(acks.sent)
+        pending, dropped, ack = len(tracker.pending[1 - side]), tracker.drop.count, len(acks.sent)
         stamp = spec[-1]
         matched = stamp in tracker.pending[1 - side]
         other = waiting[1 - side].pop(stamp, None) if matched else None
@@ -426,9 +426,9 @@ def test_tracker_never_raises_and_publishes_only_finite_positions(
             assert len(acks.sent) == ack + 1 and len(tracker.pending[1 - side]) == pending - 1
             bad = [s for s in (spec, other) if s is not None and (s[:3] != ((320, 240), "rgb8", 0))]
             if bad:  # a frame of another size, encoding or length: never used
-                assert tracker.dropped == dropped + 1
+                assert tracker.drop.count == dropped + 1
         else:
-            assert len(acks.sent) == ack and tracker.dropped == dropped
+            assert len(acks.sent) == ack and tracker.drop.count == dropped
         assert all(len(p) <= tracker.max_pending for p in tracker.pending)
     for pt in positions.sent:
         assert all(math.isfinite(v) for v in (pt.point.x, pt.point.y, pt.point.z))

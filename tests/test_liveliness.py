@@ -86,9 +86,7 @@ def test_a_node_whose_callbacks_stop_is_reported_hung_within_the_lease(
 
 
 def test_the_nodes_and_the_learner_agree_on_the_lease() -> None:
-    from ball_tracker.tracker_node import HEARTBEAT_LEASE as TRACKER
-    from psmove_bridge.bridge_node import HEARTBEAT_LEASE as BRIDGE
-    from robot_sim_bridge.sim_node import HEARTBEAT_LEASE as SIM
+    from rpgpe_common.node import HEARTBEAT_LEASE as NODES  # sim, bridge and tracker nodes
 
     # a subscriber's lease shorter than its publisher's would make them incompatible
-    assert SIM == BRIDGE == TRACKER == HEARTBEAT_LEASE
+    assert NODES == HEARTBEAT_LEASE

@@ -19,25 +19,25 @@ from __future__ import annotations
 
 import functools
 import math
-import re
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 import yaml
 from geometry_msgs.msg import PointStamped, PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.clock import Clock as RosClock
-from rclpy.clock import ClockType
-from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile
+from rclpy.qos import QoSProfile
+from rpgpe_common.node import (
+    Bounds,
+    DropCounter,
+    config_rows,
+    declare_read_only,
+    latched_qos,
+    run_node,
+    start_heartbeat,
+)
 from sensor_msgs.msg import CameraInfo, Image
-from std_msgs.msg import Empty, Header, UInt32
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from ball_tracker.stereo import BallTracker
@@ -67,78 +67,37 @@ def pose_matrix(msg: PoseStamped) -> np.ndarray:
     return T
 
 
-def yaml_comments(path: Path) -> dict[str, str]:
-    """The comment of each key of a params file (inline, else the block right above it;
-    the first where a key repeats), used as the parameter's description."""
-    out: dict[str, str] = {}
-    above: list[str] = []  # a comment block right above a key describes it too
-    for line in path.read_text().splitlines():
-        text = line.strip()
-        if text.startswith("#"):
-            above.append(text.lstrip("# "))
-            continue
-        m = re.match(r"([A-Za-z_]\w*):[^#]*(?:#\s*(\S.*))?$", text)
-        if m and (m.group(2) or above):
-            out.setdefault(m.group(1), (m.group(2) or " ".join(above)).strip())
-        above = []
-    return out
-
-
-def read_only(
-    description: str, value: Any = None, bounds: tuple[float, float] | None = None
-) -> ParameterDescriptor:
-    """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
-    file; a change on the running node is refused (rclpy names the read-only parameter).
-    ``bounds`` (inclusive) become the descriptor's range, which ``ros2 param describe``
-    shows and rclpy enforces on the value given at start-up."""
-    d = ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
-    if bounds is not None and isinstance(value, int) and not isinstance(value, bool):
-        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
-    elif bounds is not None:
-        d.floating_point_range = [
-            FloatingPointRange(from_value=float(bounds[0]), to_value=float(bounds[1]))
-        ]
-    return d
-
-
 _BIG = 1e9
 #: declared ranges of the tracker's scalar keys (BallTracker checks them too)
-CORE_BOUNDS: dict[str, tuple[float, float]] = {
+CORE_BOUNDS: dict[str, Bounds] = {
     "min_area": (0, 10**8), "plane_height": (-_BIG, _BIG), "min_points": (3, 10**6),
     "outlier_threshold": (0.0, _BIG), "outlier_sigma": (0.0, _BIG),
     "max_epipolar_error": (0.0, _BIG), "points_below": (1, 10**6),
     "flight_tolerance": (0.0, _BIG),
 }  # fmt: skip
 
-
-#: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
-HEARTBEAT_LEASE = 1.0
+#: tracker_node's node-level parameters ``ros.<key>``: (key, default, description)
+#: (docs/ros_protocol.md)
+ROS_PARAMETERS: tuple[tuple[str, Any, str], ...] = (
+    ("image_qos_depth", 200, "depth of the image topics (reliable)"),
+    ("max_pending", 50, "unmatched left/right frames kept"),
+)
 
 
 class TrackerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tracker_node", **kwargs)
         defaults = {k: v for k, v in core_defaults().items() if not isinstance(v, dict)}
-        notes = yaml_comments(CONFIG_FILE)
-        for key, value in defaults.items():
-            what = notes.get(key, "config/tracker_node.yaml")
-            self.declare_parameter(key, value, read_only(what, value, CORE_BOUNDS.get(key)))
-        for key, value, what in (  # node-level keys (docs/ros_protocol.md)
-            [
-                ("image_qos_depth", 200, "depth of the image topics (reliable)"),
-                ("max_pending", 50, "unmatched left/right frames kept"),
-            ]
-        ):
-            self.declare_parameter(f"ros.{key}", value, read_only(what))
+        params = declare_read_only(self, config_rows(defaults, CONFIG_FILE, CORE_BOUNDS))
+        declare_read_only(self, ROS_PARAMETERS, prefix="ros.")
         for key in ("image_qos_depth", "max_pending"):
             v = self.get_parameter(f"ros.{key}").value
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"ros.{key}: expected an integer >= 1, got {v!r}")
-        params = {k: self.get_parameter(k).value for k in defaults}
         self.tracker = BallTracker.from_params(params)
         self.max_pending = int(self.get_parameter("ros.max_pending").value)
         img_qos = QoSProfile(depth=int(self.get_parameter("ros.image_qos_depth").value))
-        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = latched_qos()
         self.P: list[np.ndarray | None] = [None, None]
         self.size: tuple[int, int] | None = None
         self.pending: list[dict[int, Image]] = [{}, {}]
@@ -157,26 +116,11 @@ class TrackerNode(Node):
         self.pub_pos = self.create_publisher(PointStamped, "ball/position", img_qos)
         self.pub_cross = self.create_publisher(PointStamped, "ball/crossing", latched)
         self.pub_ack = self.create_publisher(Header, "ball/frame_ack", img_qos)
-        self.pub_dropped = self.create_publisher(UInt32, "ball/dropped", latched)
+        self.drop = DropCounter(self, "ball/dropped")
         self.create_service(Trigger, "ball/reset", self.on_reset)
-        self.dropped = 0
         self.crossing_sent = False
         self.T_world_left: np.ndarray | None = None
-        self.pub_dropped.publish(UInt32(data=0))
-        # liveliness (docs/ros_protocol.md): a heartbeat on ~/heartbeat from this node's own
-        # executor, MANUAL_BY_TOPIC with a HEARTBEAT_LEASE lease: a node whose callbacks hang
-        # (a deadlock, a stop) loses its liveliness at the learner within the lease
-        hb_qos = QoSProfile(
-            depth=1,
-            liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
-            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
-        )
-        self.pub_heartbeat = self.create_publisher(Empty, "~/heartbeat", hb_qos)
-        self.create_timer(
-            HEARTBEAT_LEASE / 4,
-            lambda: self.pub_heartbeat.publish(Empty()),
-            clock=RosClock(clock_type=ClockType.STEADY_TIME),
-        )
+        self.pub_heartbeat = start_heartbeat(self)
         self.get_logger().info("tracker_node ready")
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -268,39 +212,9 @@ class TrackerNode(Node):
         self.pub_cross.publish(pt)
         self.crossing_sent = True
 
-    def drop(self, why: str) -> None:
-        self.dropped += 1
-        self.pub_dropped.publish(UInt32(data=self.dropped))
-        self.get_logger().warning(
-            f"dropped message #{self.dropped}: {why}", throttle_duration_sec=1.0
-        )
-
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    from rclpy.experimental import EventsExecutor
-
-    node = None
-    code = 0
-    try:
-        try:
-            node = TrackerNode()
-        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
-            print(f"tracker_node: error: {exc}", file=sys.stderr)
-            code = 2
-            return
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
-            executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if code:
-            sys.exit(code)
+    run_node("tracker_node", TrackerNode, args)
 
 
 if __name__ == "__main__":

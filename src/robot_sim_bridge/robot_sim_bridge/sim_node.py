@@ -17,33 +17,28 @@ from __future__ import annotations
 
 import bisect
 import math
-import re
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    LivelinessPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
+from rpgpe_common.node import (
+    Bounds,
+    DropCounter,
+    config_rows,
+    declare_read_only,
+    latched_qos,
+    run_node,
+    start_heartbeat,
+)
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
-from std_msgs.msg import Bool, Empty, Header, String, UInt32
+from std_msgs.msg import Bool, Header, String
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -63,51 +58,15 @@ def to_ns(stamp: Time) -> int:
     return int(stamp.sec) * NS + int(stamp.nanosec)
 
 
-def yaml_comments(path: Path) -> dict[str, str]:
-    """The comment of each key of a params file (inline, else the block right above it;
-    the first where a key repeats), used as the parameter's description."""
-    out: dict[str, str] = {}
-    above: list[str] = []  # a comment block right above a key describes it too
-    for line in path.read_text().splitlines():
-        text = line.strip()
-        if text.startswith("#"):
-            above.append(text.lstrip("# "))
-            continue
-        m = re.match(r"([A-Za-z_]\w*):[^#]*(?:#\s*(\S.*))?$", text)
-        if m and (m.group(2) or above):
-            out.setdefault(m.group(1), (m.group(2) or " ".join(above)).strip())
-        above = []
-    return out
-
-
-def read_only(
-    description: str, value: Any = None, bounds: tuple[float, float] | None = None
-) -> ParameterDescriptor:
-    """Every parameter is read once at start-up: set it with ``--ros-args -p`` or a params
-    file; a change on the running node is refused (rclpy names the read-only parameter).
-    ``bounds`` (inclusive) become the descriptor's range, which ``ros2 param describe``
-    shows and rclpy enforces on the value given at start-up."""
-    d = ParameterDescriptor(description=f"{description} (read at start-up)", read_only=True)
-    if bounds is not None and isinstance(value, bool):
-        raise TypeError("bounds: expected a numeric parameter, got a bool")
-    if bounds is not None and isinstance(value, int):
-        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]))]
-    elif bounds is not None:
-        d.floating_point_range = [
-            FloatingPointRange(from_value=float(bounds[0]), to_value=float(bounds[1]))
-        ]
-    return d
-
-
 _BIG = 1e9
 #: declared ranges of the simulator's scalar keys (CBiSim checks them too)
-CORE_BOUNDS: dict[str, tuple[float, float]] = {
+CORE_BOUNDS: dict[str, Bounds] = {
     "settle_time": (0.0, _BIG), "camera_width": (1, 8192), "camera_height": (1, 8192),
     "camera_rate_hz": (1e-9, 10000.0),
 }  # fmt: skip
 #: sim_node's node-level parameters ``ros.<key>``: (key, default, description, bounds)
 #: (docs/ros_protocol.md; launch/sim_node.launch.xml passes some of them)
-ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
+ROS_PARAMETERS: tuple[tuple[str, Any, str, Bounds | None], ...] = (
     ("mode", "lockstep", "lockstep | realtime", None),
     ("qos_depth", 1, "depth of the per-step topics (reliable)", (1, 100000)),
     ("image_qos_depth", 200, "depth of the image topics (reliable)", (1, 100000)),
@@ -153,21 +112,12 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, tuple[float, float] | None], ...] = (
 COMMANDERS_MAX_AGE = 0.2
 
 
-#: s: liveliness lease of the node's ~/heartbeat (the learner's HEARTBEAT_LEASE is the same)
-HEARTBEAT_LEASE = 1.0
-
-
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_node", **kwargs)
-        defaults = core.load_params()
-        notes = yaml_comments(core.CONFIG_FILE)
-        for key, value in defaults.items():  # the core's keys, defaults from config/
-            what = notes.get(key, "config/sim_node.yaml")
-            self.declare_parameter(key, value, read_only(what, value, CORE_BOUNDS.get(key)))
-        for key, value, what, bounds in ROS_PARAMETERS:
-            self.declare_parameter(f"ros.{key}", value, read_only(what, value, bounds))
-        p = {k: self.get_parameter(k).value for k in defaults}
+        # the core's keys, defaults from config/, then the node's own
+        p = declare_read_only(self, config_rows(core.load_params(), core.CONFIG_FILE, CORE_BOUNDS))
+        declare_read_only(self, ROS_PARAMETERS, prefix="ros.")
         self.mode = self.get_parameter("ros.mode").value
         if self.mode not in ("lockstep", "realtime"):
             raise ValueError(f"ros.mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
@@ -187,16 +137,11 @@ class SimNode(Node):
 
         qos = QoSProfile(depth=int(self.get_parameter("ros.qos_depth").value))
         img_qos = QoSProfile(depth=int(self.get_parameter("ros.image_qos_depth").value))
-        latched = QoSProfile(
-            depth=1,
-            history=HistoryPolicy.KEEP_LAST,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        latched = latched_qos()
         self.pub_js = self.create_publisher(JointState, "joint_states", qos)
         self.pub_imu = self.create_publisher(Imu, "psmove/imu", qos)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos)
-        self.pub_dropped = self.create_publisher(UInt32, "sim/dropped", latched)
+        self.drop = DropCounter(self, "sim/dropped")
         self.pub_done = self.create_publisher(Header, "sim/trial_done", latched)
         self.sub_cmd = self.create_subscription(
             JointTrajectory, "joint_commands", self.on_command, qos
@@ -227,7 +172,6 @@ class SimNode(Node):
             self.rig = self.sim.stereo_rig()
             self._init_cameras(img_qos, latched)
             self.create_subscription(Header, "ball/frame_ack", self.on_ack, img_qos)
-        self.dropped = 0
         self.plan: JointTrajectory | None = None  # a multi-point trajectory being executed
         self.js = JointState(name=list(core.JOINT_NAMES))
         self.imu = Imu(header=Header(frame_id="psmove"))
@@ -243,21 +187,7 @@ class SimNode(Node):
             self.create_timer(core.CONTROL_PERIOD, self.on_tick, clock=steady)
         elif self.rig is not None:
             self.create_timer(0.1, self.on_ack_watchdog, clock=steady)
-        # liveliness (docs/ros_protocol.md): a heartbeat on ~/heartbeat from this node's own
-        # executor, MANUAL_BY_TOPIC with a HEARTBEAT_LEASE lease: a node whose callbacks hang
-        # (a deadlock, a stop) loses its liveliness at the learner within the lease
-        hb_qos = QoSProfile(
-            depth=1,
-            liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
-            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
-        )
-        self.pub_heartbeat = self.create_publisher(Empty, "~/heartbeat", hb_qos)
-        self.create_timer(
-            HEARTBEAT_LEASE / 4,
-            lambda: self.pub_heartbeat.publish(Empty()),
-            clock=RosClock(clock_type=ClockType.STEADY_TIME),
-        )
-        self.pub_dropped.publish(UInt32(data=0))
+        self.pub_heartbeat = start_heartbeat(self)
         self.get_logger().info(
             f"sim_node ready: scene {p['scene']}, mode {self.mode}, "
             f"{'cameras' if self.rig else 'no cameras'}"
@@ -348,7 +278,7 @@ class SimNode(Node):
         self._reset_state()
         self.publish_state()
         response.success = True
-        response.message = f"reset: t = 0, home posture, {self.dropped} dropped so far"
+        response.message = f"reset: t = 0, home posture, {self.drop.count} dropped so far"
         return response
 
     def on_estop(self, msg: Bool) -> None:
@@ -624,39 +554,9 @@ class SimNode(Node):
                 )
         return None
 
-    def drop(self, why: str) -> None:
-        self.dropped += 1
-        self.pub_dropped.publish(UInt32(data=self.dropped))
-        self.get_logger().warning(
-            f"dropped message #{self.dropped}: {why}", throttle_duration_sec=1.0
-        )
-
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
-
-    node = None
-    code = 0
-    try:
-        try:
-            node = SimNode()
-        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
-            print(f"sim_node: error: {exc}", file=sys.stderr)
-            code = 2
-            return
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
-            executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if code:
-            sys.exit(code)
+    run_node("sim_node", SimNode, args)
 
 
 if __name__ == "__main__":
