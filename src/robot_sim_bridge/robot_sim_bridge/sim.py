@@ -17,13 +17,16 @@ No rclpy here: this module is used by the ROS node (one robot) and by the in-pro
   stored, pre-settled MuJoCo integration state, so it is exact and cheap.
 
 Everything is deterministic: a batch gives bit-identical results to a loop of single robots.
+
+The model's constants and loading are in :mod:`robot_sim_bridge.robot_model`, the stereo
+pair's rendering in :mod:`robot_sim_bridge.rendering`, the basketball arm motions in
+:mod:`robot_sim_bridge.trajectories`; their names are importable from here too
+(``from robot_sim_bridge import sim``, then ``sim.JOINT_NAMES``, ``sim.StereoRig``, ...).
 """
 
 from __future__ import annotations
 
-import copy
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,70 +36,67 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from robot_sim_bridge import cameras
-
-FloatArray = NDArray[np.float64]
-
-PACKAGE_DIR = Path(__file__).resolve().parent
-MODELS_DIR = PACKAGE_DIR / "models"
-CONFIG_FILE = PACKAGE_DIR / "config" / "sim_node.yaml"
-
-#: Scene name -> model file in :data:`MODELS_DIR`.
-SCENES: dict[str, str] = {"cartpole": "cbi_cartpole.xml", "basketball": "cbi_basketball.xml"}
-
-CONTROL_PERIOD = 0.002  # s, docs/CONVENTIONS.md
-
-JOINT_NAMES: tuple[str, ...] = (
-    "torso_yaw",
-    "l_shoulder_pitch",
-    "l_shoulder_roll",
-    "l_shoulder_yaw",
-    "l_elbow",
-    "l_wrist_yaw",
-    "l_wrist_pitch",
-    "l_wrist_roll",
-    "r_shoulder_pitch",
-    "r_shoulder_roll",
-    "r_shoulder_yaw",
-    "r_elbow",
-    "r_wrist_yaw",
-    "r_wrist_pitch",
-    "r_wrist_roll",
+from robot_sim_bridge.rendering import RenderingUnavailable, StereoRig
+from robot_sim_bridge.robot_model import (
+    BALL_BODY,
+    BASKETBALL_JOINTS,
+    CARTPOLE_JOINTS,
+    CONFIG_FILE,
+    CONTROL_PERIOD,
+    CUP_SEAT_SITE,
+    GYRO_SENSOR,
+    HOME_POSTURE,
+    JOINT_NAMES,
+    MODELS_DIR,
+    NJ,
+    PACKAGE_DIR,
+    PSMOVE_PITCH_AXIS,
+    SCENES,
+    VELOCITY_LIMITS,
+    FloatArray,
+    ModelFileError,
+    joint_indices,
+    load_model,
+    load_params,
+    model_path,
 )
-NJ = len(JOINT_NAMES)
-CARTPOLE_JOINTS: tuple[str, ...] = JOINT_NAMES[:5]
-BASKETBALL_JOINTS: tuple[str, ...] = JOINT_NAMES[8:]
-
-#: Home posture (rad), in :data:`JOINT_NAMES` order. Left arm: PS Move upright in front of the
-#: body. Right arm: cup level (tilted 11 deg back), its seat at about (0.12, 0.32, 1.06) m.
-HOME_POSTURE: FloatArray = np.array(
-    [0.0, 0.3, 0.1, 0.0, 1.3, 0.0, 0.0, 0.0, 0.18, -0.19, -0.12, 0.97, -1.33, 0.63, 0.0]
+from robot_sim_bridge.trajectories import (
+    BASKETBALL_DURATION,
+    nominal_basketball_trajectory,
+    smooth_step,
+    throw_trajectory,
 )
 
-#: Joint speed limits (rad/s) used to judge trajectories (not enforced by the physics).
-VELOCITY_LIMITS: FloatArray = np.array(
-    [3.0, 8.0, 8.0, 8.0, 10.0, 12.0, 12.0, 12.0, 8.0, 8.0, 8.0, 10.0, 12.0, 12.0, 12.0]
-)
+__all__ = [
+    "BASKETBALL_DURATION",
+    "BASKETBALL_JOINTS",
+    "CARTPOLE_JOINTS",
+    "CONFIG_FILE",
+    "CONTROL_PERIOD",
+    "HOME_POSTURE",
+    "JOINT_NAMES",
+    "MODELS_DIR",
+    "NJ",
+    "PACKAGE_DIR",
+    "PSMOVE_PITCH_AXIS",
+    "SCENES",
+    "VELOCITY_LIMITS",
+    "CBiSim",
+    "CBiSimBatch",
+    "CommandReport",
+    "ModelFileError",
+    "RenderingUnavailable",
+    "StereoRig",
+    "joint_indices",
+    "load_model",
+    "load_params",
+    "model_path",
+    "nominal_basketball_trajectory",
+    "smooth_step",
+    "throw_trajectory",
+]
 
-#: Index of the pitch component in :meth:`CBiSimBatch.psmove_angular_velocity`. The PS Move
-#: frame: x along the long axis towards the sphere, z out of the button face, y = z cross x;
-#: pitch is the rotation about y. At the home posture y points along world -x, so elbow or
-#: shoulder flexion of the left arm gives a negative pitch rate.
-PSMOVE_PITCH_AXIS = 1
-
-_GYRO_SENSOR = "psmove_gyro"
-_BALL_BODY = "ball"
-_CUP_SEAT_SITE = "r_cup_seat"
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
-
-
-class RenderingUnavailable(RuntimeError):
-    """No OpenGL backend could create an off-screen renderer (what to install is in the
-    message)."""
-
-
-class ModelFileError(ValueError):
-    """A model file is missing, unreadable, malformed or lacks what the simulator needs."""
 
 
 @dataclass(frozen=True)
@@ -119,84 +119,6 @@ class CommandReport:
         return self.accepted and not self.clamped
 
 
-def model_path(scene: str = "cartpole", model_file: str | Path = "") -> Path:
-    """The model file to load: ``model_file`` if given (relative paths are looked up in
-    :data:`MODELS_DIR` first), else the scene's default file."""
-    if scene not in SCENES:
-        raise ValueError(f"scene: expected one of {sorted(SCENES)}, got {scene!r}")
-    if not str(model_file):
-        return MODELS_DIR / SCENES[scene]
-    p = Path(model_file)
-    if not p.is_absolute() and not p.exists() and (MODELS_DIR / p).exists():
-        return MODELS_DIR / p
-    return p
-
-
-def load_model(path: str | Path) -> mujoco.MjModel:
-    """Compile an MJCF file and check it has the 15 joints/actuators and the PS Move gyro.
-
-    Raises :class:`ModelFileError` naming the path and what was wrong.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise ModelFileError(
-            f"model_file: expected an existing MJCF file, got {str(p)!r} (not found)"
-        )
-    try:
-        model = mujoco.MjModel.from_xml_path(str(p))
-    except Exception as exc:  # mujoco raises ValueError with the parser's message
-        raise ModelFileError(
-            f"model_file: expected a valid MJCF model, got {str(p)!r}: {exc}"
-        ) from exc
-    for kind, obj in (
-        ("joint", mujoco.mjtObj.mjOBJ_JOINT),
-        ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR),
-    ):
-        missing = [n for n in JOINT_NAMES if mujoco.mj_name2id(model, obj, n) < 0]
-        if missing:
-            raise ModelFileError(
-                f"model_file: expected a {kind} for each of JOINT_NAMES in {str(p)!r}, "
-                f"missing {missing}"
-            )
-    for i, name in enumerate(JOINT_NAMES):
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        aid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
-        if (
-            model.jnt_qposadr[jid] != i
-            or model.jnt_dofadr[jid] != i
-            or aid != i
-            or model.actuator_trnid[i, 0] != jid
-        ):
-            raise ModelFileError(
-                f"model_file: expected joint and actuator {name!r} at index {i} in {str(p)!r}"
-                " (robot bodies first, joints and actuators in JOINT_NAMES order)"
-            )
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, _GYRO_SENSOR) < 0:
-        raise ModelFileError(f"model_file: expected a gyro sensor {_GYRO_SENSOR!r} in {str(p)!r}")
-    steps = CONTROL_PERIOD / model.opt.timestep
-    if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-        raise ModelFileError(
-            f"model_file: expected a timestep dividing {CONTROL_PERIOD} s, "
-            f"got {model.opt.timestep} in {str(p)!r}"
-        )
-    return model
-
-
-def load_params(path: str | Path = CONFIG_FILE, node: str = "sim_node") -> dict[str, Any]:
-    """The ``ros__parameters`` of ``node`` in a ROS params file (default: config/sim_node.yaml)."""
-    import yaml
-
-    with open(path, encoding="utf-8") as f:
-        doc = yaml.safe_load(f)
-    try:
-        params = doc[node]["ros__parameters"]
-    except (KeyError, TypeError) as exc:
-        raise ValueError(
-            f"path: expected a params file with '{node}: ros__parameters:', got {str(path)!r}"
-        ) from exc
-    return dict(params)
-
-
 def _as_gains(value: Sequence[float] | None, default: FloatArray, name: str) -> FloatArray:
     if value is None:
         return default.copy()
@@ -206,20 +128,6 @@ def _as_gains(value: Sequence[float] | None, default: FloatArray, name: str) -> 
             f"{name}: expected {NJ} positive finite gains, got {list(np.ravel(value))}"
         )
     return g
-
-
-def joint_indices(joints: Sequence[str] | None) -> NDArray[np.intp]:
-    """Indices into :data:`JOINT_NAMES` of ``joints`` (all 15 if None)."""
-    if joints is None:
-        return np.arange(NJ)
-    idx = []
-    for j in joints:
-        if j not in JOINT_NAMES:
-            raise ValueError(f"joints: expected names from JOINT_NAMES, got {j!r}")
-        idx.append(JOINT_NAMES.index(j))
-    if len(set(idx)) != len(idx):
-        raise ValueError(f"joints: expected distinct names, got {list(joints)}")
-    return np.asarray(idx, dtype=np.intp)
 
 
 class CBiSimBatch:
@@ -271,9 +179,9 @@ class CBiSimBatch:
         self.camera_height = int(camera_height)
         self.camera_rate_hz = float(camera_rate_hz)
         self._gyro_adr = int(
-            m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, _GYRO_SENSOR)]
+            m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, GYRO_SENSOR)]
         )
-        ball = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, _BALL_BODY)
+        ball = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BALL_BODY)
         self.has_ball = ball >= 0
         if self.has_ball:
             jnt = int(m.body_jntadr[ball])
@@ -317,10 +225,10 @@ class CBiSimBatch:
         d.qpos[:NJ] = HOME_POSTURE
         if self.has_ball:
             mujoco.mj_kinematics(m, d)
-            seat = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, _CUP_SEAT_SITE)
+            seat = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, CUP_SEAT_SITE)
             if seat < 0:
                 raise ModelFileError(
-                    f"model_file: expected a site {_CUP_SEAT_SITE!r} in {self.path}"
+                    f"model_file: expected a site {CUP_SEAT_SITE!r} in {self.path}"
                 )
             a = self._ball_qadr
             d.qpos[a : a + 3] = d.site_xpos[seat] + np.array([0.0, 0.0, 0.002])
@@ -604,235 +512,3 @@ class CBiSim:
     def stereo_rig(self, **overrides: Any) -> StereoRig:
         """A :class:`StereoRig` for this robot's model."""
         return self.batch.stereo_rig(**overrides)
-
-
-class StereoRig:
-    """The rectified stereo pair of the basketball scene, rendered off-screen.
-
-    The GL context is created once (the first frame of a context is expensive).
-    :meth:`render` always renders; :meth:`render_if_due` renders only at camera frame times
-    ``k / camera_rate_hz``.
-
-    What never moves is rendered once: the geoms welded to the world (floor, stand, goal)
-    are drawn with their depth into a background per camera, and each frame draws only the
-    moving geoms (robot, ball) and keeps, per pixel, whichever is nearer. Without shadows,
-    reflections, transparency or lights on moving bodies a fragment's colour does not depend
-    on the other geoms, so this is the image a full render gives (``tests/test_sim.py``
-    compares them on a shot); a scene with any of these (:attr:`caches_static` False), or
-    ``cache_static=False``, is rendered whole every frame.
-    """
-
-    #: geom groups of the rendering model's copy: the moving geoms, the static ones, and
-    #: those no camera shows (MuJoCo's default shows groups 0-2)
-    _MOVING, _STATIC, _HIDDEN = 0, 3, 5
-
-    def __init__(
-        self,
-        model: mujoco.MjModel,
-        *,
-        camera_width: int = 320,
-        camera_height: int = 240,
-        camera_rate_hz: float = 60.0,
-        left: str = "stereo_left",
-        right: str = "stereo_right",
-        cache_static: bool = True,
-    ) -> None:
-        if camera_width <= 0 or camera_height <= 0:
-            raise ValueError(
-                "camera_width, camera_height: expected positive sizes, "
-                f"got {camera_width}x{camera_height}"
-            )
-        if not (camera_rate_hz > 0 and np.isfinite(camera_rate_hz)):
-            raise ValueError(f"camera_rate_hz: expected a positive rate, got {camera_rate_hz}")
-        for cam in (left, right):
-            if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam) < 0:
-                raise ValueError(f"camera: expected a camera {cam!r} in the model, got none")
-        self.model = model
-        self.width, self.height = int(camera_width), int(camera_height)
-        self.rate_hz = float(camera_rate_hz)
-        self.left, self.right = left, right
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
-        self.caches_static = bool(cache_static) and _static_layers_separate(model)
-        # a copy for rendering only, its geoms regrouped into moving / static / hidden
-        self._render_model = copy.copy(model)
-        visible = model.geom_group < 3
-        welded = model.body_weldid[model.geom_bodyid] == 0
-        groups = np.where(visible, self._MOVING, self._HIDDEN)
-        if self.caches_static:
-            groups[visible & welded] = self._STATIC
-        self._render_model.geom_group[:] = groups
-        self._opt_all, self._opt_moving, self._opt_static = (
-            _geom_option({self._MOVING, self._STATIC}),
-            _geom_option({self._MOVING}),
-            _geom_option({self._STATIC}),
-        )
-        try:
-            self._gl = mujoco.GLContext(self.width, self.height)
-            self._gl.make_current()
-            self._con = mujoco.MjrContext(
-                self._render_model, mujoco.mjtFontScale.mjFONTSCALE_150.value
-            )
-        except Exception as exc:  # mujoco.FatalError, or the GL library's own errors
-            backend = os.environ.get("MUJOCO_GL", "(unset)")
-            raise RenderingUnavailable(
-                f"stereo cameras: expected an OpenGL backend for off-screen rendering, got "
-                f"none with MUJOCO_GL={backend} ({exc}). On a headless Debian machine install "
-                "libegl1 and libgl1-mesa-dri (Mesa's EGL) and use MUJOCO_GL=egl; with a "
-                "display, MUJOCO_GL=glfw"
-            ) from exc
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
-        self._con.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZERONEAR  # nearer: smaller
-        self._scene = mujoco.MjvScene(self._render_model, maxgeom=max(1000, 2 * model.ngeom))
-        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
-        self._cams: dict[str, mujoco.MjvCamera] = {}
-        for name in (left, right):
-            cam = mujoco.MjvCamera()
-            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-            cam.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
-            self._cams[name] = cam
-        #: per camera: the static geoms' (rgb, depth), bottom row first as GL reads them
-        self._background: dict[str, tuple[NDArray[np.uint8], NDArray[np.float32]]] = {}
-        self._rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        self._depth = np.empty((self.height, self.width), dtype=np.float32)
-        self._next_frame = 0
-
-    def _draw(
-        self, data: mujoco.MjData, camera: str, option: mujoco.MjvOption, skybox: bool
-    ) -> None:
-        """Render ``camera``'s view of the geoms ``option`` shows into ``_rgb``/``_depth``
-        (bottom row first)."""
-        mujoco.mjv_updateScene(
-            self._render_model,
-            data,
-            option,
-            None,
-            self._cams[camera],
-            mujoco.mjtCatBit.mjCAT_ALL.value,
-            self._scene,
-        )
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = int(skybox)
-        mujoco.mjr_render(self._rect, self._scene, self._con)
-        mujoco.mjr_readPixels(self._rgb, self._depth, self._rect, self._con)
-
-    def _image(self, data: mujoco.MjData, camera: str) -> NDArray[np.uint8]:
-        self._gl.make_current()
-        if not self.caches_static:
-            self._draw(data, camera, self._opt_all, skybox=True)
-            return np.flipud(self._rgb).copy()
-        if camera not in self._background:
-            self._draw(data, camera, self._opt_static, skybox=True)
-            self._background[camera] = (self._rgb.copy(), self._depth.copy())
-        bg_rgb, bg_depth = self._background[camera]
-        self._draw(data, camera, self._opt_moving, skybox=False)
-        # MuJoCo draws with GL_LEQUAL in geom order, the world's geoms first: a moving
-        # fragment wins a tie, where it was drawn at all (the cleared depth is 1)
-        drawn = np.flatnonzero((self._depth <= bg_depth) & (self._depth < 1.0))
-        out = bg_rgb.copy()
-        out.reshape(-1, 3)[drawn] = self._rgb.reshape(-1, 3)[drawn]
-        return np.flipud(out).copy()
-
-    def render(self, data: mujoco.MjData) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
-        """``(left, right)`` RGB images, each ``(height, width, 3)`` uint8."""
-        return self._image(data, self.left), self._image(data, self.right)
-
-    def frame_due(self, time: float) -> bool:
-        """True when a camera frame is due at simulated ``time`` (frames at k / rate)."""
-        return time >= self._next_frame / self.rate_hz - 1e-9
-
-    def render_if_due(
-        self, data: mujoco.MjData
-    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]] | None:
-        """Render if a frame is due at ``data.time`` (then advance to the next frame time)."""
-        if not self.frame_due(data.time):
-            return None
-        self._next_frame = int(np.floor(data.time * self.rate_hz + 1e-9)) + 1
-        return self.render(data)
-
-    def reset(self) -> None:
-        """Start the frame clock again at time 0."""
-        self._next_frame = 0
-
-    def calibration(self, data: mujoco.MjData | None = None) -> cameras.StereoCalibration:
-        """The pair's pinhole models (ROS conventions); the cameras are fixed in the world."""
-        if data is None:
-            data = mujoco.MjData(self.model)
-            mujoco.mj_kinematics(self.model, data)
-            mujoco.mj_camlight(self.model, data)
-        calib = cameras.StereoCalibration(
-            cameras.from_mujoco(self.model, data, self.left, self.width, self.height),
-            cameras.from_mujoco(self.model, data, self.right, self.width, self.height),
-        )
-        cameras.check_rectified(calib)
-        return calib
-
-    def close(self) -> None:
-        """Free the rendering context."""
-        self._con.free()
-        self._gl.free()
-
-
-def _geom_option(groups: set[int]) -> mujoco.MjvOption:
-    opt = mujoco.MjvOption()
-    for g in range(len(opt.geomgroup)):
-        opt.geomgroup[g] = int(g in groups)
-    return opt
-
-
-def _static_layers_separate(model: mujoco.MjModel) -> bool:
-    """True when no geom's colour depends on another geom or on the robot's motion: no
-    shadows, no reflective materials, no transparent geoms, every light fixed in the world."""
-    visible = model.geom_group < 3
-    alpha = model.geom_rgba[:, 3].copy()
-    has_mat = model.geom_matid >= 0
-    alpha[has_mat] = np.minimum(alpha[has_mat], model.mat_rgba[model.geom_matid[has_mat], 3])
-    return bool(
-        not np.any(model.light_castshadow)
-        and not np.any(model.mat_reflectance > 0)
-        and np.all(alpha[visible] >= 1.0)
-        and np.all(model.body_weldid[model.light_bodyid] == 0)
-    )
-
-
-# ---------------------------------------------------------------------- basketball motions
-BASKETBALL_DURATION = 0.5  # s (250 control steps)
-_R_HOME = HOME_POSTURE[8:]
-_ELBOW = BASKETBALL_JOINTS.index("r_elbow")
-
-
-def nominal_basketball_trajectory(t: float) -> tuple[FloatArray, FloatArray]:
-    """The paper's "simple nominal trajectory ... that slowly extended" the elbow.
-
-    ``(q_des, qd_des)`` for the 7 right-arm joints (BASKETBALL_JOINTS) at time ``t`` (s): the
-    other joints stay at home, the elbow extends by 0.3 rad with a constant 0.6 rad/s over
-    0.5 s (then holds). It does not throw the ball.
-    """
-    q = _R_HOME.copy()
-    qd = np.zeros(7)
-    rate = 0.6
-    tc = min(max(t, 0.0), BASKETBALL_DURATION)
-    q[_ELBOW] -= rate * tc
-    if 0.0 <= t < BASKETBALL_DURATION:
-        qd[_ELBOW] = -rate
-    return q, qd
-
-
-def smooth_step(s: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Minimum-jerk step ``10 s^3 - 15 s^4 + 6 s^5`` on [0, 1] and its derivative d/ds."""
-    x = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
-    inside = (np.asarray(s) > 0.0) & (np.asarray(s) < 1.0)
-    y = x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
-    dy = np.where(inside, 30.0 * x**2 * (1.0 - x) ** 2, 0.0)
-    return y, dy
-
-
-def throw_trajectory(
-    t: float, delta: ArrayLike, start: ArrayLike, duration: ArrayLike
-) -> tuple[FloatArray, FloatArray]:
-    """Right-arm throw: joint j moves from home by ``delta[j]`` (rad) along a minimum-jerk
-    step starting at ``start[j]`` and lasting ``duration[j]`` (s). Returns (q_des, qd_des) (7,)."""
-    dl = np.asarray(delta, dtype=float)
-    t0 = np.asarray(start, dtype=float)
-    T = np.asarray(duration, dtype=float)
-    y, dy = smooth_step((t - t0) / T)
-    return _R_HOME + dl * y, dl * dy / T
