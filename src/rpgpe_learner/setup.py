@@ -27,7 +27,7 @@ setup(
     maintainer_email="maintainers@rpgpe.dev",
     description=(
         "Recursive importance-weighted PGPE learner (R-IW-PGPE), its policies, "
-        "runner and learner node."
+        "runtime, ROS learner node and experiments."
     ),
     license="Apache-2.0",
     entry_points={

@@ -1,1 +1,2 @@
-"""Recursive importance-weighted PGPE learner (R-IW-PGPE), its policies, runner and learner node."""
+"""Recursive importance-weighted PGPE (R-IW-PGPE) and its peers, learning on the simulated
+CB-i in-process or over ROS; docs/architecture.md maps the subpackages."""

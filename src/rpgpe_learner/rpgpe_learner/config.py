@@ -1,7 +1,7 @@
 """The one place defaults come from: each package's ``config/<node>.yaml``.
 
 The files are ROS 2 parameter files (``<node>: ros__parameters: {...}``) installed under
-``share/<pkg>/config``; the nodes read them with ``--params-file`` and the in-process runner
+``share/<pkg>/config``; the nodes read them with ``--params-file`` and the in-process runtime
 reads the same files through :func:`node_parameters`.
 """
 

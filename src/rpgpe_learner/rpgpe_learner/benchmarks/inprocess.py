@@ -29,9 +29,9 @@ BASKETBALL_RTF_TARGET = 10.0
 def _iterations(
     task_name: str, repeats: int, record: bool, workers: int = 1
 ) -> tuple[list[float], list[float]]:
-    """Wall and robot seconds of iterations 1..repeats of a real run (``runner.learn``, no
+    """Wall and robot seconds of iterations 1..repeats of a real run (``runtime.loop.learn``, no
     mean-policy evaluation, trials on ``workers`` processes), recording every episode or
-    none. With recording, bags are written behind the trials (``runner.BagWriter``); the
+    none. With recording, bags are written behind the trials (``runtime.bag_writer.BagWriter``); the
     wait for the last iteration's bags after the loop is added to the last iteration, so no
     recording goes uncounted."""
     from rpgpe_learner.runtime import loop

@@ -1,6 +1,6 @@
 """In-process transport -> episode bags: the same topics and types the ROS nodes publish.
 
-One bag per trial under ``run_dir/episodes`` (``recording.episode_path``), written from the
+One bag per trial under ``run_dir/episodes`` (``store.episode_path``), written from the
 per-step arrays a batched in-process run logged (``CartPoleInProcess.last_log``,
 ``BasketballInProcess.last_log``), followed by the trial record on ``/rpgpe/trials``.
 """

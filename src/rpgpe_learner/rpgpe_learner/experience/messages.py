@@ -1,6 +1,6 @@
 """The messages of the episode bags: the project's topics, their types and offered QoS, and
 constructors that build rosbags typestore objects (``get_typestore(Stores.ROS2_JAZZY)``)
-from arrays, so that the in-process runner writes the same topics and types as the ROS
+from arrays, so that the in-process runtime writes the same topics and types as the ROS
 nodes publish. No rclpy here."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Episode bags: one rosbag2 bag (MCAP storage, rosbag2 version 9) per PGPE trial.
 
-Both transports (ROS nodes and the in-process runner) leave the same run directory::
+Both transports (ROS nodes and the in-process runtime) leave the same run directory::
 
     DIR/
       episodes/
@@ -19,7 +19,7 @@ final name is complete, and a killed learner loses no completed trial.
 
 Messages are rosbags typestore objects (``get_typestore(Stores.ROS2_JAZZY)``) or CDR
 bytes as handed over by an rclpy ``raw=True`` subscription; the constructors below build
-the typestore objects from arrays so that the in-process runner writes the same topics
+the typestore objects from arrays so that the in-process runtime writes the same topics
 and types as the ROS nodes publish. No rclpy here.
 """
 

@@ -1,6 +1,6 @@
 """The paper's two tasks as data plus pure functions (no rclpy, no MuJoCo).
 
-Both transports (the in-process runner and the ROS learner node) drive a trial through
+Both transports (the in-process runtime and the ROS learner node) drive a trial through
 the same objects defined here, so that for the same seed they compute the same returns:
 
 * :class:`CartPoleEpisode` — the feedback loop of the cart-pole swing-up (eq. 2, 8, 9, 10),

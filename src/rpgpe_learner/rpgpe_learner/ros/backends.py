@@ -2,8 +2,8 @@
 :class:`~rpgpe_learner.runtime.backends.TrialBackend` over topics.
 
 One trial at a time (a batch of one), through the same episode code as the in-process
-runner (``tasks.CartPoleEpisode`` with B = 1, ``tasks.plan_basketball``), so that for one
-seed both transports compute the same returns. The protocol is docs/ros_protocol.md:
+runtime (``learning.tasks.CartPoleEpisode`` with B = 1, ``learning.tasks.plan_basketball``),
+so that for one seed both transports compute the same returns. The protocol is docs/ros_protocol.md:
 
 cart-pole, lockstep (simulation)::
 
@@ -18,7 +18,7 @@ with the wall clock.
 
 basketball: sim/reset, ball/reset -> the whole planned trajectory in one JointTrajectory ->
 wait for ``ball/crossing`` (and ``sim/trial_done`` in simulation); the control cost uses the
-measured ``joint_states`` of the throw (same formula as ``runner.BasketballInProcess``).
+measured ``joint_states`` of the throw (same formula as ``runtime.backends.BasketballInProcess``).
 
 Watchdog: no awaited message within ``step_timeout`` seconds, or a change of any drop
 counter (``sim/dropped``, ``cartpole/dropped``, ``ball/dropped``) during the trial, makes
@@ -26,7 +26,7 @@ the trial invalid (``valid = False``, return NaN): it does not enter the databas
 
 Recording: every message of a trial arrives on ``raw=True`` subscriptions (CDR bytes, bag
 time = the message's header stamp, as in the in-process bags) and is written, after the
-trial, into one episode bag at ``recording.episode_path`` with the trial record; the
+trial, into one episode bag at ``experience.store.episode_path`` with the trial record; the
 record is also published on ``/rpgpe/trials``.
 """
 
@@ -81,11 +81,11 @@ TRIAL_RETRIES = 2
 class _OverRos:
     """What both tasks share: trial indices, rho of the iteration, records and bags."""
 
-    records_episodes = True  # runner.run_loop: this backend writes its own episode bags
-    #: set by ``runner.evaluate_mean_policy``: the trial evaluates the mean policy, so it
+    records_episodes = True  # runtime.loop.run_loop: this backend writes its own episode bags
+    #: set by ``runtime.loop.evaluate_mean_policy``: the trial evaluates the mean policy, so it
     #: publishes no trial record and writes no episode bag (the database never sees it)
     evaluating = False
-    #: set by ``runner.run_loop``: where each episode bag lies on the run's clock
+    #: set by ``runtime.loop.run_loop``: where each episode bag lies on the run's clock
     episode_clock = store.EpisodeClock()
     topics: dict[str, str]
     pub_cmd: Any  # the command publisher of the task
@@ -119,7 +119,7 @@ class _OverRos:
     def begin_iteration(
         self, iteration: int, mean: FloatArray, std: FloatArray, trials: NDArray[np.int_]
     ) -> None:
-        """Called by ``runner.run_loop`` before ``run``: row j of ``params`` is trial
+        """Called by ``runtime.loop.run_loop`` before ``run``: row j of ``params`` is trial
         ``trials[j]`` and was drawn from rho = (mean, std)."""
         self._iteration, self._rho = int(iteration), (mean.copy(), std.copy())
         self._trial_ids = [int(i) for i in trials]

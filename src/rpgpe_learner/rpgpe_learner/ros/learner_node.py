@@ -1,7 +1,7 @@
-"""ROS node of the learner: the R-IW-PGPE loop of ``runner.run_loop`` over topics.
+"""ROS node of the learner: the R-IW-PGPE loop of ``runtime.loop.run_loop`` over topics.
 
 The trials run through :mod:`rpgpe_learner.ros.backends` (docs/ros_protocol.md); the loop,
-``summary.json`` and the progress lines are the in-process runner's (``"transport": "ros"``).
+``summary.json`` and the progress lines are the in-process run's (``"transport": "ros"``).
 The node exits with code 0 when the requested iterations are done. Parameters (one block):
 
     task, method, iterations, seed, run_dir, record   as ``rpgpe learn``
@@ -11,7 +11,7 @@ The node exits with code 0 when the requested iterations are done. Parameters (o
     ros.reset_sim        call sim/reset before each trial (false: no simulator)
     ros.step_timeout     s without an awaited message before a trial is invalid (watchdog)
 
-Progress lines are logged as ``progress: <line>`` (ros_transport shows them).
+Progress lines are logged as ``progress: <line>`` (``ros.transport`` shows them).
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ EXIT_FOREIGN = 5
 #: learner_node's exit code when a node of the run lost its liveliness (hung)
 EXIT_HUNG = 6
 #: learner_node's exit code when a trial stayed invalid after its retries
-#: (``runner.IterationIncomplete``)
+#: (``runtime.loop.IterationIncomplete``)
 EXIT_INCOMPLETE = 7
 #: s: liveliness lease of the nodes' ``~/heartbeat`` (sim_node, bridge_node, tracker_node
 #: publish every quarter of it from their own executor; docs/ros_protocol.md)

@@ -165,10 +165,10 @@ def learn_over_ros(
     on_started: Callable[[Bringup], None] | None = None,
     hang_timeout: float = LEARNER_HANG_TIMEOUT,
 ) -> dict[str, Any]:
-    """Run the learning loop over ROS; returns the summary document (as ``runner.learn``).
+    """Run the learning loop over ROS; returns the summary document (as ``runtime.loop.learn``).
 
     ``on_started`` (tests) is called with the Bringup once every node is ready.
-    ``hang_timeout``: seconds without learner_node's pulse (``ros_backend.PulsingExecutor``)
+    ``hang_timeout``: seconds without learner_node's pulse (``ros.link.PulsingExecutor``)
     after which it counts as hung and the run is stopped.
 
     Raises:

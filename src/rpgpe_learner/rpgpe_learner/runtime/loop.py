@@ -1,12 +1,11 @@
-"""The in-process learning loop: ask -> run the trials -> tell, all cores in one process.
+"""The learning loop of both transports: ask -> run the trials -> tell, an iteration at a time.
 
-The learner talks to trials through one narrow interface, :class:`TrialBackend`:
-``run(iteration, params, explorer=None) -> TrialBatch``. The in-process backends below step
-a batch of MuJoCo robots and virtual cart-poles in lockstep; the ROS transport implements the
-same interface over topics (``learner_node.py``). Both use the episode logic of ``tasks.py``,
-so for one seed they compute the same returns.
-
-This module composes the other packages' cores; they are imported here only.
+:func:`learn` starts a run (its ``summary.json`` first) and :func:`run_loop` iterates: the
+learner's parameters go to a trial backend (``runtime.backends.TrialBackend``: in-process,
+or over topics in learner_node), the mean policy is evaluated in the same batch, the
+episodes are recorded behind the trials (``runtime.bag_writer.BagWriter``, unless the
+backend records its own), the returns are told to the learner, and rho and the summary are
+written after every iteration, so that a killed run resumes from its bags.
 """
 
 from __future__ import annotations

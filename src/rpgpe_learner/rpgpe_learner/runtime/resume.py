@@ -98,7 +98,7 @@ def resume_run(
     for skipped in scan.skipped:
         move_aside(skipped.path, skipped.reason)
     # the invalid trials of the last recorded iteration (the run stopped there because they
-    # stayed invalid: runner.IterationIncomplete) run again; invalid trials of earlier
+    # stayed invalid: loop.IterationIncomplete) run again; invalid trials of earlier
     # iterations (runs before that rule) were told to the learner and stay
     last_it = max((r.iteration for r in scan.records), default=-1)
     for r in [r for r in scan.records if r.iteration == last_it and not r.valid]:

@@ -81,7 +81,7 @@ class ParallelBackend:
     """An in-process backend whose batches run as row chunks on ``workers`` processes.
 
     ``run``, ``task``, ``last_log`` and ``calibration`` are those of the in-process backend
-    (``runner.CartPoleInProcess`` / ``BasketballInProcess``); :meth:`close` stops the
+    (``backends.CartPoleInProcess`` / ``BasketballInProcess``); :meth:`close` stops the
     workers (also on leaving a ``with`` block).
     """
 
