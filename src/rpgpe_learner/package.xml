@@ -15,6 +15,7 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rpgpe_common</exec_depend>
   <exec_depend>robot_sim_bridge</exec_depend>
   <exec_depend>psmove_bridge</exec_depend>
   <exec_depend>ball_tracker</exec_depend>

@@ -16,7 +16,6 @@ It changes no default.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,8 +23,8 @@ from typing import Any
 
 from rpgpe_learner.experiments import ablation, batch
 from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
-from rpgpe_learner.experiments.metrics import choose, clean, collect, run_metrics
-from rpgpe_learner.experiments.protocol import TUNING_SEEDS, Experiment, Options, RunSpec
+from rpgpe_learner.experiments.metrics import choose, collect, run_metrics
+from rpgpe_learner.experiments.protocol import TUNING_SEEDS, Options, RunSpec, fixed_experiment
 from rpgpe_learner.experiments.tables import arm_table
 
 TASK = "cartpole"
@@ -44,7 +43,7 @@ def _spec(name: str, method: str, seed: int, overrides: dict[str, Any], group: s
 
 def _experiment(
     options: Options, run: bool, say: Callable[[str], None]
-) -> tuple[dict[str, Any], list[str]]:
+) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:
     out, source = Path(options.out), Path(options.results) / "batch"
     t0 = time.perf_counter()
     tuning = [
@@ -99,26 +98,11 @@ def _experiment(
         per_arm[label] = per_seed
     lines = arm_table(per_arm, "0-4", list(BATCH_SEEDS))
     doc["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
-    return doc, lines
+    return doc, lines, None
 
 
-def run(options: Options) -> dict[str, Any]:
-    doc, lines = _experiment(options, True, print)
-    (Path(options.out) / "metrics.json").write_text(json.dumps(clean(doc), indent=1))
-    print("\n".join(lines))
-    return doc
-
-
-def report(options: Options) -> str:
-    said: list[str] = []
-    lines = _experiment(options, False, said.append)[1]
-    return "\n".join([*said, *lines]) + "\n"
-
-
-EXPERIMENT = Experiment(
+EXPERIMENT = fixed_experiment(
     "batch5_peers",
     "the peers at N = 5 too: PGPE retuned at N = 5, CMA-ES population 5, on seeds 0-9",
-    run,
-    report,
-    fixed=True,
+    _experiment,
 )

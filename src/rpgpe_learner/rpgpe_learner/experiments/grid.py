@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from rpgpe_learner.experiments.engine import engine_options, run_all
-from rpgpe_learner.experiments.metrics import clean, collect, run_times, summarise, write_csv
-from rpgpe_learner.experiments.protocol import Experiment, Options, RunSpec
+from rpgpe_learner.experiments.metrics import collect, run_times, summarise, write_csv
+from rpgpe_learner.experiments.protocol import Experiment, Options, RunSpec, clean
 from rpgpe_learner.experiments.tables import grid_report
 
 #: ``plan(seeds=, iterations=, variant=, task=, tuned=, tuning_seeds=)``: the runs

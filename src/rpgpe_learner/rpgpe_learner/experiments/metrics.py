@@ -241,13 +241,3 @@ def median_inf(values: list[Any]) -> float | None:
     if a.size == 0:
         return None
     return float(np.median(a))
-
-
-def clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return "inf" if x > 0 else None
-    return x

@@ -15,15 +15,15 @@ no default.
 
 from __future__ import annotations
 
-import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rpgpe_learner.experiments import ablation
 from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
-from rpgpe_learner.experiments.metrics import clean, collect, run_metrics
-from rpgpe_learner.experiments.protocol import Experiment, Options, RunSpec
+from rpgpe_learner.experiments.metrics import collect, run_metrics
+from rpgpe_learner.experiments.protocol import Options, RunSpec, fixed_experiment
 from rpgpe_learner.experiments.tables import arm_table
 
 TASK = "cartpole"
@@ -47,7 +47,9 @@ ARMS: dict[str, tuple[str, str, dict[str, Any]]] = {
 SOURCES = {"ablation": "ablation_cartpole", "wide": "wide_tuning"}
 
 
-def _experiment(options: Options, run: bool) -> tuple[dict[str, Any], list[str]]:
+def _experiment(
+    options: Options, run: bool, say: Callable[[str], None]
+) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:
     out = Path(options.out)
     where = {k: Path(options.results) / v for k, v in SOURCES.items()}
     t0 = time.perf_counter()
@@ -74,24 +76,12 @@ def _experiment(options: Options, run: bool) -> tuple[dict[str, Any], list[str]]
         per_arm[label] = per_seed
     lines = arm_table(per_arm, "5-9", list(SEEDS))
     doc["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
-    return doc, lines
+    return doc, lines, None
 
 
-def run(options: Options) -> dict[str, Any]:
-    doc, lines = _experiment(options, run=True)
-    (Path(options.out) / "metrics.json").write_text(json.dumps(clean(doc), indent=1) + "\n")
-    print("\n".join(lines))
-    return doc
-
-
-def report(options: Options) -> str:
-    return "\n".join(_experiment(options, run=False)[1]) + "\n"
-
-
-EXPERIMENT = Experiment(
+EXPERIMENT = fixed_experiment(
     "more_seeds",
     "the cart-pole head-to-head (default, retuned, tuned PGPE, CMA-ES) on seeds 5-9 too",
-    run,
-    report,
-    fixed=True,
+    _experiment,
+    newline=True,
 )

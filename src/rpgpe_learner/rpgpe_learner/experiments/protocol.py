@@ -25,6 +25,8 @@ tables it prints (``rpgpe reproduce NAME --report`` prints them again from its f
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -123,3 +125,48 @@ class Experiment:
     report: Callable[[Options], str]
     tasks: tuple[str, ...] = ("cartpole",)
     fixed: bool = False
+
+
+#: ``compute(options, run, say)``: an experiment of a fixed protocol, from its runs (``run``:
+#: run what is missing first, else only read): its metrics document, its table lines, and
+#: None or a function that draws its figure; ``say`` receives what it tells along the way
+Compute = Callable[
+    [Options, bool, Callable[[str], None]],
+    tuple[dict[str, Any], list[str], Callable[[], Path] | None],
+]
+
+
+def fixed_experiment(
+    name: str, question: str, compute: Compute, *, newline: bool = False
+) -> Experiment:
+    """The :class:`Experiment` of a fixed protocol: ``run`` prints what ``compute`` says,
+    writes ``metrics.json`` (``newline``: with a final newline), draws its figure and
+    prints its tables; ``report`` gives what it says and its tables, from its files."""
+
+    def run(options: Options) -> dict[str, Any]:
+        doc, lines, draw = compute(options, True, print)
+        text = json.dumps(clean(doc), indent=1) + ("\n" if newline else "")
+        (Path(options.out) / "metrics.json").write_text(text)
+        if draw is not None:
+            print(f"{name}: wrote {draw()}")
+        print("\n".join(lines))
+        return doc
+
+    def report(options: Options) -> str:
+        said: list[str] = []
+        lines = compute(options, False, said.append)[1]
+        return "\n".join([*said, *lines]) + "\n"
+
+    return Experiment(name, question, run, report, fixed=True)
+
+
+def clean(x: Any) -> Any:
+    """A metrics document as JSON takes it (JSON has no infinity, no NaN): infinity as
+    ``"inf"``, NaN and -inf as None, recursively."""
+    if isinstance(x, dict):
+        return {k: clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return "inf" if x > 0 else None
+    return x

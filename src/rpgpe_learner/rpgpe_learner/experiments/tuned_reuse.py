@@ -49,14 +49,13 @@ from typing import Any
 from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
 from rpgpe_learner.experiments.metrics import (
     choose,
-    clean,
     collect,
     median_inf,
     run_metrics,
     run_times,
 )
 from rpgpe_learner.experiments.plots import plot_columns
-from rpgpe_learner.experiments.protocol import TUNING_SEEDS, Experiment, Options, RunSpec
+from rpgpe_learner.experiments.protocol import TUNING_SEEDS, Options, RunSpec, fixed_experiment
 from rpgpe_learner.experiments.tables import KEYS, arm_table
 
 TASK = "cartpole"
@@ -208,7 +207,7 @@ def plot(
 
 def _experiment(
     options: Options, run: bool, say: Callable[[str], None]
-) -> tuple[dict[str, Any], list[str], Callable[[], Path]]:
+) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:
     """Its metrics, its table lines and a function drawing its figure; ``run``: run what is
     missing (else only read)."""
     out, results = Path(options.out), Path(options.results)
@@ -305,25 +304,8 @@ def _experiment(
     return doc, lines, lambda: plot(out, peers_dir, specs, where, paid, bound)
 
 
-def run(options: Options) -> dict[str, Any]:
-    doc, lines, draw = _experiment(options, True, print)
-    (Path(options.out) / "metrics.json").write_text(json.dumps(clean(doc), indent=1))
-    png = draw()
-    print(f"tuned_reuse: wrote {png}")
-    print("\n".join(lines))
-    return doc
-
-
-def report(options: Options) -> str:
-    said: list[str] = []
-    lines = _experiment(options, False, said.append)[1]
-    return "\n".join([*said, *lines]) + "\n"
-
-
-EXPERIMENT = Experiment(
+EXPERIMENT = fixed_experiment(
     "tuned_reuse",
     "R-IW-PGPE's per-tell KL bound tuned at N = 5 for L = 0 and L = 100, evaluated on seeds 0-9",
-    run,
-    report,
-    fixed=True,
+    _experiment,
 )

@@ -16,16 +16,16 @@ compared with. Run names are the ablation's, so the ablation's own tuning runs (
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rpgpe_learner.experiments import ablation
 from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
-from rpgpe_learner.experiments.metrics import choose, clean, collect, run_metrics
-from rpgpe_learner.experiments.protocol import Experiment, Options
+from rpgpe_learner.experiments.metrics import choose, collect, run_metrics
+from rpgpe_learner.experiments.protocol import Options, fixed_experiment
 from rpgpe_learner.experiments.tables import KEYS, cell
 
 LEARNING_RATES = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 4.0)
@@ -33,8 +33,10 @@ STD_SHIFTS = (1.03, 1.1)
 TASK = "cartpole"
 
 
-def _experiment(options: Options, run: bool) -> tuple[dict[str, Any], list[str]]:
-    """Its metrics and table lines; ``run``: run what is missing (else only read)."""
+def _experiment(
+    options: Options, run: bool, say: Callable[[str], None]
+) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:
+    """Its metrics and table lines (:data:`~rpgpe_learner.experiments.protocol.Compute`)."""
     out = Path(options.out)
     t0 = time.perf_counter()
     if run:
@@ -99,24 +101,12 @@ def _experiment(options: Options, run: bool) -> tuple[dict[str, Any], list[str]]
             + " | ".join(cell(g[k]) for k in KEYS)
             + f" | {g['ending_successful']} of 5 |"
         )
-    return doc, lines
+    return doc, lines, None
 
 
-def run(options: Options) -> dict[str, Any]:
-    doc, lines = _experiment(options, run=True)
-    (Path(options.out) / "metrics.json").write_text(json.dumps(clean(doc), indent=1) + "\n")
-    print("\n".join(lines))
-    return doc
-
-
-def report(options: Options) -> str:
-    return "\n".join(_experiment(options, run=False)[1]) + "\n"
-
-
-EXPERIMENT = Experiment(
+EXPERIMENT = fixed_experiment(
     "wide_tuning",
     "R-IW-PGPE tuned with PGPE's effort (14 settings), evaluated at L = 0 and L = 100",
-    run,
-    report,
-    fixed=True,
+    _experiment,
+    newline=True,
 )

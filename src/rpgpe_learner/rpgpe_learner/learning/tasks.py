@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -414,6 +414,18 @@ def learner_defaults() -> dict[str, Any]:
     return cfg.node_parameters("rpgpe_learner", "learner_node")
 
 
+@overload
+def make_task(
+    name: Literal["cartpole"], overrides: dict[str, Any] | None = ...
+) -> CartPoleTask: ...
+@overload
+def make_task(
+    name: Literal["basketball"], overrides: dict[str, Any] | None = ...
+) -> BasketballTask: ...
+@overload
+def make_task(
+    name: str, overrides: dict[str, Any] | None = ...
+) -> CartPoleTask | BasketballTask: ...
 def make_task(name: str, overrides: dict[str, Any] | None = None) -> CartPoleTask | BasketballTask:
     """The task ``name`` with its defaults from :func:`learner_defaults` and ``overrides``."""
     if name not in TASKS:

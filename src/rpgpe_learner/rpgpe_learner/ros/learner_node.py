@@ -17,16 +17,13 @@ Progress lines are logged as ``progress: <line>`` (``ros.transport`` shows them)
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rpgpe_common.node import declare_read_only, run_node
 
 from rpgpe_learner.experience.store import RecordingError
 from rpgpe_learner.learning import learners, tasks
@@ -89,19 +86,7 @@ def _plain(value: Any) -> Any:
 class LearnerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("learner_node", **kwargs)
-        for key, value in PARAMETERS:
-            descriptor = ParameterDescriptor(
-                description=f"{DESCRIPTIONS[key]} (read at start-up)", read_only=True
-            )
-            bounds = BOUNDS.get(key)
-            if bounds is not None and isinstance(value, int):
-                low, high = int(bounds[0]), int(bounds[1])
-                descriptor.integer_range = [IntegerRange(from_value=low, to_value=high)]
-            elif bounds is not None:
-                descriptor.floating_point_range = [
-                    FloatingPointRange(from_value=bounds[0], to_value=bounds[1])
-                ]
-            self.declare_parameter(key, value, descriptor)
+        declare_read_only(self, [(k, v, DESCRIPTIONS[k], BOUNDS.get(k)) for k, v in PARAMETERS])
         # task parameters as nested keys of a params file (cartpole.trials: 3); read-only,
         # no default (the task's own defaults apply); `overrides` (--set) wins over them
         nested: dict[str, dict[str, Any]] = {}
@@ -203,51 +188,32 @@ class LearnerNode(Node):
         )
 
 
-def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
-
-    node = None
-    code = 0
+def _run(node: LearnerNode, executor: Any) -> int:
+    """The run, and its expected ends as exit codes (docs/ros_protocol.md), each logged."""
     try:
-        try:
-            node = LearnerNode()
-        except (ValueError, TypeError, ParameterException) as exc:  # a bad parameter value
-            print(f"learner_node: error: {exc}", file=sys.stderr)
-            code = 2
-            return
-        executor = EventsExecutor()
-        executor.add_node(node)
         summary = node.run(executor)
-        last = summary["iterations"][-1] if summary["iterations"] else {}
-        node.get_logger().info(
-            f"learner_node done: {last.get('trials_so_far', 0)} trials -> "
-            f"{node.run_dir / 'summary.json'}"
-        )
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
     except NodeHung as exc:
-        if node is not None:
-            node.get_logger().error(f"hung node: {exc}")
-        code = EXIT_HUNG
+        node.get_logger().error(f"hung node: {exc}")
+        return EXIT_HUNG
     except ForeignPublishers as exc:
-        if node is not None:
-            node.get_logger().error(f"foreign publishers: {exc}")
-        code = EXIT_FOREIGN
+        node.get_logger().error(f"foreign publishers: {exc}")
+        return EXIT_FOREIGN
     except loop.IterationIncomplete as exc:  # a trial stayed invalid after its retries
-        if node is not None:
-            node.get_logger().error(f"incomplete iteration: {exc}")
-        code = EXIT_INCOMPLETE
+        node.get_logger().error(f"incomplete iteration: {exc}")
+        return EXIT_INCOMPLETE
     except RecordingError as exc:  # a bag could not be written, or the disk is nearly full
-        if node is not None:
-            node.get_logger().error(f"recording: {exc}")
-        code = EXIT_RECORDING
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        if code:  # 0: return normally (an unexpected exception keeps its traceback)
-            sys.exit(code)
+        node.get_logger().error(f"recording: {exc}")
+        return EXIT_RECORDING
+    last = summary["iterations"][-1] if summary["iterations"] else {}
+    node.get_logger().info(
+        f"learner_node done: {last.get('trials_so_far', 0)} trials -> "
+        f"{node.run_dir / 'summary.json'}"
+    )
+    return 0
+
+
+def main(args: list[str] | None = None) -> None:
+    run_node("learner_node", LearnerNode, args, run=_run, interrupted=130)
 
 
 if __name__ == "__main__":

@@ -112,7 +112,7 @@ def film_mean_policy(run_dir: str | Path) -> Film:
         held = "holds the pole up" if bool(batch.success[0]) else "does not hold the pole up"
         return Film(
             task=name,
-            times=np.arange(qpos.shape[0]) * task.dt,
+            times=np.arange(qpos.shape[0], dtype=np.float64) * task.dt,
             title=f"mean policy after {after} trials",
             qpos=qpos,
             cartpole=state[:, [0, 2]],
@@ -139,7 +139,7 @@ def film_mean_policy(run_dir: str | Path) -> Film:
         ending = "the tracker saw no crossing of the goal plane"
     return Film(
         task=name,
-        times=np.arange(qpos.shape[0]) * task.dt,
+        times=np.arange(qpos.shape[0], dtype=np.float64) * task.dt,
         title=f"mean policy after {after} trials",
         qpos=qpos,
         ending=ending,
