@@ -179,3 +179,52 @@ def test_the_saved_shots_plot_as_fig11(tmp_path: Path) -> None:
     np.savez(run / "evaluation_joints.npz", times=t, q=q, q_des=q + 0.01)
     png = evaluate.plot_saved_joint_spread(run)
     assert png == run / "evaluation_joints.png" and png.stat().st_size > 10_000
+
+
+def test_a_perturbed_start_is_drawn_per_trial_within_its_bounds(tmp_path: Path) -> None:
+    """``Perturbation``: trial i's draw does not depend on the batch it is in; every offset
+    within its half-width; the cart-pole backend starts each trial from its own draw (the
+    pole's and the arm's), and a zero perturbation is the exact start, bit for bit."""
+    p = tasks.Perturbation(pole_angle=0.1, pole_velocity=0.2, arm=0.02)
+    arm3, pole3 = p.draw(17, 3, 5)
+    arm5, pole5 = p.draw(17, 5, 5)
+    assert np.array_equal(arm3, arm5[:3]) and np.array_equal(pole3, pole5[:3])
+    assert not np.array_equal(p.draw(18, 3, 5)[1], pole3)  # the seed matters
+    assert np.all(np.abs(arm5) <= 0.02) and np.all(np.abs(pole5) <= [0.1, 0.2])
+    assert np.all(np.abs(pole5[:, 0]) > 1e-4)  # drawn, not zero
+    task = tasks.make_task("cartpole", {"duration": 0.1})
+    backend = workers.make_backend(task, log=True)
+    params = np.zeros((3, task.policy().dim))
+    exact = backend.run(0, params)
+    backend.perturbation, backend.perturb_seed = tasks.Perturbation(), 17
+    assert np.array_equal(backend.run(0, params).returns, exact.returns)
+    backend.perturbation = p
+    moved = backend.run(0, params)
+    log = backend.last_log
+    home = log["initial_q"][:, backend.joint_idx]
+    reference = workers.make_backend(task, log=True)
+    reference.run(0, params)
+    np.testing.assert_allclose(home - reference.last_log["initial_q"][:, backend.joint_idx], arm3)
+    start = log["initial_cartpole"]
+    off = (start[:, 2] - np.pi + np.pi) % (2 * np.pi) - np.pi  # psi is kept in (-pi, pi]
+    np.testing.assert_allclose(off, pole3[:, 0], atol=1e-12)
+    np.testing.assert_allclose(start[:, 3], pole3[:, 1], atol=1e-12)
+    assert not np.array_equal(moved.returns, exact.returns)
+
+
+def test_rpgpe_evaluate_perturb_uses_the_registered_perturbation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rpgpe_learner.experiments import protocol
+
+    run = _learn(tmp_path, "cartpole", 1, trials=2, recursions=1, duration=0.5)
+    args = ["evaluate", str(run), "--trials", "3", "--perturb", "--seed", "5"]
+    assert cli.main(args) == 0
+    assert "perturbed initial states: pole angle +-0.1" in capsys.readouterr().out
+    saved = json.loads((run / "evaluation.json").read_text())
+    assert saved["perturbation"] == protocol.ROBUSTNESS_PERTURBATION["cartpole"]
+    assert len(set(saved["returns"])) == 3  # three different starts
+    again = evaluate.evaluate_run(run, trials=3, seed=5, perturb=True, save=False)
+    assert again["returns"] == saved["returns"]  # seeded
+    plain = evaluate.evaluate_run(run, trials=3, seed=5, save=False)
+    assert len(set(plain["returns"])) == 1  # the exact start: three identical trials

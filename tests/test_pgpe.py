@@ -3,6 +3,7 @@ robustness."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -510,6 +511,90 @@ def test_sigma_bound_holds_over_a_whole_tell() -> None:
     bounded.tell(bounded.ask() @ np.ones(8))
     assert 0.5 * np.sum(bounded.mean**2) == pytest.approx(0.5)
     assert bounded.last_update is not None and bounded.last_update.kl > 0.5 - 1e-9
+
+
+def test_sigma_bound_holds_upwards_too() -> None:
+    """A return that rewards spread pulls sigma up: every sigma_d stays within the factor
+    ``max_std_shift`` above its value at the start of the tell, and the bound is reached."""
+    opt = RIWPGPE(np.zeros(8), np.ones(8), reuse=0, recursions=100, seed=5, learning_rate=0.5)
+    opt.tell(np.sum(opt.ask() ** 2, axis=1))
+    assert np.all(opt.std <= 1.1 + 1e-12)
+    assert np.max(opt.std) == pytest.approx(1.1)
+
+
+def test_on_policy_weights_are_one_in_both_variants() -> None:
+    """Relative to an on-policy sample, the current data set's mean weight at the first
+    application is exactly 1 (eq. 4's v for "paper", N c_n for "mis") and its ESS is N."""
+    for variant in ("paper", "mis"):
+        opt = RIWPGPE(np.zeros(4), np.ones(4), variant=variant, reuse=0, recursions=3, seed=2)
+        info = opt.tell(quad_return(opt.ask(), np.ones(4)))
+        # (1 up to the float32 stacking of the fast path; without the N of "mis", 1/N)
+        assert info.mean_weight_first[-1] == pytest.approx(1.0, rel=1e-6), variant
+        assert info.ess_first[-1] == pytest.approx(10.0, rel=1e-6), variant
+
+
+def test_paper_average_counts_the_valid_trials_of_each_set() -> None:
+    """Eq. 6 averages each stored set over its own samples: N_i, the valid trials of set i,
+    not the nominal N. With invalid trials in some sets, the fast path still matches the
+    one-sample-at-a-time reference."""
+    dim = 5
+    a = np.random.default_rng(5151).normal(0.0, 0.5, dim)
+    opt = RIWPGPE(
+        np.zeros(dim), np.full(dim, 0.8), variant="paper", reuse=2, recursions=2,
+        learning_rate=0.03, seed=11,
+    )  # fmt: skip
+    masks = [np.ones(10, bool), np.arange(10) < 6, np.arange(10) % 3 > 0, np.arange(10) < 9]
+    worst = 0.0
+    for k, valid in enumerate(masks):
+        mu0, s0 = opt.mean, opt.std
+        returns = quad_return(opt.ask(), a, 0.0) + 5.0
+        returns[~valid] = np.nan
+        opt.tell(returns, valid=valid)
+        if k == 0:
+            continue
+        assert len({d.returns.size for d in opt.datasets}) > 1  # the sets differ in N_i
+        mu, s, _ = _reference_tell(list(opt.datasets), mu0, s0, opt)
+        scale = np.abs(mu - mu0).max() + 1e-12
+        worst = max(worst, float(np.max(np.abs(opt.mean - mu)) / scale))
+        worst = max(worst, float(np.max(np.abs(opt.std - s) / s)))
+    assert worst < 1e-4
+
+
+def _ess(c: np.ndarray) -> float:
+    return float(c.sum() ** 2 / np.sum(c * c))
+
+
+def test_first_and_last_application_diagnostics_come_from_their_applications() -> None:
+    """``*_first`` are the coefficients at rho_0 (where the tell starts), ``*_last`` at the
+    rho of the last application of H; checked against the reference coefficients, the last
+    application's rho taken from a twin of the learner with one recursion fewer that is
+    told the same data."""
+    import copy
+
+    dim = 5
+    a = np.random.default_rng(6262).normal(0.0, 0.5, dim)
+    opt = RIWPGPE(np.zeros(dim), np.full(dim, 0.8), reuse=3, recursions=2, learning_rate=0.3,
+                  seed=21)  # fmt: skip
+    for _ in range(2):
+        opt.tell(quad_return(opt.ask(), a, 0.0) + 5.0)
+    twin = copy.deepcopy(opt)
+    twin.recursions = 1
+    mu0, s0 = opt.mean, opt.std
+    w = opt.ask()
+    assert np.array_equal(w, twin.ask())
+    info = opt.tell(quad_return(w, a, 0.0) + 5.0)
+    twin.tell(quad_return(w, a, 0.0) + 5.0)
+    sets = list(opt.datasets)
+    assert info.applications == 3 and len(sets) == 3
+    c0 = _reference_coefficients(sets, mu0, s0, opt)
+    sizes = np.cumsum([0] + [d.returns.size for d in sets])
+    share0 = np.array([c0[i:j].sum() for i, j in itertools.pairwise(sizes)])
+    assert info.ess_total_first == pytest.approx(_ess(c0), rel=1e-4)
+    np.testing.assert_allclose(info.weight_share_first, share0 / share0.sum(), rtol=1e-4)
+    # the twin's rho after its two applications is where opt's third one was applied
+    c_last = _reference_coefficients(sets, twin.mean, twin.std, opt)
+    assert info.ess_total_last == pytest.approx(_ess(c_last), rel=1e-3)
+    assert abs(info.ess_total_last - info.ess_total_first) > 0.5  # rho moved: they differ
 
 
 # ---------------------------------------------------------------------------------------------

@@ -256,6 +256,25 @@ class CBiSimBatch:
             self._qd_des[i] = 0.0
         self._update_ctrl()
 
+    def displace(self, joints: Sequence[str], offsets: ArrayLike) -> None:
+        """Start from a displaced posture: after :meth:`reset`, move ``joints`` (k names) of
+        each robot by ``offsets`` (n, k) rad, and their PD targets with them (clipped to the
+        joint ranges), so that the robot holds the displaced posture. Zero offsets leave the
+        state as it was, bit for bit. For perturbed initial states (``rpgpe evaluate
+        --perturb``)."""
+        idx = joint_indices(tuple(joints))
+        off = np.asarray(offsets, dtype=float)
+        if off.shape != (self.n, len(idx)) or not np.all(np.isfinite(off)):
+            raise ValueError(
+                f"offsets: expected finite values of shape {(self.n, len(idx))}, got {off.shape}"
+            )
+        lo, hi = self.q_min[idx], self.q_max[idx]
+        for i, d in enumerate(self._datas):
+            d.qpos[idx] = np.clip(d.qpos[idx] + off[i], lo, hi)
+            mujoco.mj_step1(self.model, d)
+            self._q_des[i, idx] = np.clip(self._q_des[i, idx] + off[i], lo, hi)
+        self._update_ctrl()
+
     # ------------------------------------------------------------------ control
     def command(
         self,

@@ -23,9 +23,12 @@ from pathlib import Path
 from typing import Any
 
 from rpgpe_learner.commands import COMMANDS
+from rpgpe_learner.experiments.protocol import ROBUSTNESS_PERTURBATION
 from rpgpe_learner.experiments.reproduce import EXPERIMENTS, REGISTRY
 from rpgpe_learner.learning.learners import METHODS
 from rpgpe_learner.learning.tasks import TASKS
+
+_PERTURBATION = ROBUSTNESS_PERTURBATION["cartpole"]
 
 
 def _int_at_least(minimum: int, what: str) -> Any:
@@ -244,7 +247,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="execution noise: Gaussian torque disturbance per joint and 2 ms step, this "
         "fraction of the joint's torque limit (default 0: the exact simulated robot)",
     )
-    ev.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the noise (0)")
+    ev.add_argument(
+        "--perturb",
+        action="store_true",
+        help="start each trial from a perturbed initial state, the final-robustness "
+        "criterion's (docs/results.md): uniform within "
+        + ", ".join(f"{k.replace('_', ' ')} +-{v:g}" for k, v in _PERTURBATION.items())
+        + " (cart-pole; rad, rad/s)",
+    )
+    ev.add_argument(
+        "--seed", type=_nonneg_int, default=0, help="seed of the noise and the perturbation (0)"
+    )
 
     show = sub.add_parser(
         "show", help="picture of the swing-up of a cart-pole run's mean policy (swing_up.png)"

@@ -257,7 +257,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from rpgpe_learner.experiments import evaluate
 
     res = evaluate.evaluate_run(
-        args.run_dir, trials=args.trials, torque_noise=args.torque_noise, seed=args.seed
+        args.run_dir,
+        trials=args.trials,
+        torque_noise=args.torque_noise,
+        seed=args.seed,
+        perturb=args.perturb,
     )
     print(evaluate.format_result(res))
     print(f"rpgpe evaluate: saved {Path(args.run_dir) / 'evaluation.json'}")

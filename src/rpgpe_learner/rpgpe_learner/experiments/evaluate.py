@@ -22,6 +22,12 @@ from typing import Any
 import numpy as np
 
 from rpgpe_learner import jsonio
+from rpgpe_learner.experiments.protocol import (
+    ROBUSTNESS_PERTURBATION,
+    ROBUSTNESS_SEED,
+    ROBUSTNESS_TORQUE_NOISE,
+    ROBUSTNESS_TRIALS,
+)
 from rpgpe_learner.learning import tasks
 from rpgpe_learner.runtime import loop, workers
 
@@ -37,9 +43,14 @@ def evaluate_run(
     torque_noise: float = 0.0,
     seed: int = 0,
     save: bool = True,
+    perturb: bool = False,
 ) -> dict[str, Any]:
     """Run the mean policy of the run in ``run_dir`` ``trials`` times (default: 50 shots for
-    the basketball, 1 trial for the cart-pole); returns (and saves) the result."""
+    the basketball, 1 trial for the cart-pole); returns (and saves) the result.
+
+    ``perturb``: each trial starts from a perturbed initial state, the one registered for
+    final robustness (``protocol.ROBUSTNESS_PERTURBATION``: the cart-pole's pole and arm;
+    the basketball has none), drawn with ``seed`` like the torque noise."""
     run = Path(run_dir)
     try:
         summary = json.loads((run / "summary.json").read_text())
@@ -67,6 +78,10 @@ def evaluate_run(
     backend = workers.make_backend(task, log=task_name == "basketball")
     backend.torque_noise = float(torque_noise)
     backend.noise_seed = int(seed)
+    perturbation = ROBUSTNESS_PERTURBATION[task_name] if perturb else {}
+    if perturbation:
+        backend.perturbation = tasks.Perturbation(**perturbation)
+        backend.perturb_seed = int(seed)
     t0 = time.perf_counter()
     batch = backend.run(0, np.repeat(mean[None], trials, axis=0))
     wall = time.perf_counter() - t0
@@ -81,6 +96,7 @@ def evaluate_run(
         "trials": trials,
         "torque_noise": float(torque_noise),
         "noise_seed": int(seed),
+        "perturbation": dict(perturbation),
         "returns": [float(r) for r in batch.returns],
         "mean_return": float(np.mean(batch.returns)),
         "successes": int(np.sum(batch.success)),
@@ -125,6 +141,12 @@ def format_result(res: dict[str, Any]) -> str:
         line += f", {d['mean']:.3f} +- {d['std']:.3f} m from the goal centre"
     if res["torque_noise"] > 0:
         line += f" (torque noise {100 * res['torque_noise']:g} % of the limits)"
+    if res.get("perturbation"):
+        line += (
+            " (perturbed initial states: "
+            + ", ".join(f"{k.replace('_', ' ')} +-{v:g}" for k, v in res["perturbation"].items())
+            + ")"
+        )
     return line
 
 
@@ -188,3 +210,19 @@ def plot_saved_joint_spread(run_dir: str | Path) -> Path:
         res["_joints"] = {k: j[k] for k in ("times", "q", "q_des")}
     res["_joints"]["names"] = list(task.joints)
     return plot_joint_spread(res, run / "evaluation_joints.png")
+
+
+def robustness(run_dir: str | Path) -> dict[str, Any]:
+    """Final robustness (``protocol``, registered for issue 25): the final mean policy's
+    successes in ``ROBUSTNESS_TRIALS`` trials with ``ROBUSTNESS_TORQUE_NOISE`` and the
+    task's perturbed initial state, seeded from ``ROBUSTNESS_SEED``; nothing is saved."""
+    res = evaluate_run(
+        run_dir,
+        trials=ROBUSTNESS_TRIALS,
+        torque_noise=ROBUSTNESS_TORQUE_NOISE,
+        seed=ROBUSTNESS_SEED,
+        save=False,
+        perturb=True,
+    )
+    keep = ("trials", "successes", "success_rate", "mean_return", "torque_noise", "perturbation")
+    return {k: res[k] for k in keep}

@@ -38,6 +38,30 @@ TUNING_SEEDS = {"cartpole": (100, 101, 102, 103, 104), "basketball": (100, 101, 
 RETURN_THRESHOLDS = {"cartpole": (250.0, 300.0), "basketball": (50.0, 80.0)}
 #: epsilon of the paper (both tasks), used with ``variant="paper"``
 PAPER_LEARNING_RATE = 0.05
+#: Criteria of issue 25 ("the robot must stay learned"), registered here before any of its
+#: runs; every table that ranks methods uses them, first success stays a secondary column.
+#: Sustained success: the trials the learner had seen when its mean policy began a streak of
+#: this many consecutive successful evaluations (one per iteration; the run's final
+#: evaluation counts as the next one)
+SUSTAINED_ITERATIONS = 5
+#: the final success share: the share of this many last evaluations of the mean policy that
+#: succeed (``mean_policy_success_last10``)
+FINAL_ITERATIONS = 10
+#: final robustness: this many trials of the final mean policy, each with torque noise
+#: (a fraction of each joint's torque limit) and, on the cart-pole, a perturbed initial
+#: state (:data:`ROBUSTNESS_PERTURBATION`), seeded from :data:`ROBUSTNESS_SEED`
+ROBUSTNESS_TRIALS = 20
+ROBUSTNESS_TORQUE_NOISE = 0.02
+#: half-widths of the perturbation (``learning.tasks.Perturbation``): the pole's angle
+#: +-0.1 rad and angular velocity +-0.2 rad/s from hanging at rest, each of the 5 arm
+#: joints +-0.02 rad from home; the basketball's arm is not displaced (the ball rests in
+#: the hand), its robustness is the torque noise
+ROBUSTNESS_PERTURBATION = {
+    "cartpole": {"pole_angle": 0.1, "pole_velocity": 0.2, "arm": 0.02},
+    "basketball": {},
+}
+#: the robustness trials' seed (torque noise and perturbation); no learning run uses it
+ROBUSTNESS_SEED = 25_000
 METHOD_LABEL = {
     "reinforce": "REINFORCE",
     "pgpe": "PGPE",

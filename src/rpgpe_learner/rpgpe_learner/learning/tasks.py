@@ -175,6 +175,37 @@ def basketball_terminal_reward(
 
 
 @dataclass(frozen=True)
+class Perturbation:
+    """A small random perturbation of a trial's initial state, drawn afresh for each trial
+    (uniform within +- each half-width): the pole's angle (rad) and angular velocity (rad/s)
+    from hanging at rest, and each commanded arm joint (rad) from the home posture. All
+    zero: the exact initial state. Trial ``i`` of a batch draws from ``default_rng([seed,
+    i])``, so it does not depend on the batch it runs in."""
+
+    pole_angle: float = 0.0
+    pole_velocity: float = 0.0
+    arm: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("pole_angle", "pole_velocity", "arm"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name}: expected a finite half-width >= 0, got {v!r}")
+
+    def draw(self, seed: int, trials: int, joints: int) -> tuple[FloatArray, FloatArray]:
+        """``(arm offsets (trials, joints), pole offsets (trials, 2))``: the offsets of
+        each trial's arm joints and of the pole's (angle, angular velocity)."""
+        arm = np.zeros((trials, joints))
+        pole = np.zeros((trials, 2))
+        half = np.array([self.pole_angle, self.pole_velocity])
+        for i in range(trials):
+            rng = np.random.default_rng([int(seed), i])
+            arm[i] = rng.uniform(-self.arm, self.arm, joints)
+            pole[i] = rng.uniform(-half, half)
+        return arm, pole
+
+
+@dataclass(frozen=True)
 class CartPoleTask:
     """Constants of the cart-pole swing-up (paper: 'Cart-Pole Swing-Up Experiment').
 

@@ -25,6 +25,7 @@ from rpgpe_learner.learning.tasks import (
     BasketballTask,
     CartPoleEpisode,
     CartPoleTask,
+    Perturbation,
     basketball_terminal_reward,
     control_cost,
     plan_basketball,
@@ -80,6 +81,10 @@ class _InProcessBackend:
     #: execution noise for evaluations (``CBiSimBatch.set_torque_noise``); 0: exact robot
     torque_noise = 0.0
     noise_seed = 0
+    #: a perturbed initial state for evaluations (cart-pole: the pole and the arm; trial i
+    #: draws with ``default_rng([perturb_seed, i])``); None: the exact initial state
+    perturbation: Perturbation | None = None
+    perturb_seed = 0
     #: basketball: called as ``observer(k, sim)`` after each control step k >= 1 (the
     #: throw and the flight; ``rpgpe video`` films with it); None: nothing is called
     observer: Callable[[int, Any], None] | None = None
@@ -113,6 +118,13 @@ class CartPoleInProcess(_InProcessBackend):
         sim.reset()
         pole = CartPole(self.cartpole, batch=b)
         pole.reset()
+        if self.perturbation is not None:
+            arm, dpole = self.perturbation.draw(self.perturb_seed, b, len(self.task.joints))
+            sim.displace(self.task.joints, arm)
+            start = pole.state.copy()
+            start[:, 2] += dpole[:, 0]
+            start[:, 3] += dpole[:, 1]
+            pole.reset(state=start)
         idx = self.joint_idx
         q_all = sim.qpos()
         ep = CartPoleEpisode(self.task, params, q_all[:, idx], sim.q_min[idx], sim.q_max[idx])
@@ -241,6 +253,12 @@ class BasketballInProcess(_InProcessBackend):
             for _ in range(b)
         ]
         idx = self.joint_idx
+        if self.perturbation is not None:
+            # a displaced arm would leave the ball, which rests in the hand, behind
+            raise ValueError(
+                "perturbation: expected none for the basketball (its robustness is the "
+                "test shots' torque noise), got a perturbed initial state"
+            )
         q0 = sim.qpos()[0, idx]
         plan = plan_basketball(
             task, params, q0, self.nominal_velocity, sim.q_min[idx], sim.q_max[idx], explorer
