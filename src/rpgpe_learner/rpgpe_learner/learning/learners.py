@@ -21,6 +21,20 @@ METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe", "cmaes")
 # ------------------------------------------------------------------------ learners
 
 
+#: the age bins of ``share_by_age_*`` (a stored set's age: iterations since it was collected)
+AGE_BINS: tuple[tuple[str, int, int], ...] = (
+    ("0", 0, 0), ("1", 1, 1), ("2", 2, 2), ("3", 3, 3), ("4", 4, 4), ("5-9", 5, 9),
+    ("10+", 10, 10**9),
+)  # fmt: skip
+
+
+def share_by_age(share_oldest_first: FloatArray) -> dict[str, float]:
+    """A per-set weight share (oldest set first, as ``UpdateInfo`` gives it) summed by the
+    sets' age, in the bins of :data:`AGE_BINS` (empty bins: 0)."""
+    by_age = np.asarray(share_oldest_first, dtype=float)[::-1]  # age 0 first
+    return {label: float(np.sum(by_age[lo : hi + 1])) for label, lo, hi in AGE_BINS}
+
+
 class Learner(Protocol):
     """What the loop needs from a method: parameters to try, and an update from returns."""
 
@@ -82,6 +96,12 @@ class PGPELearner:
             "recursions": int(info.recursions),
             "mean_step": float(np.sum(info.mean_step_norms)),
             "std_mean": float(np.mean(self.opt.std)),
+            # the recursion seen whole: the ESS at its last application of H, and the share
+            # of the weight by the stored sets' age (iterations; 0: this iteration's) at its
+            # first and at its last application
+            "ess_total_last": float(info.ess_total_last),
+            "share_by_age_first": share_by_age(info.weight_share_first),
+            "share_by_age_last": share_by_age(info.weight_share_last),
         }
 
     def rho(self) -> tuple[FloatArray, FloatArray]:
