@@ -52,7 +52,13 @@ def test_fig4_smoke_is_fair_and_complete(
         "trials_to_return_250",
         "trials_to_return_300",
         "trials_to_mean_policy_success",
+        "trials_to_sustained_success",
     }
+    # issue 25's criteria, final robustness included, in the metrics and the tables
+    per_seed = m["groups"]["riwpgpe"]["seeds"][0]
+    assert {"trials_to_sustained_success", "mean_policy_success_last10"} <= set(per_seed)
+    assert isinstance(per_seed["final_robustness"], int)
+    assert m["robustness"]["trials"] == protocol.ROBUSTNESS_TRIALS
     # every iteration evaluated the mean policy, and the run's final policy too
     evals = [r for r in rows if r["mean_policy_return"] != ""]
     assert len(evals) == 4 * 3

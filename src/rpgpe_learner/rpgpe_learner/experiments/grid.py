@@ -19,7 +19,17 @@ from typing import Any
 
 from rpgpe_learner.experiments.engine import engine_options, run_all
 from rpgpe_learner.experiments.metrics import collect, run_times, summarise, write_csv
-from rpgpe_learner.experiments.protocol import Experiment, Options, RunSpec, clean
+from rpgpe_learner.experiments.protocol import (
+    ROBUSTNESS_PASS,
+    ROBUSTNESS_PERTURBATION,
+    ROBUSTNESS_SEED,
+    ROBUSTNESS_TORQUE_NOISE,
+    ROBUSTNESS_TRIALS,
+    Experiment,
+    Options,
+    RunSpec,
+    clean,
+)
 from rpgpe_learner.experiments.tables import grid_report
 
 #: ``plan(seeds=, iterations=, variant=, task=, tuned=, tuning_seeds=)``: the runs
@@ -85,11 +95,47 @@ def run_grid(grid: Grid, options: Options, task: str) -> dict[str, Any]:
     metrics["recorded"] = options.record
     if grid.after is not None:
         metrics[grid.after_key] = grid.after(out, specs, options)
+    if task in ROBUSTNESS_TASKS:
+        add_robustness(metrics, out, specs)
     (out / "metrics.json").write_text(json.dumps(clean(metrics), indent=1))
     png = grid.plot(task, specs, rows, out / f"{grid.name}.png")
     print(f"rpgpe reproduce: {out / f'{grid.name}.csv'}, {png}, {out / 'metrics.json'}")
     print(grid_report(out), end="", flush=True)
     return metrics
+
+
+#: the tasks whose experiments measure final robustness (the basketball's test shots are its
+#: robustness: ``basketball.take_test_shots``)
+ROBUSTNESS_TASKS = ("cartpole",)
+
+
+def add_robustness(metrics: dict[str, Any], out: Path, specs: list[RunSpec]) -> None:
+    """Final robustness (``protocol.ROBUSTNESS_*``) of every run that did not diverge, into
+    its per-seed metrics (``final_robustness``: successful trials of
+    ``ROBUSTNESS_TRIALS``), and per group the seeds with at least ``ROBUSTNESS_PASS``."""
+    from rpgpe_learner.experiments import evaluate
+
+    print(
+        f"rpgpe reproduce: final robustness of {len(specs)} runs ({ROBUSTNESS_TRIALS} trials each)",
+        flush=True,
+    )
+    for group, doc in metrics["groups"].items():
+        runs = {s.seed: s for s in specs if s.group == group}
+        for entry in doc["seeds"]:
+            if "diverged_in_iteration" in entry:
+                entry["final_robustness"] = None
+                continue
+            result = evaluate.robustness(out / "runs" / runs[entry["seed"]].name)
+            entry["final_robustness"] = result["successes"]
+        done = [e["final_robustness"] for e in doc["seeds"] if e["final_robustness"] is not None]
+        doc["seeds_robust"] = sum(n >= ROBUSTNESS_PASS for n in done)
+    metrics["robustness"] = {
+        "trials": ROBUSTNESS_TRIALS,
+        "pass": ROBUSTNESS_PASS,
+        "torque_noise": ROBUSTNESS_TORQUE_NOISE,
+        "perturbation": ROBUSTNESS_PERTURBATION["cartpole"],
+        "seed": ROBUSTNESS_SEED,
+    }
 
 
 def _bind(

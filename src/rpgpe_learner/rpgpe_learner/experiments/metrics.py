@@ -16,7 +16,9 @@ from typing import Any
 import numpy as np
 
 from rpgpe_learner.experiments.protocol import (
+    FINAL_ITERATIONS,
     RETURN_THRESHOLDS,
+    SUSTAINED_ITERATIONS,
     RunSpec,
     success_definition,
     threshold_keys,
@@ -141,6 +143,12 @@ def run_metrics(rs: list[dict[str, Any]], task: str) -> dict[str, Any]:
         out[key] = int(hit["trials"]) if hit else None
     first = next((r for r in evals if r["mean_policy_success"]), None)
     out["trials_to_mean_policy_success"] = int(first["trials_before"]) if first else None
+    ok = [bool(r["mean_policy_success"]) for r in evals]
+    k = SUSTAINED_ITERATIONS
+    streak = next((i for i in range(len(ok) - k + 1) if all(ok[i : i + k])), None)
+    out["trials_to_sustained_success"] = (
+        int(evals[streak]["trials_before"]) if streak is not None else None
+    )
     trial_success = next((r for r in learn if r["success_rate"] > 0), None)
     out["trials_to_first_successful_trial"] = (
         int(trial_success["trials"]) if trial_success else None
@@ -148,7 +156,7 @@ def run_metrics(rs: list[dict[str, Any]], task: str) -> dict[str, Any]:
     last = evals[-1] if evals else None
     out["final_mean_policy_success"] = bool(last["mean_policy_success"]) if last else None
     out["final_mean_policy_return"] = last["mean_policy_return"] if last else None
-    recent = [bool(r["mean_policy_success"]) for r in evals[-10:]]
+    recent = ok[-FINAL_ITERATIONS:]
     out["mean_policy_success_last10"] = float(np.mean(recent)) if recent else None
     out["final_mean_return_last10"] = (
         float(np.mean([r["mean_return"] for r in learn[-10:]])) if learn else None
@@ -184,6 +192,9 @@ def summarise(
             k: median_inf([p[k] for p in per_seed])
             for k in (*threshold_keys(task), "trials_to_mean_policy_success")
         }
+        med["trials_to_sustained_success"] = median_inf(
+            [p["trials_to_sustained_success"] for p in per_seed]
+        )
         groups[g] = {
             "seeds": per_seed,
             "median_trials": med,
@@ -194,6 +205,10 @@ def summarise(
                 bool(p["final_mean_policy_success"]) for p in per_seed
             ),
             "final_mean_return_last10": mean_std([p["final_mean_return_last10"] for p in per_seed]),
+            "seeds_with_sustained_success": sum(
+                p["trials_to_sustained_success"] is not None for p in per_seed
+            ),
+            "final_success_share": mean_std([p["mean_policy_success_last10"] for p in per_seed]),
         }
         if diverged:
             groups[g]["seeds_diverged"] = diverged

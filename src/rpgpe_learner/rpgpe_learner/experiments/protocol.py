@@ -62,6 +62,8 @@ ROBUSTNESS_PERTURBATION = {
 }
 #: the robustness trials' seed (torque noise and perturbation); no learning run uses it
 ROBUSTNESS_SEED = 25_000
+#: a final mean policy counts as robust with at least this many of its trials successful
+ROBUSTNESS_PASS = 18
 METHOD_LABEL = {
     "reinforce": "REINFORCE",
     "pgpe": "PGPE",

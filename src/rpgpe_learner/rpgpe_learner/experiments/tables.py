@@ -13,7 +13,12 @@ from typing import Any
 import numpy as np
 
 from rpgpe_learner.experiments.metrics import collect, median_inf, run_metrics
-from rpgpe_learner.experiments.protocol import RunSpec, threshold_keys
+from rpgpe_learner.experiments.protocol import (
+    FINAL_ITERATIONS,
+    SUSTAINED_ITERATIONS,
+    RunSpec,
+    threshold_keys,
+)
 
 #: the per-seed criteria of the arm tables (to the two return thresholds and to a
 #: successful mean policy)
@@ -357,6 +362,71 @@ def joint_spread_table(d: Path) -> str:
     return "\n".join(head + lines) + "\n\nRadians, from `runs/*/evaluation_joints.npz`."
 
 
+def criteria_table(m: dict[str, Any]) -> str:
+    """Issue 25's criteria per group (``protocol``): sustained success, the final success
+    share, final robustness; the first successful mean policy as a secondary column. Empty
+    for metrics written before the criteria."""
+    groups = m["groups"]
+    if not groups or "trials_to_sustained_success" not in next(iter(groups.values()))["seeds"][0]:
+        return ""
+    budget = m["budget_trials"]
+    robust = m.get("robustness")
+    head = [
+        "group",
+        "median trials to sustained success (per seed)",
+        "seeds with sustained success",
+        "final success share, mean (per seed)",
+    ]
+    if robust:
+        head += [
+            f"final robustness: successful of {robust['trials']} (per seed)",
+            f"seeds with >= {robust['pass']} of {robust['trials']}",
+        ]
+    head.append("median trials to a first successful mean policy (secondary)")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for g, d in groups.items():
+        seeds = d["seeds"]
+        n = len(seeds)
+        sustained = ", ".join(_t(p["trials_to_sustained_success"]) for p in seeds)
+        shares = [p["mean_policy_success_last10"] for p in seeds]
+        share = d["final_success_share"]["mean"]
+        cells = [
+            g,
+            f"**{_med(d['median_trials']['trials_to_sustained_success'], budget)}** ({sustained})",
+            f"{d['seeds_with_sustained_success']} of {n}",
+            ("n/a" if share is None else f"**{share:.2f}**")
+            + " ("
+            + ", ".join("n/a" if x is None else f"{x:.2f}" for x in shares)
+            + ")",
+        ]
+        if robust:
+            rob = ", ".join(
+                "diverged" if p.get("final_robustness") is None else str(p["final_robustness"])
+                for p in seeds
+            )
+            cells += [rob, f"{d.get('seeds_robust', 0)} of {n}"]
+        first = ", ".join(_t(p["trials_to_mean_policy_success"]) for p in seeds)
+        cells.append(
+            f"{_med(d['median_trials']['trials_to_mean_policy_success'], budget)} ({first})"
+        )
+        lines.append("| " + " | ".join(cells) + " |")
+    note = (
+        "Sustained success: the trials the learner had seen when its mean policy began "
+        f"{SUSTAINED_ITERATIONS} consecutive successful evaluations; the final success share: "
+        f"of the last {FINAL_ITERATIONS} evaluations."
+    )
+    if robust:
+        pert = ", ".join(
+            f"{k.replace('_', ' ')} +-{v:g}" for k, v in robust["perturbation"].items()
+        )
+        note += (
+            f" Final robustness: the final mean policy in {robust['trials']} trials with torque "
+            f"noise {100 * robust['torque_noise']:g} % of each joint's limit and a perturbed "
+            f"start ({pert}; seed {robust['seed']})."
+        )
+    return "\n".join(lines) + "\n\n" + note
+
+
 def grid_report(out: Path, label: str | None = None) -> str:
     """Every table of the experiment in ``out`` (its ``metrics.json`` and runs), headed by
     ``label`` (default: the folder's path)."""
@@ -366,8 +436,11 @@ def grid_report(out: Path, label: str | None = None) -> str:
         f"### {label or out}: {m['experiment']} on the {m['task']} ({m.get('variant', 'mis')})",
         f"Budget {m['budget_trials']} trials per run; {cost.get('sum_over_runs', 0):.0f} s "
         f"of run time in total, median {cost.get('median_run', 0):.0f} s per run.",
-        group_table(m),
     ]
+    criteria = criteria_table(m)
+    if criteria:
+        parts.append(criteria)
+    parts += [group_table(m)]
     extras = (
         ratio_table(m),
         tuning_table(m),
