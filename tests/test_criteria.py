@@ -80,3 +80,25 @@ def test_the_criteria_table_ranks_by_them_and_keeps_first_success_secondary(
     head, _, row = text.splitlines()[:3]
     assert head.index("sustained success") < head.index("first successful")  # secondary last
     assert "**> 110** (10, never)" in row and "1 of 2" in row and "**0.50** (1.00, 0.00)" in row
+
+
+def test_tuning_by_the_stay_criteria_prefers_the_setting_that_stays(tmp_path: Path) -> None:
+    """A setting whose mean policy keeps succeeding beats one with an earlier streak that is
+    lost again (metrics.STAY_CRITERIA: the final share first); the old criterion, first
+    success alone, picks the other."""
+    F, T = False, True
+    stays = [F] * 6 + [T] * 14  # a streak from iteration 6, held to the end
+    flickers = [F, T, T, T, T, T] + [F, T] * 7  # an early streak, then half the time
+    specs = []
+    for label, succ in (("a", stays), ("b", flickers)):
+        for seed in (100, 101, 102):
+            s = _run(tmp_path, f"{label}_seed{seed}", succ, succ[-1])
+            bound = {"hold_kl": 0.5 if label == "a" else 0.1}
+            specs.append(
+                protocol.RunSpec(s.name, "cartpole", "riwpgpe", seed, len(succ), bound, label)
+            )
+    stay = metrics.choose(tmp_path, specs, "cartpole", ("hold_kl",), metrics.STAY_CRITERIA)
+    assert stay["chosen"] == {"hold_kl": 0.5}
+    assert stay["criterion"].startswith("the highest mean mean policy success last10")
+    first = metrics.choose(tmp_path, specs, "cartpole", ("hold_kl",))
+    assert first["chosen"] == {"hold_kl": 0.1}

@@ -24,29 +24,59 @@ from rpgpe_learner.experiments.protocol import (
     threshold_keys,
 )
 
+#: issue 25's tuning criterion: the mean over the tuning seeds of the final success share
+#: (higher is better), then the median trials to sustained success, then to a first
+#: successful mean policy, then to return 300. (The first streak alone was not enough: in a
+#: pilot on the tuning seeds it favoured a hold_kl of 0.1 under which the mean policy
+#: did not stay successful, final share 0.34.)
+STAY_CRITERIA = (
+    "mean_policy_success_last10",
+    "trials_to_sustained_success",
+    "trials_to_mean_policy_success",
+    "trials_to_return_300",
+)
+#: metrics of :func:`run_metrics` that :func:`choose` ranks by their mean over the seeds,
+#: higher first (a run without the value counts as 0); all others by their median, lower
+#: first (a run that never got there counts as infinity)
+HIGHER_IS_BETTER = ("mean_policy_success_last10",)
+
 
 def choose(
     out: Path,
     specs: list[RunSpec],
     task: str,
     tuned_keys: Sequence[str] = ("learning_rate", "max_std_shift"),
+    criteria: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Pick the settings of one method's tuning grid (the values of ``tuned_keys`` in the
     specs' overrides; a key a spec leaves out keeps the task's default): the smallest median
     (over the tuning seeds) of trials to the first successful mean policy; ties, and all
     never, broken by trials to the higher return threshold, then the lower (never counts as
-    infinity), then by the order of the grid."""
+    infinity), then by the order of the grid. ``criteria``: other metrics of
+    :func:`run_metrics` (trials, lower is better) in their order of precedence, e.g.
+    :data:`STAY_CRITERIA`."""
     rows = collect(out, specs)
     configs: dict[tuple[Any, ...], list[RunSpec]] = {}
     for s in specs:
         key = tuple((k, s.overrides[k]) for k in tuned_keys if k in s.overrides)
         configs.setdefault(key, []).append(s)
-    criteria = ("trials_to_mean_policy_success", *threshold_keys(task)[::-1])
+    said = "median trials to mean-policy success, then to the return thresholds"
+    if criteria is None:
+        criteria = ("trials_to_mean_policy_success", *threshold_keys(task)[::-1])
+    else:
+        said = ", then ".join(
+            ("the highest mean " if c in HIGHER_IS_BETTER else "median ") + c.replace("_", " ")
+            for c in criteria
+        )
     grid: dict[str, Any] = {}
     scored = []
     for order, (key, runs) in enumerate(configs.items()):
         m = [run_metrics([r for r in rows if r["run"] == s.name], task) for s in runs]
-        score = tuple(median_inf([x[k] for x in m]) for k in criteria)
+        score = tuple(
+            -float(np.mean([x[k] or 0.0 for x in m])) if k in HIGHER_IS_BETTER
+            else median_inf([x[k] for x in m])
+            for k in criteria
+        )  # fmt: skip
         label = ", ".join(f"{k}={v:g}" for k, v in key) or "defaults"
         grid[label] = {"median_trials": dict(zip(criteria, score, strict=True)), "per_seed": m}
         scored.append((tuple(math.inf if v is None else v for v in score), order, key))
@@ -54,7 +84,7 @@ def choose(
     return {
         "chosen": dict(best),
         "seeds": sorted({s.seed for s in specs}),
-        "criterion": "median trials to mean-policy success, then to the return thresholds",
+        "criterion": said,
         "grid": grid,
     }
 

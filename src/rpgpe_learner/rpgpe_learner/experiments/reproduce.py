@@ -2,7 +2,8 @@
 
 The paper's (``fig4``, ``fig5``, ``basketball``) and the project's investigations (the
 ``ablation``, the reuse comparisons ``trust``, ``bound``, ``dims``, ``batch``, and
-``wide_tuning``, ``more_seeds``, ``batch5_peers``, ``tuned_reuse``), one module each, all on
+``wide_tuning``, ``more_seeds``, ``batch5_peers``, ``tuned_reuse``, and issue 25's ``stay``),
+one module each, all on
 the protocol of :mod:`rpgpe_learner.experiments.protocol`. ``run_experiment`` runs (or
 resumes) one and prints its tables; ``report`` prints the tables of a complete one from its
 files, running and writing nothing.
@@ -24,6 +25,7 @@ from rpgpe_learner.experiments import (
     fig4,
     fig5,
     more_seeds,
+    stay,
     trust,
     tuned_reuse,
     wide_tuning,
@@ -47,6 +49,7 @@ REGISTRY: dict[str, Experiment] = {
         more_seeds.EXPERIMENT,
         batch5_peers.EXPERIMENT,
         tuned_reuse.EXPERIMENT,
+        stay.EXPERIMENT,
     )
 }
 EXPERIMENTS = tuple(REGISTRY)

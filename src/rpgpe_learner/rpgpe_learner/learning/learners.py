@@ -4,6 +4,7 @@ REINFORCE, and CMA-ES as an outside peer."""
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol
 
 import numpy as np
@@ -43,7 +44,9 @@ class Learner(Protocol):
 
     def ask(self) -> tuple[FloatArray, Explorer | None]: ...
 
-    def tell(self, batch: TrialBatch) -> dict[str, Any]: ...
+    def tell(
+        self, batch: TrialBatch, *, mean_policy_success: bool | None = None
+    ) -> dict[str, Any]: ...
 
     def rho(self) -> tuple[FloatArray, FloatArray]: ...
 
@@ -73,6 +76,7 @@ class PGPELearner:
             max_std_shift=task.max_std_shift,
             max_mean_kl=task.max_mean_kl,
             bound_penalty=task.bound_penalty,
+            hold_kl=task.hold_kl,
         )
 
     @property
@@ -82,8 +86,9 @@ class PGPELearner:
     def ask(self) -> tuple[FloatArray, Explorer | None]:
         return self.opt.ask(), None
 
-    def tell(self, batch: TrialBatch) -> dict[str, Any]:
-        info = self.opt.tell(batch.returns, valid=batch.valid)
+    def tell(self, batch: TrialBatch, *, mean_policy_success: bool | None = None) -> dict[str, Any]:
+        hold = self.holds(mean_policy_success)
+        info = self.opt.tell(batch.returns, valid=batch.valid, hold=hold)
         if info.applications == 0:  # nothing valid to learn from
             return {"applications": 0}
         share = np.asarray(info.weight_share_first)
@@ -102,7 +107,13 @@ class PGPELearner:
             "ess_total_last": float(info.ess_total_last),
             "share_by_age_first": share_by_age(info.weight_share_first),
             "share_by_age_last": share_by_age(info.weight_share_last),
+            "held": hold,
         }
+
+    def holds(self, mean_policy_success: bool | None) -> bool:
+        """Whether this tell holds the mean within ``hold_kl``: after an evaluation of the
+        mean policy (of the rho that sampled this iteration) that succeeded."""
+        return bool(mean_policy_success) and self.opt.hold_kl < math.inf
 
     def rho(self) -> tuple[FloatArray, FloatArray]:
         return self.opt.mean.copy(), self.opt.std.copy()
@@ -136,7 +147,7 @@ class ReinforceLearner:
         w = self.opt.params.reshape(1, -1)
         return np.repeat(w, self.trials, axis=0), self.opt
 
-    def tell(self, batch: TrialBatch) -> dict[str, Any]:
+    def tell(self, batch: TrialBatch, *, mean_policy_success: bool | None = None) -> dict[str, Any]:
         info = self.opt.tell(batch.returns)
         return {"mean_step": float(info.step_norm)}
 
@@ -175,7 +186,7 @@ class CMAESLearner:
             self._pending = self.es.ask()
         return np.array(self._pending, dtype=float), None
 
-    def tell(self, batch: TrialBatch) -> dict[str, Any]:
+    def tell(self, batch: TrialBatch, *, mean_policy_success: bool | None = None) -> dict[str, Any]:
         assert self._pending is not None
         ok = np.asarray(batch.valid, dtype=bool)
         # an invalid trial ranks last (cma needs a value for every member of the population)

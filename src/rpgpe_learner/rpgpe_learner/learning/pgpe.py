@@ -171,6 +171,12 @@ class RIWPGPE:
         application that would lower it ends the tell, unapplied.  More stored data that
         ``rho`` still covers keeps the ESS up and lets the recursion go further.  ``0``
         (default): off, all ``S + 1`` applications.
+    hold_kl : float
+        ``"mis"`` only: the bound on the mean part of ``KL(rho || rho_0)`` (as
+        ``max_mean_kl``) of a tell told ``hold=True``, where it is the smaller: the caller
+        holds the mean close once the mean policy succeeds (``learning.learners``: after a
+        successful evaluation of the mean policy), so that the learner refines a successful
+        policy instead of stepping away from it; ``inf`` (default): no such bound.
 
     Notes
     -----
@@ -234,6 +240,7 @@ class RIWPGPE:
         max_std_shift: float = 1.1,
         max_mean_kl: float = math.inf,
         bound_penalty: float = 0.0,
+        hold_kl: float = math.inf,
     ) -> None:
         self._mean = _vector("mean", mean)
         dim = self._mean.size
@@ -273,6 +280,8 @@ class RIWPGPE:
         self.max_weight = _float_param("max_weight", max_weight, lower=0.0)
         self.max_std_shift = _float_param("max_std_shift", max_std_shift, lower=1.0)
         self.max_mean_kl = _float_param("max_mean_kl", max_mean_kl, lower=0.0)
+        self.hold_kl = _float_param("hold_kl", hold_kl, lower=0.0)
+        self._kl_bound = self.max_mean_kl  # of the tell in progress (hold_kl when held)
         self.bound_penalty = _float_param("bound_penalty", bound_penalty, lower=0.0, inclusive=True)
         if not math.isfinite(self.bound_penalty):
             raise ValueError(f"bound_penalty: expected a finite number >= 0, got {bound_penalty!r}")
@@ -335,7 +344,9 @@ class RIWPGPE:
 
     # -- Phase 2 and 3 -----------------------------------------------------------------------
 
-    def tell(self, returns: ArrayLike, *, valid: ArrayLike | None = None) -> UpdateInfo:
+    def tell(
+        self, returns: ArrayLike, *, valid: ArrayLike | None = None, hold: bool = False
+    ) -> UpdateInfo:
         """Store the returns of the samples from ``ask()`` and update ``rho`` (Phases 2, 3).
 
         Parameters
@@ -344,6 +355,8 @@ class RIWPGPE:
             ``R(h_n)`` of each sample, in the order of ``ask()``.
         valid : array_like of bool (trials,), optional
             Trials to keep; invalid ones are dropped (their returns may be NaN).
+        hold : bool
+            Bound this tell's mean step by ``hold_kl`` too (see the class docstring).
 
         Returns
         -------
@@ -395,6 +408,7 @@ class RIWPGPE:
         try:
             # one BLAS thread: the products are small, and threads on a shared machine are
             # slower for them and stall
+            self._kl_bound = min(self.max_mean_kl, self.hold_kl) if hold else self.max_mean_kl
             with threadpool_limits(limits=1, user_api="blas"):
                 info = self._update()
         except FloatingPointError:
@@ -406,9 +420,15 @@ class RIWPGPE:
         return info
 
     def replay(
-        self, samples: ArrayLike, returns: ArrayLike, *, valid: ArrayLike | None = None
+        self,
+        samples: ArrayLike,
+        returns: ArrayLike,
+        *,
+        valid: ArrayLike | None = None,
+        hold: bool = False,
     ) -> UpdateInfo:
-        """Tell a recorded iteration after checking its samples are what ``ask()`` draws.
+        """Tell a recorded iteration (``hold`` as it was told) after checking its samples are
+        what ``ask()`` draws.
 
         Raises
         ------
@@ -428,7 +448,7 @@ class RIWPGPE:
                 f"samples: expected the samples ask() draws at iteration {self.iteration} "
                 f"(seed {self.seed}), got {n_diff} of {got.shape[0]} rows different"
             )
-        return self.tell(returns, valid=valid)
+        return self.tell(returns, valid=valid, hold=hold)
 
     @classmethod
     def resume(
@@ -523,11 +543,11 @@ class RIWPGPE:
         new_s = s * (1.0 + lr * h_s)
         k = self.max_std_shift
         new_s = np.maximum(np.minimum(np.maximum(new_s, s0 / k), s0 * k), self.std_min)
-        if self.max_mean_kl < math.inf:
+        if self._kl_bound < math.inf:
             dm = (new_mu - mu0) / s0
             kl_mean = 0.5 * float(np.dot(dm, dm))
-            if kl_mean > self.max_mean_kl:
-                new_mu = mu0 + (new_mu - mu0) * math.sqrt(self.max_mean_kl / kl_mean)
+            if kl_mean > self._kl_bound:
+                new_mu = mu0 + (new_mu - mu0) * math.sqrt(self._kl_bound / kl_mean)
         return new_mu, new_s
 
     def _bound(self, st: StackedDatabase, mu: NDArray, s: NDArray, r: NDArray) -> float:

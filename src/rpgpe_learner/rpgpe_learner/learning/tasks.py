@@ -91,6 +91,7 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "max_std_shift": ("float", 1.0, False, math.inf),
     "max_mean_kl": ("float", 0.0, False, math.inf),
     "bound_penalty": ("float", 0.0, True, math.inf),
+    "hold_kl": ("float", 0.0, False, math.inf),
     "evaluate_every": ("int", 0, True, math.inf),
     "max_joint_velocity": ("float", 0.0, False, math.inf),
     "alpha": ("float", 0.0, True, math.inf),
@@ -106,7 +107,7 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "goal_y": ("float", -math.inf, False, math.inf),  # any finite distance
     "plane_height": ("float", 0.0, False, math.inf),
 }
-_UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl"}  # inf switches them off
+_UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl", "hold_kl"}  # inf switches them off
 
 
 def _validate(task: Any, where: str) -> None:
@@ -229,6 +230,7 @@ class CartPoleTask:
     max_std_shift: float = 1.03  # "mis": per tell, sigma within this factor
     max_mean_kl: float = math.inf  # "mis": per tell, bound on the mean's KL (nats)
     bound_penalty: float = 0.0  # "mis": lambda of the bound that stops the recursion (0: off)
+    hold_kl: float = math.inf  # "mis": after a successful mean policy, the next tell's KL bound
     evaluate_every: int = 1  # run the mean policy every k iterations (0: never)
     max_joint_velocity: float = 4.0  # rad/s, desired velocities are clipped to this
     success_angle: float = 0.3  # rad: success = |psi| < this over the last success_window
@@ -351,6 +353,7 @@ class BasketballTask:
     max_std_shift: float = 1.1
     max_mean_kl: float = math.inf
     bound_penalty: float = 0.0
+    hold_kl: float = math.inf
     evaluate_every: int = 1
     max_joint_velocity: float = 12.0  # rad/s
 

@@ -204,7 +204,9 @@ def run_loop(
             if record and todo.size and not getattr(backend, "records_episodes", False):
                 bags.submit(run, it, task_name, backend, params, mean, std, batch, todo, clock)
             done_trials = None
-            diag = learner.tell(batch)
+            diag = learner.tell(
+                batch, mean_policy_success=None if evaluation is None else evaluation[1]
+            )
             ok = batch.valid
             trials_so_far += int(np.sum(ok))
             row = IterationSummary(

@@ -113,6 +113,17 @@ def resume_run(
     n = task.trials
     k = 0
     partial: dict[int, tuple[float, bool, bool]] = {}
+    # whether each recorded iteration's mean policy succeeded (the tell then held the mean
+    # within hold_kl): from the summary; lost rows are evaluated again below
+    held = {
+        int(row["iteration"]): row.get("mean_policy_success")
+        for row in summary["iterations"]
+        if "mean_policy_success" in row
+    }
+    lost = [i for i in sorted(by_iter) if i not in held]
+    if lost and learner.opt.hold_kl < float("inf"):
+        every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
+        held.update(_evaluate_lost(run, task, method, seed, by_iter, lost, held, every))
     while k in by_iter:
         trials = by_iter[k]
         if len(trials) < n:
@@ -134,7 +145,7 @@ def resume_run(
         returns = np.array([r.ret if r.valid else np.nan for r in ordered])
         valid = np.array([r.valid for r in ordered])
         try:
-            learner.opt.replay(samples, returns, valid=valid)
+            learner.opt.replay(samples, returns, valid=valid, hold=learner.holds(held.get(k)))
         except ValueError as exc:
             raise ResumeError(f"{run}: cannot replay iteration {k}: {exc}") from exc
         k += 1
@@ -194,3 +205,42 @@ def resume_run(
     finally:
         if own:
             runtime_workers.close_backend(backend)
+
+
+def _evaluate_lost(
+    run: Path,
+    task: Any,
+    method: str,
+    seed: int,
+    by_iter: dict[int, dict[int, Any]],
+    lost: list[int],
+    held: dict[int, bool | None],
+    every: int,
+) -> dict[int, bool | None]:
+    """The mean policy's success before each iteration in ``lost`` (recorded, but its
+    summary row lost when the run was killed), evaluated again on the in-process simulator
+    (deterministic, and the simulator of a simulated ROS run too), replaying a replica of
+    the learner up to it, so that a held tell is replayed as it was told."""
+    replica = learners.make_learner(method, task, seed)
+    assert isinstance(replica, learners.PGPELearner)
+    backend = runtime_workers.make_backend(task)
+    found: dict[int, bool | None] = {}
+    try:
+        for k in range(max(lost) + 1):
+            if k not in by_iter or len(by_iter[k]) < task.trials:
+                raise ResumeError(f"{run}: cannot evaluate iteration {k} again: it is incomplete")
+            if k in lost:
+                due = every > 0 and k % every == 0
+                found[k] = (
+                    loop.evaluate_mean_policy(backend, k, replica.rho()[0])[1] if due else None
+                )
+            rows = [by_iter[k][i] for i in range(task.trials)]
+            replica.opt.replay(
+                np.array([r.w for r in rows]),
+                np.array([r.ret if r.valid else np.nan for r in rows]),
+                valid=np.array([r.valid for r in rows]),
+                hold=replica.holds(found[k] if k in lost else held.get(k)),
+            )
+    finally:
+        runtime_workers.close_backend(backend)
+    return found
