@@ -403,3 +403,23 @@ def test_a_full_disk_while_the_summary_is_written_is_one_line_and_resumes(
     monkeypatch.setattr(loop, "write_json", real)
     assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3
+
+
+def test_progress_reaches_a_pipe_line_by_line(tmp_path: Path) -> None:
+    """``rpgpe learn > log`` (or ``| tee``): each progress line arrives as its iteration ends,
+    not all at the end, with PYTHONUNBUFFERED unset as in a plain shell (issue 24)."""
+    import subprocess
+    import sys
+    import time
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    cmd = [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--iterations", "8",
+           "--run-dir", str(tmp_path / "r"), "--no-record", "--set", "trials=4",
+           "--set", "recursions=2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+    assert proc.stdout is not None
+    seen = [(time.monotonic(), line) for line in proc.stdout]
+    assert proc.wait() == 0
+    first = next(t for t, line in seen if line.startswith("iter    1/8"))
+    last = next(t for t, line in seen if line.startswith("iter    8/8"))
+    assert last - first > 1.0, "the iterations' lines came all at once, at the end"

@@ -344,6 +344,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # progress reaches a file or a pipe line by line, as it does a terminal (Python
+    # block-buffers stdout when it is not a terminal: `make run > log` showed nothing for
+    # the whole run)
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            reconfigure(line_buffering=True)
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
