@@ -423,3 +423,36 @@ def test_progress_reaches_a_pipe_line_by_line(tmp_path: Path) -> None:
     first = next(t for t, line in seen if line.startswith("iter    1/8"))
     last = next(t for t, line in seen if line.startswith("iter    8/8"))
     assert last - first > 1.0, "the iterations' lines came all at once, at the end"
+
+
+def test_help_that_helps(capsys: pytest.CaptureFixture[str]) -> None:
+    """``rpgpe --help`` is plain text; ``learn --help`` gives --transport's default; ``replay
+    --help`` shows the player's options, also after another option (issue 24, item 3)."""
+    for argv in (["--help"], ["learn", "--help"]):
+        with pytest.raises(SystemExit) as done:
+            cli.main(argv)
+        assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and "::" not in out and "rpgpe reproduce fig4" in out
+    assert "inprocess (default)" in out
+    for argv in (["replay", "--help"], ["replay", "--rate", "1.0", "--help"]):
+        with pytest.raises(SystemExit) as done:
+            cli.main(argv)
+        assert done.value.code == 0
+        text = capsys.readouterr().out
+        assert text.startswith("usage: rpgpe replay") and "--handshake" in text, argv
+
+
+@pytest.mark.parametrize("transport", ["inprocess", "ros"])
+def test_a_rejected_set_starts_nothing_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], transport: str
+) -> None:
+    """A --set the task refuses is one line, before the start line and the run directory
+    (issue 24, item 4)."""
+    run = tmp_path / "r"
+    for bad in ("foo=1", "recursions=abc"):
+        code = cli.main(["learn", "--transport", transport, "--run-dir", str(run), "--set", bad])
+        out, err = capsys.readouterr()
+        assert code == 2 and err.count("\n") == 1 and "cartpole task parameters" in err, err
+        assert out == ""
+        assert not run.exists()

@@ -1,18 +1,6 @@
 """The ``rpgpe`` command line: its arguments, and each failure as one line and an exit code
 (2: the arguments or a file; 1: the run, after what was completed is saved). What each
 command does is in :mod:`rpgpe_learner.commands`.
-
-Examples::
-
-    rpgpe learn --task cartpole --method riwpgpe --iterations 50 --seed 0 --run-dir runs/cp
-    rpgpe learn --task cartpole --transport ros --iterations 2 --run-dir runs/cp_ros
-    rpgpe learn --resume runs/cp --iterations 80
-    rpgpe evaluate runs/cp
-    rpgpe show runs/cp
-    rpgpe video runs/cp
-    rpgpe live runs/cp --port 8765
-    rpgpe plot runs/cp
-    rpgpe bench all
 """
 
 from __future__ import annotations
@@ -29,6 +17,21 @@ from rpgpe_learner.learning.learners import METHODS
 from rpgpe_learner.learning.tasks import TASKS
 
 _PERTURBATION = ROBUSTNESS_PERTURBATION["cartpole"]
+#: ``rpgpe --help``'s epilog
+EXAMPLES = """examples:
+  rpgpe learn --task cartpole --method riwpgpe --iterations 50 --seed 0 --run-dir runs/cp
+  rpgpe learn --task cartpole --transport ros --iterations 2 --run-dir runs/cp_ros
+  rpgpe learn --resume runs/cp --iterations 80
+  rpgpe evaluate runs/cp --trials 20 --torque-noise 0.02 --perturb
+  rpgpe show runs/cp
+  rpgpe video runs/cp
+  rpgpe live runs/cp --port 8765
+  rpgpe plot runs/cp
+  rpgpe replay runs/cp --rate 0.5
+  rpgpe reproduce fig4 --out results/fig4
+  rpgpe bench all
+
+'rpgpe COMMAND --help' describes each command."""
 
 
 def _int_at_least(minimum: int, what: str) -> Any:
@@ -81,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rpgpe",
         description="R-IW-PGPE humanoid motor learning (Sugimoto et al. 2016).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=__doc__,
+        epilog=EXAMPLES,
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -95,7 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="total iterations of N trials (default: learner_node.yaml)",
     )
     learn.add_argument("--seed", type=_nonneg_int, default=None, help="default: 0")
-    learn.add_argument("--transport", choices=("inprocess", "ros"), default="inprocess")
+    learn.add_argument(
+        "--transport",
+        choices=("inprocess", "ros"),
+        default="inprocess",
+        help="inprocess (default): every core in this process; ros: sim_node, bridge_node "
+        "(or tracker_node) and learner_node as separate ROS 2 processes",
+    )
     learn.add_argument(
         "--profile",
         choices=("sim", "hardware"),
@@ -338,8 +347,10 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--interval", type=float, default=1.0, help="s between samples")
     soak.add_argument("--out", type=Path, default=Path("results/soak"), help="run directory")
 
-    replay = sub.add_parser("replay", help="publish a recorded episode (see episode_player)")
-    replay.add_argument("args", nargs=argparse.REMAINDER)
+    # its options are the episode player's: main() hands everything after 'replay' to it
+    sub.add_parser(
+        "replay", add_help=False, help="publish recorded episodes on their topics (replay -h)"
+    )
     return parser
 
 
@@ -351,6 +362,11 @@ def main(argv: list[str] | None = None) -> int:
         reconfigure = getattr(stream, "reconfigure", None)
         if reconfigure is not None:
             reconfigure(line_buffering=True)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["replay"]:  # the episode player parses its own options, --help included
+        from rpgpe_learner.ros import player
+
+        return player.main(argv[1:], prog="rpgpe replay")
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

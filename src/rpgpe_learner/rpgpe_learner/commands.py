@@ -72,7 +72,7 @@ def _live_view(port: int | None, run_dir: Path) -> Iterator[None]:
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
-    from rpgpe_learner.learning import tasks
+    from rpgpe_learner.learning import learners, tasks
     from rpgpe_learner.runtime import loop
 
     overrides = dict(args.set)
@@ -124,6 +124,11 @@ def cmd_learn(args: argparse.Namespace) -> int:
         iterations = args.iterations or int(defaults.get("iterations", 100))
         seed = args.seed if args.seed is not None else int(defaults.get("seed", 0))
         run_dir = args.run_dir or Path("runs") / f"{task}_{method}_seed{seed}"
+        # the task's parameters (--set) checked before anything starts or is written: a
+        # rejected one is one line, with no start line and no empty run directory
+        tasks.make_task(task, overrides)
+        if method not in learners.METHODS:
+            raise ValueError(f"method: expected one of {learners.METHODS}, got {method!r}")
         if (run_dir / "summary.json").exists():
             print(
                 f"rpgpe: {run_dir} already holds a run; use --resume {run_dir} to continue it "
@@ -343,13 +348,6 @@ def cmd_soak(args: argparse.Namespace) -> int:
     return 1 if lost or r["invalid_trials"] else 0
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
-    from rpgpe_learner.ros import player
-
-    player.main(args.args)
-    return 0
-
-
 #: the function of each command
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "learn": cmd_learn,
@@ -362,5 +360,4 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "bench": cmd_bench,
     "estop": cmd_estop,
     "soak": cmd_soak,
-    "replay": cmd_replay,
 }

@@ -334,10 +334,10 @@ class EpisodePlayer:
                 break
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The command-line interface of ``episode_player``."""
+def build_parser(prog: str = "episode_player") -> argparse.ArgumentParser:
+    """The command-line interface of ``episode_player`` (``rpgpe replay``: ``prog``)."""
     parser = argparse.ArgumentParser(
-        prog="episode_player", description="Replay recorded episode bags onto their topics."
+        prog=prog, description="Replay recorded episode bags onto their topics."
     )
     parser.add_argument("bags", nargs="+", help="episode bag directories or run directories")
     parser.add_argument(
@@ -406,7 +406,7 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, prog: str = "episode_player") -> int:
     """Run the player; arguments between ``--ros-args`` and ``--`` go to rclpy.
 
     Returns the exit status: 0 on success or Ctrl-C, 1 if a bag cannot be played;
@@ -416,7 +416,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
 
     own, ros = split_ros_args(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    parser = build_parser(prog)
     args = parser.parse_args(own)
     try:
         remap = parse_remaps(args.remap)
