@@ -79,3 +79,26 @@ def test_resume_reuses_the_recorded_domain(
     summary = resume_over_ros(run, iterations=2, progress=lines.append)
     assert any(f"ROS_DOMAIN_ID {domain}: recorded in {ROS_RUN_FILE}" in ln for ln in lines), lines
     assert [r["iteration"] for r in summary["iterations"]] == [0, 1]
+
+
+def test_a_test_never_takes_a_domain_with_nodes_on_it() -> None:
+    """The tests' own domains are probed when chosen (conftest.free_domain): a node of
+    another process on this machine makes the domain busy, the next one is taken."""
+    import subprocess
+    import sys
+
+    from conftest import free_domain
+
+    lo = free_domain(81, 81)  # 81, 82: no test file's range
+    script = (
+        "import rclpy, time; rclpy.init(domain_id=81); n = rclpy.create_node('squatter');"
+        "print('up', flush=True); time.sleep(30)"
+    )
+    squatter = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert squatter.stdout is not None and squatter.stdout.readline().strip() == "up"
+        assert lo == 81
+        assert free_domain(81, 82) == 82
+    finally:
+        squatter.kill()
+        squatter.wait()

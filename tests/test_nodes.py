@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import free_domain
 from rpgpe_learner.ros.bringup import Bringup
 from rpgpe_learner.ros.workspace import DEFAULT_INSTALL_DIR
 
@@ -39,7 +40,7 @@ _counter = iter(range(1000))
 
 
 def domain_id() -> int:
-    return 1 + (os.getpid() * 7 + next(_counter)) % 30  # 1..30 (see test_ros_learning)
+    return free_domain(1, 30, next(_counter))  # 1..30 (see test_ros_learning), free
 
 
 def ns(stamp: Any) -> int:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import free_domain
 from rpgpe_learner.experience import messages, writer
 from rpgpe_learner.experience import reader as experience_reader
 from rpgpe_learner.experience import store as experience_store
@@ -110,7 +111,7 @@ class Listener:
 def domain_id(request: pytest.FixtureRequest) -> int:
     """A ROS domain per test (pid and test), isolating parallel test runs on this machine."""
     offset = sum(map(ord, request.node.name)) % 7
-    return 31 + (os.getpid() * 7 + offset) % 10  # 31..40
+    return free_domain(31, 40, offset)  # 31..40, free when chosen
 
 
 @pytest.fixture

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import free_domain
 from rpgpe_learner.experience import messages as experience_messages
 from rpgpe_learner.experience import reader, trial_record
 from rpgpe_learner.experience import store as experience_store
@@ -45,9 +46,9 @@ _offsets = iter(range(1000))
 def new_domain() -> int:
     """A ROS domain per run (41..80), apart from the other test files' domains (all within
     0..101, the domains that are safe on Linux): test_nodes 1..30, test_player 31..40,
-    test_liveliness 83, test_foreign_publishers 84, test_fuzz 85, test_domains 86..87,
-    test_node_common 88..89, test_hardware_profile 91..100."""
-    return 41 + (os.getpid() + next(_offsets)) % 40
+    test_liveliness 83, test_foreign_publishers 84, test_fuzz 85, test_domains 81..82 and 86..87,
+    test_node_common 88..89, test_hardware_profile 91..100), and free when it is chosen."""
+    return free_domain(41, 80, next(_offsets))
 
 
 class Listener:
