@@ -74,10 +74,37 @@ def test_the_pole_is_drawn_where_psi_points(psi: float, side: str) -> None:
     """psi = 0 upright, the tip at eta + l sin(psi) (the convention of docs/cartpole.md)."""
     img = video._cartpole_panel(0.3, psi, 0.8)
     x, y = _red_centroid(img)
-    cx, cy = video.VIEW_W / 2, video.VIEW_H / 2 + 0.05 * video.VIEW_H  # the cart's pivot
-    assert {"up": y < cy - 40, "down": y > cy + 40, "right": x > cx + 40, "left": x < cx - 20}[
+    scale = video.VIEW_W / (2 * video.TRACK_VIEW + 0.4)  # the fixed frame: 0.3 m right
+    cx, cy = video.VIEW_W / 2 + 0.3 * scale, video.VIEW_H / 2 + 0.05 * video.VIEW_H  # pivot
+    d = 0.3 * 0.8 * scale  # well short of the pole's midpoint, 0.4 l from the pivot
+    assert {"up": y < cy - d, "down": y > cy + d, "right": x > cx + d, "left": x < cx - d / 2}[
         side
     ], (x, y)
+
+
+def _centroid(img: np.ndarray, colour: tuple[int, int, int], tol: int = 30) -> float:
+    """The mean column of the pixels of ``colour`` in the band of the track (not the text)."""
+    cy = int(video.VIEW_H / 2 + 0.05 * video.VIEW_H)
+    band = img[cy - 8 : cy + 9]
+    near = np.all(np.abs(band.astype(int) - np.array(colour)) <= tol, axis=2)
+    _, xs = np.nonzero(near)
+    return float(xs.mean())
+
+
+def test_the_cart_moves_in_a_fixed_frame_and_the_force_that_drives_it_shows() -> None:
+    """The cart is drawn where it is on a fixed track (not centred), and the PS Move's
+    pitch rate and the cart force it becomes show as an arrow and a line (issue 24, item 6)."""
+    scale = video.VIEW_W / (2 * video.TRACK_VIEW + 0.4)
+    left = _centroid(video._cartpole_panel(-1.0, 0.0, 1.0), (70, 70, 70), tol=5)
+    right = _centroid(video._cartpole_panel(1.0, 0.0, 1.0), (70, 70, 70), tol=5)
+    assert right - left == pytest.approx(2.0 * scale, abs=3)
+    blue = (30, 90, 220)
+    pushed = video._cartpole_panel(0.0, math.pi, 1.0, drive=(2.0, 15.0), force_limit=20.0)
+    pulled = video._cartpole_panel(0.0, math.pi, 1.0, drive=(-2.0, -15.0), force_limit=20.0)
+    pivot = video.VIEW_W / 2
+    assert _centroid(pushed, blue, tol=10) > pivot + 20
+    assert _centroid(pulled, blue, tol=10) < pivot - 20
+    assert not np.array_equal(pushed[:40], video._cartpole_panel(0.0, math.pi, 1.0)[:40])
 
 
 def test_cartpole_films_of_the_mean_policy_and_of_a_recorded_trial(
@@ -89,6 +116,8 @@ def test_cartpole_films_of_the_mean_policy_and_of_a_recorded_trial(
     film = video.film_mean_policy(run)
     assert film.qpos is not None and film.cartpole is not None
     assert film.qpos.shape == (1001, 15) and film.cartpole.shape == (1001, 2)
+    assert film.drive is not None and film.drive.shape == (1001, 2) and film.force_limit == 20.0
+    assert np.abs(film.drive[1:, 1]).max() > 0  # the arm moved the PS Move: a cart force
     assert f"return {summary['final_mean_policy']['return']:.1f}" in film.ending
     assert cli.main(["video", str(run)]) == 0
     out = capsys.readouterr().out

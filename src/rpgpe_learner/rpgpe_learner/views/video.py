@@ -66,6 +66,10 @@ class Film:
     qpos: FloatArray | None = None
     cartpole: FloatArray | None = None  # (T, 2): cart position eta (m), pole angle psi (rad)
     pole_length: float = 0.0  # m, of the drawn cart-pole
+    #: (T, 2): what drives the cart: the PS Move's pitch rate (rad/s) and the cart force it
+    #: becomes (N), the force that moved the cart into this instant (0 at the start)
+    drive: FloatArray | None = None
+    force_limit: float = 0.0  # N, the force's saturation (the drawn arrow's full length)
     pairs: list[tuple[Image, Image]] | None = None
     ending: str = ""  # written on the frames from ``ending_from`` (s) on
     ending_from: float = math.inf
@@ -110,13 +114,19 @@ def film_mean_policy(run_dir: str | Path) -> Film:
         qpos = np.concatenate([log["initial_q"][None, 0], log["q"][:, 0]])
         state = np.concatenate([log["initial_cartpole"][None, 0], log["cartpole"][:, 0]])
         held = "holds the pole up" if bool(batch.success[0]) else "does not hold the pole up"
+        cp = cp_backend.cartpole
+        drive = np.zeros((qpos.shape[0], 2))
+        drive[1:, 0] = log["gyro"][:, 0, cp.gyro_axis]
+        drive[1:, 1] = log["force"][:, 0]
         return Film(
             task=name,
             times=np.arange(qpos.shape[0], dtype=np.float64) * task.dt,
             title=f"mean policy after {after} trials",
             qpos=qpos,
             cartpole=state[:, [0, 2]],
-            pole_length=cp_backend.cartpole.pole_length,
+            pole_length=cp.pole_length,
+            drive=drive,
+            force_limit=cp.force_limit,
             ending=f"return {batch.returns[0]:.1f}: it {held}",
             ending_from=task.duration,
         )
@@ -197,9 +207,12 @@ def _cartpole_from_bag(ep: Any, title: str) -> Film:
     t0 = states[0][0]
     times = np.array([t - t0 for t, _ in states]) * 1e-9
     pole = np.full((len(states), 2), np.nan)
+    drive = np.zeros((len(states), 2))
     for k, (_, msg) in enumerate(states):
         pos = dict(zip(msg.name, msg.position, strict=False))
         pole[k] = pos.get("cart", np.nan), pos.get("pole", np.nan)
+        effort = dict(zip(msg.name, msg.effort, strict=False))
+        drive[k, 1] = effort.get("cart", 0.0)  # F_k, the force of the step into this state
     if not np.isfinite(pole).all():
         raise VideoError(
             f"{ep.path}: /cartpole/joint_states: expected finite 'cart' and 'pole' positions"
@@ -225,9 +238,23 @@ def _cartpole_from_bag(ep: Any, title: str) -> Film:
         )
     from psmove_bridge.cartpole import CartPoleParams
 
-    length = CartPoleParams.from_dict(backends.default_cartpole_params()).pole_length
+    cp = CartPoleParams.from_dict(backends.default_cartpole_params())
+    imu = ep.messages.get("/psmove/imu", [])
+    if imu:  # the pitch rate of the Imu the cart-pole step integrated (the same stamp)
+        rates = {t: msg.angular_velocity for t, msg in imu}
+        for k, (t, _) in enumerate(states):
+            w = rates.get(t)
+            if w is not None and k:
+                drive[k, 0] = (w.x, w.y, w.z)[cp.gyro_axis]
     return Film(
-        task="cartpole", times=times, title=title, qpos=qpos, cartpole=pole, pole_length=length
+        task="cartpole",
+        times=times,
+        title=title,
+        qpos=qpos,
+        cartpole=pole,
+        pole_length=cp.pole_length,
+        drive=drive,
+        force_limit=cp.force_limit,
     )
 
 
@@ -327,24 +354,50 @@ def _robot_images(film: Film, picks: Sequence[int]) -> list[Image]:
     return out
 
 
-def _cartpole_panel(eta: float, psi: float, length: float) -> Image:
-    """The virtual cart-pole, drawn as the paper's Fig. 7: track, cart, pole (upright: 0)."""
+#: half the width of the drawn track (m): the cart moves in this fixed frame (it pans only
+#: when the cart leaves it)
+TRACK_VIEW = 3.0
+
+
+def _cartpole_panel(
+    eta: float,
+    psi: float,
+    length: float,
+    drive: tuple[float, float] | None = None,
+    force_limit: float = 0.0,
+) -> Image:
+    """The virtual cart-pole, drawn as the paper's Fig. 7 in a fixed frame (track, cart,
+    pole; upright: 0), and what drives it: the PS Move's pitch rate and the cart force it
+    becomes, an arrow on the cart (``drive`` = (rate rad/s, force N))."""
     from PIL import Image as PILImage
     from PIL import ImageDraw
 
     w, h = VIEW_W, VIEW_H
     img = PILImage.new("RGB", (w, h), (245, 245, 245))
     d = ImageDraw.Draw(img)
-    scale = h / 2.6  # pixels per metre: the pole (up or down) fits
-    cx, cy = w / 2, h / 2 + 0.05 * h
+    scale = w / (2 * TRACK_VIEW + 0.4)  # pixels per metre: the track window fits the width
+    origin = 0.0 if abs(eta) <= TRACK_VIEW else eta - math.copysign(TRACK_VIEW, eta)
+    cx, cy = w / 2 + (eta - origin) * scale, h / 2 + 0.05 * h
     d.line([(0, cy), (w, cy)], fill=(150, 150, 150), width=2)
-    for x in range(math.floor(eta - 2), math.ceil(eta + 2) + 1):  # a tick per metre of track
-        px = cx + (x - eta) * scale
-        d.line([(px, cy - 6), (px, cy + 6)], fill=(150, 150, 150), width=1)
+    for x in range(math.floor(origin - TRACK_VIEW - 1), math.ceil(origin + TRACK_VIEW) + 2):
+        px = w / 2 + (x - origin) * scale  # a tick per metre of track, 0 m marked
+        d.line([(px, cy - 6), (px, cy + 6)], fill=(150, 150, 150), width=2 if x == 0 else 1)
+        if x == 0:
+            d.text((px - 8, cy + 8), "0 m", fill=(120, 120, 120))
     d.rectangle(
         [cx - 0.2 * scale, cy - 0.08 * scale, cx + 0.2 * scale, cy + 0.08 * scale],
         fill=(70, 70, 70),
     )
+    if drive is not None and force_limit > 0:
+        rate, force = drive
+        tip_x = cx + (force / force_limit) * 0.8 * scale  # full force: 0.8 m of arrow
+        if abs(tip_x - cx) >= 2:
+            d.line([(cx, cy), (tip_x, cy)], fill=(30, 90, 220), width=5)
+            side = 1 if tip_x > cx else -1
+            d.polygon([(tip_x + 7 * side, cy), (tip_x, cy - 6), (tip_x, cy + 6)],
+                      fill=(30, 90, 220))  # fmt: skip
+        d.text((8, 8), "PS Move pitch rate -> cart force", fill=(30, 90, 220))
+        d.text((8, 22), f"{rate:+6.2f} rad/s -> {force:+6.1f} N", fill=(30, 90, 220))
     tip = (cx + length * scale * math.sin(psi), cy - length * scale * math.cos(psi))
     d.line([(cx, cy), tip], fill=(200, 30, 30), width=6)
     d.ellipse([cx - 5, cy - 5, cx + 5, cy + 5], fill=(30, 30, 30))
@@ -398,7 +451,9 @@ def draw_frames(film: Film, fps: float, speed: float) -> list[Image]:
             img = view
             if film.cartpole is not None:
                 eta, psi = film.cartpole[k]
-                img = np.concatenate([view, _cartpole_panel(eta, psi, film.pole_length)], axis=1)
+                drive = None if film.drive is None else (film.drive[k, 0], film.drive[k, 1])
+                panel = _cartpole_panel(eta, psi, film.pole_length, drive, film.force_limit)
+                img = np.concatenate([view, panel], axis=1)
             end = film.ending if t >= film.ending_from else ""
             frames.append(_caption(img, [film.title, f"t = {t:.2f} s ({pace})", end]))
     else:
