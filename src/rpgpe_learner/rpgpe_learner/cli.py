@@ -280,10 +280,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     video.add_argument("run_dir", type=Path)
     video.add_argument(
-        "--iteration", type=_nonneg_int, default=None, help="film this iteration's recorded bag"
+        "--iteration",
+        type=_nonneg_int,
+        default=None,
+        help="film this iteration's recorded bag (iterations count from 0, as the bags' "
+        "names iterNNNN_trialNN)",
     )
     video.add_argument(
-        "--trial", type=_nonneg_int, default=None, help="with --iteration: which trial (0)"
+        "--trial",
+        type=_nonneg_int,
+        default=None,
+        help="with --iteration: which trial, counting from 0 (default 0)",
     )
     video.add_argument(
         "--episode", type=Path, default=None, help="film this episode bag (a bag directory)"

@@ -11,6 +11,14 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+#: how to judge a return, after it on the last lines of ``rpgpe learn``
+RETURN_SCALE = {
+    "cartpole": " (of at most 632: the pole upright from the start; a swing-up that holds it "
+    "scores about 400)",
+    "basketball": " (of at most 100: the ball through the goal centre, less the arm's control "
+    "cost; at the ring's edge, 0.23 m off the centre, the terminal reward is 77)",
+}
+
 
 def _workers(args: argparse.Namespace, task: str) -> int:
     """--workers, else for the basketball the CPUs this process may use and for the
@@ -178,7 +186,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     last = summary["iterations"][-1]
     print(
         f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
-        f"{last['mean_return']:.3f}, success {100 * last['success_rate']:.0f}%"
+        f"{last['mean_return']:.3f}{RETURN_SCALE[summary['task']]}, success "
+        f"{100 * last['success_rate']:.0f}%"
     )
     final = summary.get("final_mean_policy")
     if final is not None and final.get("return") is not None:
