@@ -39,12 +39,13 @@ def arm_table(
     policy (``per_arm``: arm label -> seed -> :func:`metrics.run_metrics
     <rpgpe_learner.experiments.metrics.run_metrics>`)."""
     head = (
-        "| arm | seeds | "
+        "| arm | seeds | median trials to sustained success (per seed) | final success "
+        "share, mean | "
         + " | ".join(f"median trials to {k.replace('trials_to_', '').replace('_', ' ')}"
                      f" (per seed)" for k in KEYS)
         + " | seeds with a successful mean policy | ending with one |"
     )  # fmt: skip
-    lines = [head, "|---" * (len(KEYS) + 4) + "|"]
+    lines = [head, "|---" * (len(KEYS) + 6) + "|"]
     for label, per_seed in per_arm.items():
         all_seeds = sorted(per_seed)
         for shown, chosen in ((name, seeds), (f"{all_seeds[0]}-{all_seeds[-1]}", all_seeds)):
@@ -52,10 +53,15 @@ def arm_table(
             hit = sum(m["trials_to_mean_policy_success"] is not None for m in ms)
             end = sum(bool(m["final_mean_policy_success"]) for m in ms)
             cells = [cell([m[k] for m in ms]) for k in KEYS]
+            # issue 25's criteria first (metrics of runs before them: n/a)
+            known = all("trials_to_sustained_success" in m for m in ms)
+            sustained = cell([m["trials_to_sustained_success"] for m in ms]) if known else "n/a"
+            shares = [m.get("mean_policy_success_last10") for m in ms]
+            share = f"{np.mean([x or 0.0 for x in shares]):.2f}" if known else "n/a"
             lines.append(
-                f"| {label} | {shown} | " + " | ".join(cells) + f" | {hit} of {len(ms)} | "
-                f"{end} of {len(ms)} |"
-            )
+                f"| {label} | {shown} | {sustained} | {share} | " + " | ".join(cells)
+                + f" | {hit} of {len(ms)} | {end} of {len(ms)} |"
+            )  # fmt: skip
     return lines
 
 
