@@ -11,8 +11,9 @@ export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 RUN_DIR ?= runs/demo_$(shell date +%Y%m%d_%H%M%S)
 ITERATIONS ?= 40
-# seed 104: a tuning seed of docs/results.md whose mean policy holds the pole from iteration 37
-SEED ?= 104
+# the learner's own default seed, not chosen by its outcome (seed 0 is one that does not learn
+# the swing-up in 40 iterations; over seeds 0-9, 4 of 10 do: docs/investigations/stay.md)
+SEED ?= 0
 TRANSPORT ?= ros
 REPRO_ARGS ?=
 

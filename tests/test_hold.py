@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rpgpe_learner.experiments import protocol
 from rpgpe_learner.learning import learners, tasks
 from rpgpe_learner.learning.pgpe import RIWPGPE
 from rpgpe_learner.learning.trials import TrialBatch
@@ -54,9 +55,21 @@ def test_the_learner_holds_only_after_a_successful_mean_policy() -> None:
     params, _ = learner.ask()
     batch = TrialBatch(params[:, 0] * 100.0, np.ones(4, bool), np.zeros(4, bool))
     assert learner.tell(batch, mean_policy_success=True)["held"] is True
-    free = learners.make_learner("riwpgpe", tasks.make_task("cartpole", {"trials": 4}), 1)
+    off = {"trials": 4, "hold_kl": float("inf")}
+    free = learners.make_learner("riwpgpe", tasks.make_task("cartpole", off), 1)
     assert isinstance(free, learners.PGPELearner)
-    assert free.holds(True) is False  # hold_kl inf (the default): never held
+    assert free.holds(True) is False  # hold_kl inf: never held
+
+
+def test_hold_is_the_cartpole_default_and_experiments_pin_it_off() -> None:
+    # the cart-pole default since issue 25 (docs/investigations/stay.md); basketball: none
+    assert tasks.make_task("cartpole").hold_kl == 0.5
+    assert tasks.make_task("basketball").hold_kl == float("inf")
+    # the experiments registered before it ran without: their runs pin it off, and a spec
+    # that measures hold keeps its own
+    assert protocol.pinned("cartpole", {"reuse": 0}) == {"hold_kl": float("inf"), "reuse": 0}
+    assert protocol.pinned("cartpole", {"hold_kl": 0.5})["hold_kl"] == 0.5
+    assert protocol.pinned("basketball", {}) == {}
 
 
 def _learn(run: Path, iterations: int, **extra: object) -> dict[str, object]:

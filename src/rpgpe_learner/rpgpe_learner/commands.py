@@ -200,6 +200,11 @@ def cmd_learn(args: argparse.Namespace) -> int:
             f"rpgpe: mean policy (no exploration) after {final['after_trials']} trials: return "
             f"{final['return']:.3f}; {verdict}"
         )
+        if not final["success"] and not args.no_record:  # its episodes let it go on
+            more = 2 * int(final["after_iterations"])
+            print(
+                f"rpgpe: to learn on from here: rpgpe learn --resume {run_dir} --iterations {more}"
+            )
     try:
         from rpgpe_learner.views.plots import plot_run
 

@@ -22,6 +22,9 @@ learner_node:
       variant: mis            # estimator: mis (default) | paper (eq. 4-7 as written)
       max_std_shift: 1.03     # mis: sigma changes by at most this factor per iteration
       max_weight: 1.0         # mis: no sample weighs more than an on-policy one
+      hold_kl: 0.5            # mis: after a successful mean policy, the next tell moves the
+                              # mean by at most this many nats (issue 25, docs/investigations/
+                              # stay.md; .inf: off, as every experiment before it ran)
       evaluate_every: 1       # run the mean policy every k iterations (0: never)
       max_joint_velocity: 4.0
       success_angle: 0.3

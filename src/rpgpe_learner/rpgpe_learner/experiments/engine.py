@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner.experiments.protocol import Options, RunSpec
+from rpgpe_learner.experiments.protocol import Options, RunSpec, pinned
 
 #: where the runs execute: a local process pool, or tasks on a Ray cluster
 ENGINES = ("local", "ray")
@@ -62,7 +62,7 @@ def execute(args: tuple[RunSpec, str, bool]) -> tuple[str, float]:
             seed=spec.seed,
             run_dir=run_dir,
             record=record,
-            overrides=dict(spec.overrides),
+            overrides=pinned(spec.task, dict(spec.overrides)),
             progress=progress,
         )
     except FloatingPointError as exc:

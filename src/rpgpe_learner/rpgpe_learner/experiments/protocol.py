@@ -103,6 +103,19 @@ def success_definition(task: str) -> str:
     return "a trial whose pole stays within 0.3 rad of upright over the last 0.5 s"
 
 
+#: what every experiment's run sets unless its spec sets it: the learner defaults of the
+#: time the experiments were registered. ``hold_kl`` became the cart-pole default (0.5 nats)
+#: with issue 25's stay experiment; every experiment before it ran without (and stay's own
+#: default and peer arms compare against that learner), so their committed results stay what
+#: their commands produce. An experiment that measures hold sets ``hold_kl`` itself.
+PINNED_OVERRIDES: dict[str, dict[str, Any]] = {"cartpole": {"hold_kl": math.inf}, "basketball": {}}
+
+
+def pinned(spec_task: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` with :data:`PINNED_OVERRIDES` of ``spec_task`` below them."""
+    return {**PINNED_OVERRIDES.get(spec_task, {}), **overrides}
+
+
 def variant_overrides(variant: str) -> dict[str, Any]:
     """The estimator's overrides of every run: the paper's estimator runs with the paper's
     epsilon, the default with its own."""

@@ -230,7 +230,7 @@ class CartPoleTask:
     max_std_shift: float = 1.03  # "mis": per tell, sigma within this factor
     max_mean_kl: float = math.inf  # "mis": per tell, bound on the mean's KL (nats)
     bound_penalty: float = 0.0  # "mis": lambda of the bound that stops the recursion (0: off)
-    hold_kl: float = math.inf  # "mis": after a successful mean policy, the next tell's KL bound
+    hold_kl: float = 0.5  # "mis": after a successful mean policy, the next tell's KL bound
     evaluate_every: int = 1  # run the mean policy every k iterations (0: never)
     max_joint_velocity: float = 4.0  # rad/s, desired velocities are clipped to this
     success_angle: float = 0.3  # rad: success = |psi| < this over the last success_window
