@@ -104,3 +104,17 @@ def test_held_tells_are_in_the_summary_and_resume_replays_them(tmp_path: Path) -
     assert again["iterations"][3]["returns"] == rows[3]["returns"]  # the run goes on alike
     with np.load(tmp_path / "ref" / "rho.npz") as a, np.load(run / "rho.npz") as b:
         assert np.array_equal(a["mean"], b["mean"]) and np.array_equal(a["std"], b["std"])
+
+
+def test_a_recorded_run_is_rebuilt_with_what_it_ran_with_whatever_the_defaults_are() -> None:
+    # a run recorded before hold existed (no hold_kl in its task parameters) ran without it;
+    # JSON's null for an infinite bound reads back as that infinity
+    old = {"task_parameters": {"learning_rate": 2.0, "max_mean_kl": None}, "overrides": {}}
+    task = tasks.make_task("cartpole", tasks.recorded_overrides(old))
+    assert task.hold_kl == float("inf") and task.max_mean_kl == float("inf")
+    assert task.learning_rate == 2.0  # the recorded value, not today's default (0.2)
+    pinned = {"task_parameters": {"hold_kl": None}, "overrides": {"hold_kl": None}}
+    assert tasks.make_task("cartpole", tasks.recorded_overrides(pinned)).hold_kl == float("inf")
+    held = {"task_parameters": {"hold_kl": 0.5}, "overrides": {}}
+    assert tasks.make_task("cartpole", tasks.recorded_overrides(held)).hold_kl == 0.5
+    assert tasks.recorded_overrides({"overrides": {"trials": 4}}) == {"trials": 4}

@@ -38,3 +38,60 @@ def test_the_quoted_make_run_output_is_the_committed_codes(
     printed = capsys.readouterr().out.splitlines()
     for line in quoted:
         assert line in printed, f"README.md quotes {line!r}; the committed code prints {printed}"
+
+
+def _quick_start() -> str:
+    readme = (ROOT / "README.md").read_text()
+    return readme.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+
+
+def test_the_quick_start_says_what_make_run_does_as_the_makefile_does_it() -> None:
+    """Issue 24, item 5: the machine's needs, where the run goes, its seed and length, its
+    time and disk, each as the Makefile and the committed code have them."""
+    text = " ".join(_quick_start().split())
+    for need in ("python3-venv", "package index", "1.3 GB", "2-core machine", "MB"):
+        assert need in text, f"the quick start no longer says {need!r}"
+    makefile = (ROOT / "Makefile").read_text()
+    assert "RUN_DIR ?= runs/demo_$(shell date +%Y%m%d_%H%M%S)" in makefile
+    assert "`runs/demo_<date>_<time>/`" in text
+    assert f"for {_make_default('ITERATIONS')} iterations of 10 trials" in text
+    assert f"seed {_make_default('SEED')} (the learner's own default)" in text
+    from rpgpe_learner.learning import tasks
+
+    assert int(_make_default("SEED")) == tasks.learner_defaults()["seed"]  # not a chosen one
+
+
+def test_requirements_point_only_inside_the_repository() -> None:
+    for line in (ROOT / "requirements.txt").read_text().splitlines():
+        words = line.split("#", 1)[0].split()
+        assert not words or "==" in words[0], f"requirements.txt: expected name==version: {line}"
+        assert not words or not words[0].startswith(("-", "/", "file:", ".")), line
+
+
+def test_the_last_lines_give_the_return_a_scale_that_the_tasks_have() -> None:
+    """The scale the final lines print is the tasks' own: the cart-pole's largest return
+    (reward 1 every step) and the basketball's terminal reward at the ring's edge."""
+    import numpy as np
+    from rpgpe_learner.learning import tasks
+
+    from rpgpe_learner import commands
+
+    cp = tasks.make_task("cartpole")
+    best = float(np.sum(cp.gamma ** np.arange(cp.steps)))
+    assert f"of at most {best:.0f}:" in commands.RETURN_SCALE["cartpole"]
+    bb = tasks.make_task("basketball")
+    edge = tasks.basketball_terminal_reward(
+        np.array([bb.ring_radius]), np.array([bb.goal_y]),
+        alpha0=bb.alpha0, alpha1=bb.alpha1, goal_y=bb.goal_y,
+    )[0]  # fmt: skip
+    scale = commands.RETURN_SCALE["basketball"]
+    assert f"of at most {bb.alpha0:.0f}:" in scale and f"terminal reward is {edge:.0f})" in scale
+
+
+def test_video_help_says_that_iterations_and_trials_count_from_0(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["video", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "iterations count from 0" in out and "counting from 0" in out

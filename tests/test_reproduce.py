@@ -303,6 +303,7 @@ ROOT = Path(__file__).resolve().parents[1]
         ("wide_tuning", "wide_tuning", "wide_tuning"),
         ("more_seeds", "more_seeds", "more_seeds"),
         ("batch5_peers", "batch5_peers", "batch5_peers"),
+        ("stay", "stay", "stay"),
     ],
 )
 def test_the_published_tables_are_what_the_committed_files_give(

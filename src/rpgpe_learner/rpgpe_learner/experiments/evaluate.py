@@ -65,7 +65,7 @@ def evaluate_run(
     task_name = summary.get("task")
     if task_name not in tasks.TASKS:
         raise EvaluationError(f"{run}: expected a task in {tasks.TASKS}, got {task_name!r}")
-    task = tasks.make_task(task_name, summary.get("overrides") or {})
+    task = tasks.make_task(task_name, tasks.recorded_overrides(summary))
     if mean.shape != (task.policy().dim,):
         raise EvaluationError(
             f"{run / 'rho.npz'}: expected a mean of {task.policy().dim} parameters for "
@@ -205,7 +205,7 @@ def plot_saved_joint_spread(run_dir: str | Path) -> Path:
         )
     res: dict[str, Any] = json.loads(doc_path.read_text())
     summary = json.loads((run / "summary.json").read_text())
-    task = tasks.make_task(summary["task"], summary.get("overrides") or {})
+    task = tasks.make_task(summary["task"], tasks.recorded_overrides(summary))
     with np.load(npz_path) as j:
         res["_joints"] = {k: j[k] for k in ("times", "q", "q_des")}
     res["_joints"]["names"] = list(task.joints)

@@ -443,6 +443,32 @@ TASKS = ("cartpole", "basketball")
 """The task names (``rpgpe learn --task``)."""
 
 
+#: parameters that runs recorded before them did not have, with the value they ran with
+_BEFORE_RECORDED = {"hold_kl": math.inf}
+
+
+def recorded_overrides(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The overrides that rebuild a recorded run's task whatever the defaults are now (for
+    resume, evaluate, video): its ``task_parameters`` as recorded, with JSON's null read back
+    as the infinity it was written for where infinity switches a bound off, a parameter
+    that did not exist when the run was recorded at the value it ran with, and the run's
+    ``overrides`` on top."""
+
+    def back(values: Mapping[str, Any]) -> dict[str, Any]:
+        return {
+            k: (math.inf if v is None and k in _UNBOUNDED_OK else v)
+            for k, v in values.items()
+            if k in _RULES
+        }
+
+    recorded = summary.get("task_parameters") or {}
+    out = back(recorded)
+    if recorded:
+        out.update({k: v for k, v in _BEFORE_RECORDED.items() if k not in recorded})
+    out.update(back(summary.get("overrides") or {}))
+    return out
+
+
 def learner_defaults() -> dict[str, Any]:
     """learner_node's parameter file (config/learner_node.yaml): the tasks' defaults."""
     return cfg.node_parameters("rpgpe_learner", "learner_node")

@@ -127,7 +127,7 @@ class LearnerNode(Node):
                     f"resume: expected the summary of a run at {summary_path}: {exc}"
                 ) from None
             self.task_name = summary["task"]
-            self.overrides = summary.get("overrides") or {}
+            self.overrides = tasks.recorded_overrides(summary)
         else:
             self.task_name = p["task"]
             if p["method"] not in learners.METHODS:

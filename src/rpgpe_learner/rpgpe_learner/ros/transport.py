@@ -34,6 +34,7 @@ from typing import Any
 import yaml
 
 from rpgpe_learner.config import CONFIG_DIR
+from rpgpe_learner.learning import tasks
 from rpgpe_learner.ros.bringup import Bringup, NodeDied
 from rpgpe_learner.ros.launch_xml import NodeSpec
 from rpgpe_learner.ros.workspace import format_param_value
@@ -328,7 +329,7 @@ def resume_over_ros(
         seed=int(summary["seed"]),
         run_dir=run,
         record=record,
-        overrides=summary.get("overrides") or {},
+        overrides=tasks.recorded_overrides(summary),
         progress=progress,
         resume=True,
         **kwargs,

@@ -104,7 +104,7 @@ def resume_run(
     for r in [r for r in scan.records if r.iteration == last_it and not r.valid]:
         move_aside(episode_path(run, r.iteration, r.trial), "an invalid trial: run again")
         scan.records.remove(r)
-    task = tasks.make_task(task_name, summary.get("overrides") or {})
+    task = tasks.make_task(task_name, tasks.recorded_overrides(summary))
     learner = learners.make_learner(method, task, seed)
     assert isinstance(learner, learners.PGPELearner)
     by_iter: dict[int, dict[int, Any]] = {}
@@ -120,7 +120,9 @@ def resume_run(
         for row in summary["iterations"]
         if "mean_policy_success" in row
     }
-    lost = [i for i in sorted(by_iter) if i not in held]
+    # (an iteration recorded only in part is the one to finish: the loop evaluates its mean
+    # policy again when it runs the rest)
+    lost = [i for i in sorted(by_iter) if i not in held and len(by_iter[i]) >= task.trials]
     if lost and learner.opt.hold_kl < float("inf"):
         every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
         held.update(_evaluate_lost(run, task, method, seed, by_iter, lost, held, every))

@@ -35,7 +35,7 @@ def show_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
             f"{summary.get('task')!r}; for the basketball use rpgpe evaluate (its joint plot)"
         )
     mean, _ = loop.load_rho(run)
-    task = tasks.make_task("cartpole", summary.get("overrides") or {})
+    task = tasks.make_task("cartpole", tasks.recorded_overrides(summary))
     backend = backends.CartPoleInProcess(task, log=True)
     batch = backend.run(0, mean[None])
     log = backend.last_log

@@ -99,7 +99,7 @@ def film_mean_policy(run_dir: str | Path) -> Film:
     except FileNotFoundError as exc:
         raise VideoError(str(exc)) from None
     name = summary["task"]
-    task = tasks.make_task(name, summary.get("overrides") or {})
+    task = tasks.make_task(name, tasks.recorded_overrides(summary))
     if mean.shape != (task.policy().dim,):
         raise VideoError(
             f"{run / 'rho.npz'}: expected a mean of {task.policy().dim} parameters for the "
