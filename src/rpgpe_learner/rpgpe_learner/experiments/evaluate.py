@@ -226,3 +226,54 @@ def robustness(run_dir: str | Path) -> dict[str, Any]:
     )
     keep = ("trials", "successes", "success_rate", "mean_return", "torque_noise", "perturbation")
     return {k: res[k] for k in keep}
+
+
+def how_it_ends(
+    run_dir: str | Path, cartpole_params: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """How a cart-pole run's final mean policy ends, from the nominal start without noise
+    (the evaluation the run's criteria count). Returns: ``success``; ``track_end_s``, the
+    first time the cart is at an end of the track (None: never); ``pole_out_s``, the first
+    time within the success window that the pole is beyond the success angle (None: never);
+    ``at_end_first``: the cart reached the track's end while the pole was still within the
+    success angle (for a failed policy: the end came first); ``worst_psi_in_window``: the
+    largest ``|psi|`` the success window saw; ``succeeds_without_track_ends``: the same
+    policy from the same start on a track without ends (``track_half_length`` infinite).
+    ``cartpole_params``: the virtual cart-pole's (default: ``bridge_node``'s, as every run
+    uses them). Nothing is saved."""
+    from rpgpe_learner.runtime.backends import CartPoleInProcess, default_cartpole_params
+
+    run = Path(run_dir)
+    summary = json.loads((run / "summary.json").read_text())
+    if summary.get("task") != "cartpole":
+        raise EvaluationError(f"{run}: expected a cart-pole run, got {summary.get('task')!r}")
+    mean, _ = loop.load_rho(run)
+    task = tasks.make_task("cartpole", tasks.recorded_overrides(summary))
+    params = dict(default_cartpole_params() if cartpole_params is None else cartpole_params)
+    half = float(params["track_half_length"])
+    out: dict[str, Any] = {"track_half_length": half}
+    for ends in (True, False):
+        cp = dict(params, track_half_length=half if ends else float("inf"))
+        backend = CartPoleInProcess(task, cartpole_params=cp, log=True)
+        batch = backend.run(0, mean[None])
+        ok = bool(batch.success[0])
+        if not ends:
+            out["succeeds_without_track_ends"] = ok
+            continue
+        state = backend.last_log["cartpole"][:, 0]  # state after each step
+        at_end = np.flatnonzero(np.abs(state[:, 0]) >= half)
+        window = task.steps - round(task.success_window / task.dt)
+        # the pole angles the episode's success sees: the states before steps window..T-1
+        seen = state[window - 1 : task.steps - 1, 2]
+        out_idx = np.flatnonzero(np.abs(seen) >= task.success_angle)
+        t_end = None if at_end.size == 0 else round(float(at_end[0] + 1) * task.dt, 6)
+        t_out = None if out_idx.size == 0 else round(float(window + out_idx[0]) * task.dt, 6)
+        out.update(
+            success=ok,
+            mean_policy_return=float(batch.returns[0]),
+            track_end_s=t_end,
+            pole_out_s=t_out,
+            worst_psi_in_window=float(np.max(np.abs(seen))),
+            at_end_first=bool(t_end is not None and (t_out is None or t_end <= t_out)),
+        )
+    return out

@@ -37,6 +37,7 @@ perturbed starts, so issue 25's robustness target is not met. It changes no defa
 
 from __future__ import annotations
 
+import itertools
 import json
 import shutil
 import time
@@ -184,6 +185,7 @@ def _experiment(
                 p["final_robustness"] = kept[p["seed"]].get("final_robustness")
             doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
         metrics["robustness"] = saved["robustness"]
+    metrics["how_final_policies_end"] = how_final_policies_end(out, arms, run)
     at = {
         label: [_success_at(out, s, MAKE_RUN_ITERATIONS) for s in runs]
         for label, runs in arms.items()
@@ -192,7 +194,9 @@ def _experiment(
     metrics["tuning"] = chosen
     metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
     lines = [_tuning_table(chosen), "", criteria_table(metrics), ""]
-    lines += [_after_table(at), "", _ratio_lines(metrics)]
+    lines += [_after_table(at), "", _ratio_lines(metrics), ""]
+    lines += [_ends_table(metrics["how_final_policies_end"]), ""]
+    lines += [_return_bands_table(out, [s for runs in tuning.values() for s in runs] + specs)]
     return metrics, lines, lambda: plot(out, arms)
 
 
@@ -253,6 +257,85 @@ def _ratio_lines(metrics: dict[str, Any]) -> str:
             )
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def how_final_policies_end(
+    out: Path, arms: dict[str, list[RunSpec]], run: bool
+) -> dict[str, list[dict[str, Any]]]:
+    """Per arm and evaluation seed, how the final mean policy ends (``evaluate.how_it_ends``:
+    the track's end, the pole leaving the success angle, the same policy without track ends;
+    added after the runs, when a look at the failed seeds showed carts at the track's end).
+    Simulated when the experiment runs; ``--report`` reads them from ``metrics.json``."""
+    if not run:
+        saved = json.loads((out / "metrics.json").read_text())
+        if "how_final_policies_end" in saved:
+            return dict(saved["how_final_policies_end"])
+    from rpgpe_learner.experiments.evaluate import how_it_ends
+
+    return {
+        label: [dict(how_it_ends(out / "runs" / s.name), seed=s.seed) for s in runs]
+        for label, runs in arms.items()
+    }
+
+
+def _ends_table(ends: dict[str, list[dict[str, Any]]]) -> str:
+    lines = [
+        "| arm, final mean policies of seeds 0-9 | successful | the cart reaches the track's "
+        "end | failed, the cart at the end while the pole was up (seeds) | failed, and "
+        "successful on a track without ends | successful, and failing without the ends |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, rows in ends.items():
+        ok = [r for r in rows if r["success"]]
+        failed = [r for r in rows if not r["success"]]
+        first = [r for r in failed if r["at_end_first"]]
+        seeds = ", ".join(f"{r['seed']} ({r['track_end_s']:.2f} s)" for r in first)
+        lines.append(
+            f"| {label} | {len(ok)} of {len(rows)} | "
+            f"{sum(r['track_end_s'] is not None for r in rows)} of {len(rows)} | "
+            f"{len(first)} of {len(failed)}" + (f": {seeds}" if seeds else "") + " | "
+            f"{sum(r['succeeds_without_track_ends'] for r in failed)} of {len(failed)} | "
+            f"{sum(not r['succeeds_without_track_ends'] for r in ok)} of {len(ok)} |"
+        )
+    return "\n".join(lines) + (
+        "\n\nFrom the nominal start, no noise; the time is when the cart reached the end."
+    )
+
+
+#: bands of the mean policy's return for :func:`_return_bands_table`
+RETURN_BANDS = (0.0, 350.0, 380.0, 390.0, 400.0, 405.0, 410.0, float("inf"))
+
+
+def _return_bands_table(out: Path, specs: list[RunSpec]) -> str:
+    """How often a mean policy of a given return succeeds, over every evaluation of the
+    mean policy in the experiment's runs (tuning and evaluation, the final one included):
+    does the return the learner climbs tell a swing-up that holds from one that does not?"""
+    pairs = []
+    for s in specs:
+        doc = json.loads((out / "runs" / s.name / "summary.json").read_text())
+        rows = [*doc["iterations"], doc.get("final_mean_policy") or {}]
+        for r in rows:
+            ret = r.get("mean_policy_return", r.get("return"))
+            ok = r.get("mean_policy_success", r.get("success"))
+            if ret is not None and ok is not None:
+                pairs.append((float(ret), bool(ok)))
+    returns = np.array([p[0] for p in pairs])
+    ok = np.array([p[1] for p in pairs])
+    lines = [
+        "| mean policy's return | evaluations | of them successful |",
+        "|---|---|---|",
+    ]
+    for lo, hi in itertools.pairwise(RETURN_BANDS):
+        m = (returns >= lo) & (returns < hi)
+        band = f">= {lo:g}" if hi == float("inf") else f"{lo:g} to {hi:g}"
+        share = f"{np.mean(ok[m]):.2f}" if m.any() else "n/a"
+        lines.append(f"| {band} | {int(m.sum())} | {share} |")
+    lo_ok = float(returns[ok].min()) if ok.any() else float("nan")
+    hi_fail = float(returns[~ok].max()) if (~ok).any() else float("nan")
+    return "\n".join(lines) + (
+        f"\n\n{len(pairs)} evaluations in {len(specs)} runs; the lowest successful return "
+        f"{lo_ok:.1f}, the highest failed one {hi_fail:.1f}."
+    )
 
 
 def plot(out: Path, arms: dict[str, list[RunSpec]]) -> Path:
