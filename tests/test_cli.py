@@ -456,3 +456,113 @@ def test_a_rejected_set_starts_nothing_and_writes_nothing(
         assert code == 2 and err.count("\n") == 1 and "cartpole task parameters" in err, err
         assert out == ""
         assert not run.exists()
+
+
+@pytest.mark.parametrize("transport", ["inprocess", "ros"])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--iterations", str(10**23)], "--iterations: expected an integer 1..1000000"),
+        (["--iterations", "1e23"], "--iterations: expected an integer 1..1000000, got '1e23'"),
+        (["--seed", str(2**64)], "--seed: expected an integer 0..9223372036854775807"),
+        (["--seed", "-1"], "--seed: expected an integer 0..9223372036854775807"),
+    ],
+)
+def test_out_of_range_numbers_are_refused_before_anything_starts(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    transport: str,
+    args: list[str],
+    message: str,
+) -> None:
+    """The same bounds for both transports, checked by the command line: over ROS a seed of
+    2**64 used to reach learner_node, which died after seconds (issue 23, item 6)."""
+    run = tmp_path / "r"
+    with pytest.raises(SystemExit) as done:
+        cli.main(["learn", "--transport", transport, "--run-dir", str(run), *args])
+    assert done.value.code == 2
+    out, err = capsys.readouterr()
+    assert message in err.splitlines()[-1], err
+    assert out == "" and not run.exists()
+
+
+def test_the_largest_seed_is_a_run(tmp_path: Path) -> None:
+    """2**63 - 1, the bound, runs (in-process, one iteration of a short trial)."""
+    run = tmp_path / "r"
+    code = cli.main(
+        ["learn", "--seed", str(2**63 - 1), "--iterations", "1", "--run-dir", str(run),
+         "--no-record", "--quiet", "--set", "duration=0.1", "--set", "success_window=0.05"]
+    )  # fmt: skip
+    assert code == 0
+    assert json.loads((run / "summary.json").read_text())["seed"] == 2**63 - 1
+
+
+def test_run_directories_that_are_files_or_missing_are_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("not a run")
+    for args, message in [
+        (["--resume", str(afile)], f"--resume: expected a run directory, got the file '{afile}'"),
+        (["--resume", str(tmp_path / "none")], "--resume: expected a run directory, got"),
+        (["--run-dir", str(afile)], f"--run-dir: expected a directory, got the file '{afile}'"),
+    ]:
+        with pytest.raises(SystemExit) as done:
+            cli.main(["learn", *args])
+        assert done.value.code == 2
+        err = capsys.readouterr().err
+        assert message in err.splitlines()[-1], err
+    assert afile.read_text() == "not a run"
+
+
+@pytest.mark.parametrize(
+    ("summary", "message"),
+    [
+        ('{"task": "cartpole", "iterations": [{"iteration": 0, "tri', "expected the JSON of"),
+        ('{"task": "cartpole", "seed": 0, "iterations": []}', "expected the keys ['method']"),
+        ("[1, 2]", "expected a JSON object, got list"),
+    ],
+)
+def test_a_cut_or_foreign_summary_is_one_line_naming_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], summary: str, message: str
+) -> None:
+    """A summary cut by a crash (100 bytes), one without "method", one that is not an
+    object: one line naming the file and exit 2, never a traceback; the file stays."""
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "summary.json").write_text(summary)
+    code = cli.main(["learn", "--resume", str(run)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert err.startswith(f"rpgpe: error: {run / 'summary.json'}: ") and message in err
+    assert (run / "summary.json").read_text() == summary
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["soak", "--interval", "0"], "--interval: expected a finite number > 0, got 0.0"),
+        (["soak", "--interval", "-1"], "--interval: expected a finite number > 0, got -1.0"),
+        (["soak", "--duration", "nan"], "--duration: expected a finite number > 0, got nan"),
+        (["estop", "--domain-id", "999"], "--domain-id: expected a ROS domain id 0..232, got 999"),
+        (["evaluate", "x", "--seed", str(2**63)], "--seed: expected an integer 0.."),
+    ],
+)
+def test_soak_estop_and_evaluate_refuse_bad_numbers(
+    capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    with pytest.raises(SystemExit) as done:
+        cli.main(args)
+    assert done.value.code == 2
+    assert message in capsys.readouterr().err.splitlines()[-1]
+
+
+def test_an_exported_domain_beyond_dds_is_one_line_for_estop(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Fast DDS printed its raw port error for ROS_DOMAIN_ID=999; now one line, exit 2."""
+    for value, message in [("999", "expected 0..232, got 999"), ("x", "expected an integer")]:
+        monkeypatch.setenv("ROS_DOMAIN_ID", value)
+        assert cli.main(["estop"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"ROS_DOMAIN_ID: {message}" in err, err

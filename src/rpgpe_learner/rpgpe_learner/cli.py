@@ -6,6 +6,7 @@ command does is in :mod:`rpgpe_learner.commands`.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -34,15 +35,16 @@ EXAMPLES = """examples:
 'rpgpe COMMAND --help' describes each command."""
 
 
-def _int_at_least(minimum: int, what: str) -> Any:
-    """An argparse type: an integer >= ``minimum``, else a message naming ``what``."""
+def _int_at_least(minimum: int, what: str, maximum: int | None = None) -> Any:
+    """An argparse type: an integer >= ``minimum`` (and <= ``maximum``), else a message
+    naming ``what``."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if value < minimum:
+        if value < minimum or (maximum is not None and value > maximum):
             raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
         return value
 
@@ -51,6 +53,44 @@ def _int_at_least(minimum: int, what: str) -> Any:
 
 _positive_int = _int_at_least(1, "a positive integer")
 _nonneg_int = _int_at_least(0, "an integer >= 0")
+#: the most iterations a run may ask for: 10**7 trials at N = 10, years of robot time; the
+#: same bound for both transports (learner_node's parameters are 64-bit integers)
+MAX_ITERATIONS = 1_000_000
+_iterations = _int_at_least(1, f"an integer 1..{MAX_ITERATIONS}", MAX_ITERATIONS)
+#: seeds are ROS integer parameters over ROS (64-bit, signed): one range for both transports
+MAX_SEED = 2**63 - 1
+_seed = _int_at_least(0, f"an integer 0..{MAX_SEED} (2**63 - 1)", MAX_SEED)
+#: the DDS domain ids Fast DDS can open (its ports pass 65535 beyond): an e-stop reaches a
+#: run on any of them (``learn --domain-id`` keeps to 0..101, ros.transport)
+_domain_id = _int_at_least(0, "a ROS domain id 0..232", 232)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {value}")
+    return value
+
+
+def _run_dir(text: str) -> Path:
+    """A directory that is there or can be made: not an existing file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a directory, got the file {text!r}")
+    return path
+
+
+def _existing_run(text: str) -> Path:
+    """A run directory that is there."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"expected a run directory, got {text!r}: no such path")
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"expected a run directory, got the file {text!r}")
+    return path
 
 
 def _port(text: str) -> int:
@@ -93,11 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--method", choices=METHODS, default=None, help="default: riwpgpe")
     learn.add_argument(
         "--iterations",
-        type=_positive_int,
+        type=_iterations,
         default=None,
         help="total iterations of N trials (default: learner_node.yaml)",
     )
-    learn.add_argument("--seed", type=_nonneg_int, default=None, help="default: 0")
+    learn.add_argument("--seed", type=_seed, default=None, help="default: 0")
     learn.add_argument(
         "--transport",
         choices=("inprocess", "ros"),
@@ -119,10 +159,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="ROS_DOMAIN_ID of the run, 0..101 (default: an exported ROS_DOMAIN_ID, else a "
         "free domain found by probing; --resume reuses the run's own)",
     )
-    learn.add_argument("--run-dir", type=Path, default=None, help="output directory")
+    learn.add_argument("--run-dir", type=_run_dir, default=None, help="output directory")
     learn.add_argument(
         "--resume",
-        type=Path,
+        type=_existing_run,
         default=None,
         metavar="DIR",
         help="continue the run in DIR from its recorded episodes",
@@ -265,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
         + " (cart-pole; rad, rad/s)",
     )
     ev.add_argument(
-        "--seed", type=_nonneg_int, default=0, help="seed of the noise and the perturbation (0)"
+        "--seed", type=_seed, default=0, help="seed of the noise and the perturbation (0)"
     )
 
     show = sub.add_parser(
@@ -337,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     estop.add_argument("--release", action="store_true", help="release an engaged e-stop")
     estop.add_argument(
         "--domain-id",
-        type=int,
+        type=_domain_id,
         default=None,
         help="ROS_DOMAIN_ID of the run (default: the exported ROS_DOMAIN_ID, else 0)",
     )
@@ -348,10 +388,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     soak.add_argument("--trials", type=_positive_int, default=1000, help="default: 1000")
     soak.add_argument(
-        "--duration", type=float, default=0.5, help="s per trial (default 0.5; the paper: 2)"
+        "--duration",
+        type=_positive_float,
+        default=0.5,
+        help="s per trial (default 0.5; the paper: 2)",
     )
-    soak.add_argument("--seed", type=_nonneg_int, default=0)
-    soak.add_argument("--interval", type=float, default=1.0, help="s between samples")
+    soak.add_argument("--seed", type=_seed, default=0)
+    soak.add_argument(
+        "--interval", type=_positive_float, default=1.0, help="s between samples (> 0)"
+    )
     soak.add_argument("--out", type=Path, default=Path("results/soak"), help="run directory")
 
     # its options are the episode player's: main() hands everything after 'replay' to it

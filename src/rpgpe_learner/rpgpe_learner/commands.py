@@ -236,6 +236,8 @@ def _iterations_done(run_dir: Path) -> int:
         doc = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         return 0  # resume_run says what is wrong with the directory
+    if not isinstance(doc, dict):
+        return 0  # likewise
     return len(doc.get("iterations") or [])
 
 
@@ -333,7 +335,13 @@ def cmd_estop(args: argparse.Namespace) -> int:
 
     domain = args.domain_id
     if domain is None:
-        domain = int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+        exported = os.environ.get("ROS_DOMAIN_ID", "").strip() or "0"
+        try:
+            domain = int(exported)
+        except ValueError:
+            raise ValueError(f"ROS_DOMAIN_ID: expected an integer, got {exported!r}") from None
+        if not 0 <= domain <= 232:
+            raise ValueError(f"ROS_DOMAIN_ID: expected 0..232, got {domain}")
     seconds = set_estop(not args.release, domain_id=domain)
     what = "released" if args.release else "ENGAGED"
     print(f"rpgpe estop: {what} on domain {domain} (confirmed in {seconds:.2f} s)")

@@ -38,12 +38,23 @@ def resumable_summary(run_dir: str | Path) -> dict[str, Any]:
     the episode bags do not hold (REINFORCE, CMA-ES).
     """
     summary_path = Path(run_dir) / "summary.json"
+    if Path(run_dir).exists() and not Path(run_dir).is_dir():
+        raise ResumeError(f"{run_dir}: expected a run directory, got a file")
     try:
         summary: dict[str, Any] = json.loads(summary_path.read_text())
     except FileNotFoundError:
         raise ResumeError(
             f"{summary_path}: expected the summary.json of a run, found none"
         ) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ResumeError(
+            f"{summary_path}: expected the JSON of a run's summary, got {exc}"
+        ) from None
+    if not isinstance(summary, dict):
+        raise ResumeError(f"{summary_path}: expected a JSON object, got {type(summary).__name__}")
+    missing = [k for k in ("task", "method", "seed") if k not in summary]
+    if missing:
+        raise ResumeError(f"{summary_path}: expected the keys {missing} of a run's summary")
     method = summary["method"]
     if method in ("reinforce", "cmaes"):
         why = {
