@@ -288,6 +288,29 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     assert L.spin_until(lambda: bool(L.cp))  # integrated again
     bridge_log = (tmp_path / "logs" / "bridge_node.log").read_text()
     assert "e-stop engaged: the cart-pole holds" in bridge_log
+    # any publisher stops it (issue 22, item 1): a default-QoS (volatile) one, as a safety
+    # monitor's or a person's script, and a best-effort one; the latched one is set_estop's
+    from rclpy.qos import ReliabilityPolicy
+    from std_msgs.msg import Bool
+
+    state: list[bool] = []
+    L.node.create_subscription(
+        Bool,
+        "/sim/estopped",
+        lambda m: state.append(bool(m.data)),
+        QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
+    assert L.spin_until(lambda: state == [False], 5.0), state
+    for qos in (
+        QoSProfile(depth=10),
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
+    ):
+        pub = L.node.create_publisher(Bool, "/estop", qos)
+        assert L.spin_until(lambda pub=pub: pub.get_subscription_count() >= 1, 10.0)
+        for on in (True, False):
+            pub.publish(Bool(data=on))
+            assert L.spin_until(lambda on=on: state[-1] is on, 10.0), (qos, on, state)
+        L.node.destroy_publisher(pub)
     b.check_alive()
 
 

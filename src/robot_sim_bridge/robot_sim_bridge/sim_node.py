@@ -26,7 +26,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from rpgpe_common.node import (
     Bounds,
@@ -158,7 +158,19 @@ class SimNode(Node):
         self.estopped = False
         self.pub_estopped = self.create_publisher(Bool, "sim/estopped", latched)
         self.pub_estopped.publish(Bool(data=False))
+        # two subscriptions, so that any publisher stops the robot: the latched one gives a
+        # sim_node that starts late the last state of a latched publisher (rpgpe estop); a
+        # transient-local subscription matches no volatile publisher, which is what a
+        # safety monitor or a script with default QoS offers, so a volatile best-effort one
+        # matches every publisher (volatile or latched, reliable or best effort). A message
+        # both deliver is applied once (on_estop acts on a change only).
         self.create_subscription(Bool, "/estop", self.on_estop, latched)
+        self.create_subscription(
+            Bool,
+            "/estop",
+            self.on_estop,
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
+        )
         # the same as a std_srvs service (ros2 service call /sim/estop std_srvs/srv/SetBool
         # "{data: true}"): answered once the posture is held
         self.create_service(SetBool, "sim/estop", self.on_estop_service)

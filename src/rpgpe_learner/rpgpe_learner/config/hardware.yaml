@@ -46,7 +46,9 @@ hardware:
       # after the last set-point or a trajectory's end (joint_trajectory_controller's
       # cmd_timeout). E-stop (recommended; the stand-in driver has none): on /estop
       # (std_msgs/Bool) true hold and refuse every command until /estop false, and publish
-      # the state latched on sim/estopped, which the learner pauses on.
+      # the state latched on sim/estopped, which the learner pauses on. Subscribe to /estop
+      # so that every publisher matches (sim_node: latched reliable, and volatile best
+      # effort: a transient-local subscription alone misses default-QoS publishers).
       limits:
         max_velocity: 20.0          # rad/s (the learner's own policy clips at 4 and 12)
         command_timeout: 0.2        # s
