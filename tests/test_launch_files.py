@@ -96,6 +96,20 @@ def test_the_systems_start_their_nodes_and_leave_sim_node_out_for_hardware() -> 
     assert _params("cartpole", run_dir="2024")["learner_node"]["run_dir"] == "2024"
 
 
+def test_the_learner_ends_the_launch_when_it_exits() -> None:
+    """Under a real ``ros2 launch`` a run ends by itself (issue 22, item 6): the learner's
+    node says ``on_exit="shutdown"`` (upstream launch then stops the others); no device
+    node does: the learner notices a node that died and ends the run, and with it the
+    launch."""
+    for task in ("cartpole", "basketball"):
+        for sim in (True, False):
+            path = SRC_SHARE["rpgpe_learner"] / f"{task}.launch.xml"
+            nodes, _ = load(path, {"run_dir": "/tmp/run", "sim": sim}, find_share=from_source)
+            exits = {n.name: n.on_exit for n in nodes}
+            assert exits.pop("learner_node") == "shutdown", (task, sim)
+            assert set(exits.values()) == {None}, (task, sim, exits)
+
+
 def test_defaults_passed_by_the_files_are_the_nodes_own() -> None:
     """A launch file that sets a parameter to a default must not change the node's."""
     from psmove_bridge.bridge_node import ROS_PARAMETERS as BRIDGE
@@ -163,6 +177,7 @@ def test_the_hardware_arguments_give_the_hardware_profile() -> None:
             "expected type in",
         ),
         ("<roslaunch/>", "expected the root element <launch>"),
+        ('<launch><node pkg="a" exec="b" on_exit="restart"/></launch>', "expected 'shutdown'"),
     ],
 )
 def test_anything_outside_the_subset_is_refused_with_what_was_expected(

@@ -162,8 +162,11 @@ def test_the_drop_counter_latches_its_count_and_logs_each_counter(
 
 # ---------------------------------------------------------------------- main(): run_node
 DEMO_NODE = textwrap.dedent("""
+    import os
+    import signal
     import sys
     from rclpy.node import Node
+    from std_msgs.msg import UInt32
     from rpgpe_common.node import declare_read_only, run_node
 
     class DemoNode(Node):
@@ -173,6 +176,17 @@ DEMO_NODE = textwrap.dedent("""
             if p["mode"] not in ("a", "b"):
                 raise ValueError(f"mode: expected 'a' or 'b', got {p['mode']!r}")
             self.get_logger().info("demo_node ready")
+            if "--busy" in sys.argv:  # Ctrl-C inside a timer callback, which then goes on
+                self.ticks = 0
+                self.pub = self.create_publisher(UInt32, "demo/busy", 10)
+                self.create_timer(0.01, self.tick)
+
+        def tick(self):
+            self.ticks += 1
+            if self.ticks == 5:
+                os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(100):
+                self.pub.publish(UInt32(data=self.ticks))
 
     def finish(node, executor):
         executor.spin_once(timeout_sec=0.01)
@@ -233,3 +247,13 @@ def test_main_exits_with_the_code_of_run_and_0_on_ctrl_c(tmp_path: Path) -> None
     assert proc.returncode == 0, err[-800:]
     assert time.monotonic() - t0 < 5.0  # the spin loop returns on SIGINT
     assert "Traceback" not in err
+
+
+def test_ctrl_c_inside_a_callback_ends_the_node_without_a_traceback(tmp_path: Path) -> None:
+    """A real-time sim_node is nearly always inside its timer callback: Ctrl-C there raised
+    KeyboardInterrupt in the callback, logged as FATAL "Exception in 'timers' callback" with
+    a traceback (issue 22, item 6). Now the loop ends at its next turn, exit code 0."""
+    proc = _demo(tmp_path, "--busy")
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-800:]
+    assert "Exception in" not in err and "Error occurred at" not in err, err[-800:]

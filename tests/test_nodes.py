@@ -307,9 +307,12 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     ):
         pub = L.node.create_publisher(Bool, "/estop", qos)
         assert L.spin_until(lambda pub=pub: pub.get_subscription_count() >= 1, 10.0)
-        for on in (True, False):
-            pub.publish(Bool(data=on))
-            assert L.spin_until(lambda on=on: state[-1] is on, 10.0), (qos, on, state)
+        for on in (True, False):  # as a monitor does, at 10 Hz: a volatile publisher's
+            for _ in range(100):  # first message can precede the match on the far side
+                pub.publish(Bool(data=on))
+                if L.spin_until(lambda on=on: state[-1] is on, 0.1):
+                    break
+            assert state[-1] is on, (qos.reliability, on, state)
         L.node.destroy_publisher(pub)
     b.check_alive()
 
@@ -333,9 +336,9 @@ def test_a_second_commander_is_refused_until_it_leaves(
     target = [home[0], home[1] + 0.3, *home[2:]]
     other = Node("teleop", namespace="/lab", context=L.ctx)
     other.create_publisher(JointTrajectory, "/joint_commands", 10)
-    res = L.call("/sim/reset")  # sim_node must see the second publisher (discovery)
-    for _ in range(50):
-        if not res.success:
+    res = L.call("/sim/reset")  # sim_node must see the second publisher (discovery), and
+    for _ in range(50):  # its node's name: the graph can hold the endpoint before the name
+        if not res.success and "_NODE_NAME_UNKNOWN_" not in res.message:
             break
         L.spin_until(lambda: False, 0.1)
         res = L.call("/sim/reset")

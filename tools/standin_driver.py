@@ -22,10 +22,9 @@ import argparse
 import math
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rpgpe_common.node import run_node
 from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -108,22 +107,9 @@ def main() -> None:
         "--nan-after", type=int, default=0, help="fault: one NaN position after N commands"
     )
     args, ros_args = parser.parse_known_args()
-    rclpy.init(args=ros_args)
-    from rclpy.experimental import EventsExecutor
-
-    node = None
-    try:
-        node = StandinDriver(args.rate, args.tau, args.nan_after)
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    # rpgpe_common's main(): Ctrl-C ends the spin loop at its next turn (no traceback from
+    # inside the 500 Hz timer callback), the node destroyed and rclpy shut down
+    run_node("standin_driver", lambda: StandinDriver(args.rate, args.tau, args.nan_after), ros_args)
 
 
 if __name__ == "__main__":

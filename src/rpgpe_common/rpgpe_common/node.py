@@ -17,7 +17,9 @@ A node keeps its own logic (topics, validation, the core it adapts) and takes fr
 from __future__ import annotations
 
 import re
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
@@ -163,11 +165,23 @@ def start_heartbeat(node: Node) -> Publisher:
 
 
 # ---------------------------------------------------------------------- main()
+#: set by :func:`run_node`'s SIGINT handler: :func:`spin` returns at its next turn
+_STOP = threading.Event()
+
+
 def spin(node: Node, executor: Executor) -> int:
-    """Run the node's callbacks until shutdown (SIGINT); exit code 0."""
-    while rclpy.ok():  # EventsExecutor.spin() does not return on SIGINT here
+    """Run the node's callbacks until shutdown or SIGINT (within 0.2 s); exit code 0."""
+    while rclpy.ok() and not _STOP.is_set():  # EventsExecutor.spin() ignores SIGINT here
         executor.spin_once(timeout_sec=0.2)
     return 0
+
+
+def _stop_at_next_turn(signum: int, frame: object) -> None:
+    """SIGINT for a node run by :func:`spin`: ask the loop to end instead of raising
+    KeyboardInterrupt wherever the main thread is. Raised inside a callback (a real-time
+    sim_node is nearly always in one), KeyboardInterrupt was logged by the executor as a
+    FATAL "Exception in 'timers' callback" with a traceback, on every Ctrl-C."""
+    _STOP.set()
 
 
 def run_node(
@@ -184,10 +198,14 @@ def run_node(
 
     Exit codes: a bad parameter value (``ValueError``, ``TypeError`` or
     ``ParameterException`` from ``factory``) prints one line ``<name>: error: <message>``
-    on stderr and exits with 2; Ctrl-C or an external shutdown exits with ``interrupted``;
+    on stderr and exits with 2; Ctrl-C or an external shutdown exits with ``interrupted``
+    (with :func:`spin`, Ctrl-C ends the loop at its next turn: no traceback);
     otherwise the code ``run`` returns (0: a normal return). Any other exception keeps its
     traceback."""
     rclpy.init(args=args)
+    if run is spin:  # after rclpy.init, which installs its own handler
+        _STOP.clear()
+        signal.signal(signal.SIGINT, _stop_at_next_turn)
     from rclpy.experimental import EventsExecutor  # fastest here: tools/lockstep_probe.py
 
     node: N | None = None

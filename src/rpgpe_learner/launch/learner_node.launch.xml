@@ -14,7 +14,7 @@
   <arg name="reset_sim" default="true" description="call sim/reset before each trial (false: no simulator)"/>
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
   <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
-  <node pkg="rpgpe_learner" exec="learner_node" name="learner_node" output="screen">
+  <node pkg="rpgpe_learner" exec="learner_node" name="learner_node" output="screen" on_exit="shutdown">
     <param name="task" value="$(var task)"/>
     <param name="run_dir" value="$(var run_dir)" type="str"/>
     <param name="method" value="$(var method)"/>

@@ -45,7 +45,9 @@ ATTRIBUTES: dict[str, frozenset[str]] = {
     "include": frozenset({"file", "if", "unless"}),
     "include/arg": frozenset({"name", "value"}),
     "set_env": frozenset({"name", "value", "if", "unless"}),
-    "node": frozenset({"pkg", "exec", "name", "namespace", "output", "args", "if", "unless"}),
+    "node": frozenset(
+        {"pkg", "exec", "name", "namespace", "output", "args", "if", "unless", "on_exit"}
+    ),
     "param": frozenset({"name", "value", "type", "from"}),
     "remap": frozenset({"from", "to"}),
     "env": frozenset({"name", "value"}),
@@ -90,6 +92,9 @@ class NodeSpec:
     env: dict[str, str] = field(default_factory=dict)
     args: list[str] = field(default_factory=list)
     source: str = ""  # file of the <node>
+    #: ``on_exit="shutdown"`` (the only value upstream launch takes): when this node exits,
+    #: the launch ends and stops the others (the learner's, so that a run ends by itself)
+    on_exit: str | None = None
 
 
 def share_directory(package: str, install_dir: str | Path | None = None) -> Path:
@@ -208,7 +213,13 @@ class _Reader:
             namespace=a.get("namespace"),
             args=a.get("args", "").split(),
             source=str(path),
+            on_exit=a.get("on_exit"),
         )
+        if spec.on_exit not in (None, "shutdown"):
+            raise LaunchFileError(
+                f"{path}: <node on_exit>: expected 'shutdown' (upstream launch takes no other "
+                f"action), got {spec.on_exit!r}"
+            )
         for child in el:
             self._check(path, child, child.tag)
             c = {k: self.subst(path, v, scope) for k, v in child.attrib.items()}
