@@ -263,8 +263,13 @@ def test_executables_are_found_through_the_ament_index(
         assert node.argv[0] == str(exe)
 
 
-def test_nodes_die_with_a_supervisor_killed_by_sigkill(tmp_path: Path, install: Path) -> None:
-    """SIGKILL gives the supervisor no chance to stop its nodes; the kernel does it."""
+@pytest.mark.parametrize("stopped", [False, True])
+def test_nodes_die_with_a_supervisor_killed_by_sigkill(
+    tmp_path: Path, install: Path, stopped: bool
+) -> None:
+    """SIGKILL gives the supervisor no chance to stop its nodes; the kernel does it, also
+    to a node stopped by SIGSTOP (issue 23, item 3: with SIGTERM as the parent-death signal
+    it stayed, stopped, for as long as nobody continued it)."""
     import subprocess
 
     script = tmp_path / "supervisor.py"
@@ -283,6 +288,8 @@ def test_nodes_die_with_a_supervisor_killed_by_sigkill(tmp_path: Path, install: 
     assert sup.stdout is not None
     pid = int(sup.stdout.readline())
     os.kill(pid, 0)  # the node runs
+    if stopped:
+        os.kill(pid, signal.SIGSTOP)
     sup.kill()
     sup.wait(timeout=10)
     deadline = time.monotonic() + 10.0

@@ -501,16 +501,19 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:
-    """Linux: the kernel sends the child SIGTERM when the supervisor dies, however it dies
+    """Linux: the kernel sends the child SIGKILL when the supervisor dies, however it dies
     (SIGKILL included), so no node outlives its ``rpgpe`` (``prctl(PR_SET_PDEATHSIG)``; kept
-    across exec).  Elsewhere a no-op."""
+    across exec).  SIGKILL, not SIGTERM: a node stopped by SIGSTOP cannot act on SIGTERM
+    and stayed, stopped, under init until someone continued it (issue 23, item 3). A node
+    killed this way loses at most a bag being written, which ``--resume`` quarantines and
+    runs again.  Elsewhere a no-op."""
     if not sys.platform.startswith("linux"):
         return
     import ctypes
 
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     except (OSError, AttributeError):
         return
     if os.getppid() == 1:  # the supervisor died between fork and prctl
