@@ -215,8 +215,19 @@ def test_bad_input_is_dropped_logged_and_posture_held(
         fast.points.append(pt)
     L.cmd.publish(fast)
     assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == len(bad) + 1)
+    # the segment from the posture to the first point counts (issue 22, item 2): 1 rad in
+    # 10 ms (100 rad/s), and a jump of 1 rad at time_from_start 0
+    for t_first in (5 * DT_NS, 0):
+        first = JointTrajectory(joint_names=ARM)
+        for k, dq in ((t_first, 1.0), (t_first + 100 * DT_NS, 1.0)):
+            pt = JointTrajectoryPoint(positions=[home[0], home[1] + dq, *home[2:]])
+            pt.time_from_start.nanosec = k
+            first.points.append(pt)
+        n = L.dropped.get("/sim/dropped", 0)
+        L.cmd.publish(first)
+        assert L.spin_until(lambda n=n: L.dropped.get("/sim/dropped") == n + 1), t_first
     L.command(7, home)  # stale stamp: the sim is at t = 0
-    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == len(bad) + 2)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == len(bad) + 4)
     imu = Imu()
     imu.header.stamp.sec = 1
     imu.angular_velocity.y = float("inf")

@@ -536,6 +536,12 @@ class SimNode(Node):
         idx = [self.index[n] for n in names]
         lo = self.sim.batch.q_min[idx] - self.tol
         hi = self.sim.batch.q_max[idx] + self.tol
+        # a trajectory (what on_command executes as a plan) starts from the posture at its
+        # reception: the segment to its first point counts too (at time_from_start 0 the
+        # first point is a jump, allowed as far as one control period at the limit goes)
+        tfs0 = to_ns(msg.points[0].time_from_start)
+        planned = len(msg.points) > 1 or (self.mode == "realtime" and tfs0 > 0)
+        q_now = self.sim.qpos()[idx] if planned else None
         for i, pt in enumerate(msg.points):
             q, qd = np.asarray(pt.positions), np.asarray(pt.velocities)
             if q.shape != (len(names),) or qd.shape not in ((0,), (len(names),)):
@@ -551,9 +557,13 @@ class SimNode(Node):
                 bad = [n for n, v, a, b in zip(names, q, lo, hi, strict=True) if not a <= v <= b]
                 return f"point {i}: expected positions inside the joint range, got {bad} outside"
             fast = [(n, v) for n, v in zip(names, qd, strict=False) if abs(v) > self.max_velocity]
-            if i:  # the speed a trajectory implies between its points counts too
-                dt = (to_ns(pt.time_from_start) - to_ns(msg.points[i - 1].time_from_start)) / NS
-                q_prev = np.asarray(msg.points[i - 1].positions)
+            if i or q_now is not None:  # the speed a trajectory implies counts too
+                if i:
+                    t_prev = to_ns(msg.points[i - 1].time_from_start)
+                    q_prev = np.asarray(msg.points[i - 1].positions)
+                else:
+                    t_prev, q_prev = 0, q_now
+                dt = max(to_ns(pt.time_from_start) - t_prev, DT_NS) / NS
                 implied = np.abs(q - q_prev) / dt
                 fast += [
                     (n, v) for n, v in zip(names, implied, strict=True) if v > self.max_velocity
