@@ -94,3 +94,19 @@ def test_rpy_of_random_rotations_reproduces_them() -> None:
         mat = np.zeros(9)
         mujoco.mju_quat2Mat(mat, quat)
         assert np.allclose(_rpy(*rpy_of(quat)), mat.reshape(3, 3), atol=1e-9)
+
+
+def test_the_urdf_states_the_speed_sim_node_enforces() -> None:
+    """One source of truth for the joint speed limit (issue 22, item 2): the URDF said 10 rad/s
+    where sim_node refuses only above its ros.max_velocity, 20; now every joint's velocity
+    limit is sim_node's default, and the URDF sim_node publishes gives its actual value."""
+    pytest.importorskip("rclpy")
+    from robot_sim_bridge.sim_node import ROS_PARAMETERS
+
+    default = {key: value for key, value, _, _ in ROS_PARAMETERS}["max_velocity"]
+    model = sim.load_model(sim.model_path("cartpole"))
+    for given, expected in ((None, default), (7.5, 7.5)):
+        root = ET.fromstring(urdf_from_model(model, velocity_limit=given))
+        limits = {float(j.find("limit").get("velocity")) for j in root.findall("joint")
+                  if j.get("type") == "revolute"}  # fmt: skip
+        assert limits == {float(expected)}, (given, limits)

@@ -54,6 +54,11 @@ HOME_POSTURE: FloatArray = np.array(
     [0.0, 0.3, 0.1, 0.0, 1.3, 0.0, 0.0, 0.0, 0.18, -0.19, -0.12, 0.97, -1.33, 0.63, 0.0]
 )
 
+#: The joint speed (rad/s) sim_node refuses beyond in any command or trajectory (its
+#: ``ros.max_velocity`` default) and the URDF states as every joint's ``velocity`` limit: one
+#: figure for both, so that a driver written from the URDF enforces what the simulator does.
+MAX_VELOCITY = 20.0
+
 #: Joint speed limits (rad/s) used to judge trajectories (not enforced by the physics).
 VELOCITY_LIMITS: FloatArray = np.array(
     [3.0, 8.0, 8.0, 8.0, 10.0, 12.0, 12.0, 12.0, 8.0, 8.0, 8.0, 10.0, 12.0, 12.0, 12.0]

@@ -44,6 +44,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_sim_bridge import sim as core
 from robot_sim_bridge.cameras import rotation_to_quaternion
+from robot_sim_bridge.robot_model import MAX_VELOCITY
 from robot_sim_bridge.urdf import urdf_from_model
 
 NS = 1_000_000_000
@@ -99,7 +100,7 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, Bounds | None], ...] = (
     ),
     (
         "max_velocity",
-        20.0,
+        MAX_VELOCITY,
         "rad/s: commanded or implied joint speeds above it "
         "are refused (the learner clips at 4 and 12)",
         (1e-9, _BIG),
@@ -177,7 +178,7 @@ class SimNode(Node):
         # the robot description, generated from the MJCF: robot_state_publisher (its
         # robot_description parameter) + RViz or Foxglove draw the arm from joint_states
         self.create_publisher(String, "robot_description", latched).publish(
-            String(data=urdf_from_model(self.sim.batch.model))
+            String(data=urdf_from_model(self.sim.batch.model, velocity_limit=self.max_velocity))
         )
         self.rig = None
         if self.sim.batch.has_ball:
@@ -561,9 +562,11 @@ class SimNode(Node):
                 if i:
                     t_prev = to_ns(msg.points[i - 1].time_from_start)
                     q_prev = np.asarray(msg.points[i - 1].positions)
-                else:
-                    t_prev, q_prev = 0, q_now
-                dt = max(to_ns(pt.time_from_start) - t_prev, DT_NS) / NS
+                    dt = (to_ns(pt.time_from_start) - t_prev) / NS
+                else:  # from the posture: a jump at 0 counts as one control period
+                    assert q_now is not None
+                    q_prev = q_now
+                    dt = max(to_ns(pt.time_from_start), DT_NS) / NS
                 implied = np.abs(q - q_prev) / dt
                 fast += [
                     (n, v) for n, v in zip(names, implied, strict=True) if v > self.max_velocity

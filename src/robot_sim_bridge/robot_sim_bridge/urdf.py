@@ -10,7 +10,8 @@ What is converted (``tests/test_sim.py`` checks the forward kinematics against M
   becomes a chain of links ``<body>__<joint>`` joined by those joints in MuJoCo's order, the
   last one named after the body;
 * each hinge becomes a ``revolute`` joint with the MJCF's anchor, axis and range, the
-  actuator's torque limit as ``effort`` and ``velocity`` = :data:`VELOCITY_LIMIT`; the root
+  actuator's torque limit as ``effort`` and ``velocity`` the speed sim_node enforces
+  (``ros.max_velocity``, default ``robot_model.MAX_VELOCITY``); the root
   link ``base_link`` is MuJoCo's world frame;
 * geoms become ``visual`` elements (sphere, box, cylinder; a capsule as a cylinder with a
   sphere at each end) in their MJCF colours; planes (the floor) are left out.
@@ -25,9 +26,6 @@ from xml.etree import ElementTree as ET
 
 import mujoco
 import numpy as np
-
-#: joint speed written into the URDF limits (rad/s); the simulator does not enforce it
-VELOCITY_LIMIT = 10.0
 
 
 def _name(model: mujoco.MjModel, kind: mujoco.mjtObj, i: int) -> str:
@@ -92,8 +90,14 @@ def _visuals(model: mujoco.MjModel, link: ET.Element, body: int, offset: np.ndar
             ET.SubElement(material, "color", rgba=rgba)
 
 
-def urdf_from_model(model: mujoco.MjModel, name: str = "cbi") -> str:
-    """The URDF (an XML string) of the robot in ``model``."""
+def urdf_from_model(
+    model: mujoco.MjModel, name: str = "cbi", velocity_limit: float | None = None
+) -> str:
+    """The URDF (an XML string) of the robot in ``model``; every joint's ``velocity`` limit
+    is ``velocity_limit`` (default: sim_node's, ``robot_model.MAX_VELOCITY``)."""
+    from robot_sim_bridge.robot_model import MAX_VELOCITY
+
+    vmax = MAX_VELOCITY if velocity_limit is None else float(velocity_limit)
     robot = ET.Element("robot", name=name)
     ET.SubElement(robot, "link", name="base_link")
     link_of = {0: "base_link"}  # MuJoCo body -> the URDF link carrying its frame
@@ -132,7 +136,7 @@ def urdf_from_model(model: mujoco.MjModel, name: str = "cbi") -> str:
             lo, hi = model.jnt_range[j] if model.jnt_limited[j] else (-math.pi, math.pi)
             ET.SubElement(
                 joint, "limit", lower=f"{lo:.9g}", upper=f"{hi:.9g}",
-                effort=f"{torque.get(j, 0.0):.9g}", velocity=f"{VELOCITY_LIMIT:g}",
+                effort=f"{torque.get(j, 0.0):.9g}", velocity=f"{vmax:g}",
             )  # fmt: skip
             prev_link, prev_anchor = child, model.jnt_pos[j].copy()
         if prev_anchor is None:  # no hinge: a fixed joint
