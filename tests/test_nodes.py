@@ -865,3 +865,48 @@ def test_a_bad_parameter_is_one_line_and_exit_2(
     assert "Traceback" not in out.stderr
     errors = [ln for ln in out.stderr.splitlines() if ln.startswith(f"{exe}: error:")]
     assert len(errors) == 1 and expected in errors[0], out.stderr[-800:]
+
+
+def test_after_a_trajectory_its_final_point_stays_the_set_point(tmp_path: Path) -> None:
+    """Real time, the default watchdog (0.2 s): a trajectory moves the right shoulder and
+    ends; its final point stays the set-point, as joint_trajectory_controller holds it. The
+    watchdog used to fire 0.2 s after the end and re-target the posture the arm had sagged
+    to under gravity, doubling the steady error (issue 22, item 4: 0.0128 -> 0.0256 rad).
+    Fixed before the run: 0.8 s after the end the error is within 20 % of the error 0.15 s
+    after it, and the log has no watchdog line."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"ros.mode": "realtime"})
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            js = stamped_joint_states(L)
+            joint = "r_shoulder_pitch"
+
+            def angle(t: int) -> float:
+                m = js[min(js, key=lambda k: abs(k - t))]
+                return float(m.position[m.name.index(joint)])
+
+            k0 = max(js)
+            start = angle(k0)
+            target = start - 0.3
+            msg = JointTrajectory(joint_names=[joint])
+            for k, q in ((150, start - 0.15), (300, target)):  # 1 rad/s, 0.6 s
+                pt = JointTrajectoryPoint(positions=[q], velocities=[0.0])
+                tfs = divmod(k * DT_NS, 1_000_000_000)
+                pt.time_from_start.sec, pt.time_from_start.nanosec = tfs
+                msg.points.append(pt)
+            L.cmd.publish(msg)
+            assert L.spin_until(lambda: max(js) >= k0 + 1200 * DT_NS, 30.0)  # 2.4 s
+            moved = [t for t in js if t > k0 and abs(angle(t) - start) > 0.01]
+            assert moved, "the trajectory was never executed"
+            t_end = min(moved) + 300 * DT_NS  # its start within a few steps, then 0.6 s
+            early = abs(angle(t_end + 75 * DT_NS) - target)
+            late = abs(angle(t_end + 400 * DT_NS) - target)
+            assert early > 1e-4  # gravity does sag it: the test can tell
+            assert late <= 1.2 * early, (early, late)
+            log = (tmp_path / "logs" / "sim_node.log").read_text()
+            assert "(ros.command_timeout): holding" not in log
+            b.check_alive()
+        finally:
+            L.close()

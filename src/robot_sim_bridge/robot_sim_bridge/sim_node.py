@@ -94,8 +94,9 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, Bounds | None], ...] = (
     (
         "command_timeout",
         0.2,
-        "s (real time): no new command this long after the last set-point or the end of a "
-        "trajectory, and the posture is held with zero velocity until the next one; 0: off",
+        "s (real time): no new command this long after the last set-point, and the posture "
+        "is held with zero velocity until the next one (a trajectory's final point stays "
+        "the set-point after its end); 0: off",
         (0.0, _BIG),
     ),
     (
@@ -391,9 +392,11 @@ class SimNode(Node):
 
     def on_tick(self) -> None:  # real time: 500 Hz by the wall clock
         if self.plan is not None:
+            # a trajectory that is over leaves its final point as the held set-point, as
+            # joint_trajectory_controller does: no motion is commanded any more, so the
+            # watchdog is not armed (it re-targeted the posture the arm had sagged to under
+            # gravity, doubling the steady error; issue 22, item 4)
             self.plan_step()
-            if self.plan is None:  # the trajectory is over: the watchdog counts from here
-                self.stale_at = self.k + self.timeout_steps
             return
         if self.k >= self.stale_at:  # the command watchdog (joint_trajectory_controller's
             self.hold_posture()  # cmd_timeout): commands stopped, hold where it is

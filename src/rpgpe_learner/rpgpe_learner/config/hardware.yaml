@@ -43,8 +43,8 @@ hardware:
       # outside a joint's range (docs/robot_model.md) or a commanded or implied joint speed
       # above max_velocity; saturate torques at each actuator's limit; hold the present
       # posture with zero velocity when no new command came for command_timeout seconds
-      # after the last set-point or a trajectory's end (joint_trajectory_controller's
-      # cmd_timeout). E-stop (recommended; the stand-in driver has none): on /estop
+      # after the last set-point (joint_trajectory_controller's cmd_timeout); after a
+      # trajectory's end hold its final point as the set-point (not the posture reached). E-stop (recommended; the stand-in driver has none): on /estop
       # (std_msgs/Bool) true hold and refuse every command until /estop false, and publish
       # the state latched on sim/estopped, which the learner pauses on. Subscribe to /estop
       # so that every publisher matches (sim_node: latched reliable, and volatile best
