@@ -349,7 +349,7 @@ def test_a_second_commander_is_refused_until_it_leaves(
     other.create_publisher(JointTrajectory, "/joint_commands", 10)
     res = L.call("/sim/reset")  # sim_node must see the second publisher (discovery), and
     for _ in range(50):  # its node's name: the graph can hold the endpoint before the name
-        if not res.success and "_NODE_NAME_UNKNOWN_" not in res.message:
+        if not res.success and "not yet named" not in res.message:
             break
         L.spin_until(lambda: False, 0.1)
         res = L.call("/sim/reset")

@@ -114,6 +114,14 @@ ROS_PARAMETERS: tuple[tuple[str, Any, str, Bounds | None], ...] = (
 COMMANDERS_MAX_AGE = 0.2
 
 
+def _node_label(info: Any) -> str:
+    """``/namespace/name`` of an endpoint's node; the graph can list an endpoint before its
+    node's name has arrived (rclpy then gives ``_NODE_NAME_UNKNOWN_``)."""
+    if info.node_name == "_NODE_NAME_UNKNOWN_":
+        return "(a node not yet named in the graph)"
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim_node", **kwargs)
@@ -262,13 +270,10 @@ class SimNode(Node):
             return self._commanders
         self._commanders_checked = now
         infos = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
-        found = (
-            sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
-            if len(infos) > 1
-            else []
-        )
-        if found and not self._commanders:
-            self.hold_posture()
+        found = sorted(_node_label(i) for i in infos) if len(infos) > 1 else []
+        if found and found != self._commanders:  # again when the graph names a node later
+            if not self._commanders:
+                self.hold_posture()
             self.get_logger().error(
                 f"{len(found)} publishers on {self.sub_cmd.topic_name} ({', '.join(found)}): "
                 "holding the posture and refusing every command until one is left"
