@@ -7,6 +7,7 @@ learner from this process with rclpy.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -58,6 +59,23 @@ def stamped_joint_states(learner: Any) -> dict[int, Any]:
     )
     assert learner.spin_until(lambda: len(js) > 50, 20.0)
     return js
+
+
+@contextlib.contextmanager
+def realtime_sim(
+    tmp_path: Path, params: dict[str, object] | None = None
+) -> Iterator[tuple[Bringup, Learner, dict[int, Any]]]:
+    """A real-time sim_node on a free domain, the test's learner, and the joint states by
+    stamp once 50 have come (:func:`stamped_joint_states`)."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"ros.mode": "realtime", **(params or {})})
+        b.wait_ready(timeout=40)
+        learner = Learner(dom)
+        try:
+            yield b, learner, stamped_joint_states(learner)
+        finally:
+            learner.close()
 
 
 class Learner:
@@ -669,53 +687,45 @@ def test_in_real_time_a_trajectory_keeps_its_times_and_a_new_one_replaces_it(
     (the issue measured the arm at its end after 0.09 s instead of 1.0 s), and, as in
     joint_trajectory_controller, a new trajectory replaces the rest of the running one.
     Times are read from the joint states' stamps (sim time), so load does not matter."""
-    dom = domain_id()
-    with Bringup(tmp_path, dom) as b:
-        b.start("robot_sim_bridge", "sim_node", params={"ros.mode": "realtime"})
-        b.wait_ready(timeout=40)
-        L = Learner(dom)
-        try:
-            js = stamped_joint_states(L)
+    with realtime_sim(tmp_path) as (b, L, js):
 
-            def q(k: int) -> np.ndarray:
-                m = js[min(js, key=lambda t: abs(t - k))]
-                return np.array([m.position[m.name.index(n)] for n in ARM])
+        def q(k: int) -> np.ndarray:
+            m = js[min(js, key=lambda t: abs(t - k))]
+            return np.array([m.position[m.name.index(n)] for n in ARM])
 
-            def traj(points: list[tuple[float, np.ndarray]]) -> JointTrajectory:
-                msg = JointTrajectory(joint_names=ARM)
-                for t, p in points:
-                    pt = JointTrajectoryPoint(positions=p.tolist())
-                    pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(
-                        round(t * 1e9), 1_000_000_000
-                    )
-                    msg.points.append(pt)
-                return msg
+        def traj(points: list[tuple[float, np.ndarray]]) -> JointTrajectory:
+            msg = JointTrajectory(joint_names=ARM)
+            for t, p in points:
+                pt = JointTrajectoryPoint(positions=p.tolist())
+                pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(
+                    round(t * 1e9), 1_000_000_000
+                )
+                msg.points.append(pt)
+            return msg
 
-            home = q(max(js))
-            a, c, d = home.copy(), home.copy(), home.copy()
-            a[1] += 0.15  # l_shoulder_pitch
-            c[1] += 0.30
-            c[4] += 0.20  # l_elbow, only in the last point of the first trajectory
-            d[4] -= 0.20
-            k_a = max(js)
-            L.cmd.publish(traj([(1.0, a), (2.0, c)]))  # the elbow moves only after 1 s
-            assert L.spin_until(lambda: max(js) >= k_a + 300 * DT_NS, 20.0)  # 0.6 s
-            # half way to its first point the pitch is about half way there (a few ms of
-            # delivery aside), far from the end of the trajectory
-            assert abs(q(k_a + 250 * DT_NS)[1] - (home[1] + a[1]) / 2) < 0.04
-            k_b = max(js)
-            L.cmd.publish(traj([(0.4, d)]))  # one point, due in 0.4 s
-            assert L.spin_until(lambda: max(js) >= k_b + 600 * DT_NS, 20.0)  # 1.2 s
-            # from the posture at reception (the elbow still at home) to d in 0.4 s
-            assert abs(q(k_b + 100 * DT_NS)[4] - (home[4] + d[4]) / 2) < 0.05
-            after = [t for t in js if t > k_b + 300 * DT_NS]
-            for t in after:  # the replacement's end, held: never the first one's
-                assert np.allclose(q(t), d, atol=0.03), (t - k_b) / 1e9
-            elbow = [q(t)[4] for t in js if t > k_a]
-            assert max(elbow) < home[4] + 0.03  # c's elbow was never approached
-            b.check_alive()
-        finally:
-            L.close()
+        home = q(max(js))
+        a, c, d = home.copy(), home.copy(), home.copy()
+        a[1] += 0.15  # l_shoulder_pitch
+        c[1] += 0.30
+        c[4] += 0.20  # l_elbow, only in the last point of the first trajectory
+        d[4] -= 0.20
+        k_a = max(js)
+        L.cmd.publish(traj([(1.0, a), (2.0, c)]))  # the elbow moves only after 1 s
+        assert L.spin_until(lambda: max(js) >= k_a + 300 * DT_NS, 20.0)  # 0.6 s
+        # half way to its first point the pitch is about half way there (a few ms of
+        # delivery aside), far from the end of the trajectory
+        assert abs(q(k_a + 250 * DT_NS)[1] - (home[1] + a[1]) / 2) < 0.04
+        k_b = max(js)
+        L.cmd.publish(traj([(0.4, d)]))  # one point, due in 0.4 s
+        assert L.spin_until(lambda: max(js) >= k_b + 600 * DT_NS, 20.0)  # 1.2 s
+        # from the posture at reception (the elbow still at home) to d in 0.4 s
+        assert abs(q(k_b + 100 * DT_NS)[4] - (home[4] + d[4]) / 2) < 0.05
+        after = [t for t in js if t > k_b + 300 * DT_NS]
+        for t in after:  # the replacement's end, held: never the first one's
+            assert np.allclose(q(t), d, atol=0.03), (t - k_b) / 1e9
+        elbow = [q(t)[4] for t in js if t > k_a]
+        assert max(elbow) < home[4] + 0.03  # c's elbow was never approached
+        b.check_alive()
 
 
 @pytest.mark.parametrize("timeout", [0.02, 0.0])
@@ -726,42 +736,34 @@ def test_in_real_time_the_command_watchdog_holds_when_commands_stop(
     more commands: with ros.command_timeout 0.02 s the watchdog holds the posture where the
     arm is 0.02 s later (it stays there, short of the target, and says so in its log); with
     the watchdog off (0) the arm goes on to the target. Times are sim time (stamps)."""
-    dom = domain_id()
     params = {"ros.mode": "realtime", "ros.command_timeout": timeout}
-    with Bringup(tmp_path, dom) as b:
-        b.start("robot_sim_bridge", "sim_node", params=params)
-        b.wait_ready(timeout=40)
-        L = Learner(dom)
-        try:
-            js = stamped_joint_states(L)
+    with realtime_sim(tmp_path, params) as (b, L, js):
 
-            def elbow(t: int) -> float:
-                m = js[min(js, key=lambda k: abs(k - t))]
-                return float(m.position[m.name.index("r_elbow")])
+        def elbow(t: int) -> float:
+            m = js[min(js, key=lambda k: abs(k - t))]
+            return float(m.position[m.name.index("r_elbow")])
 
-            k0 = max(js)
-            start = elbow(k0)
-            target = start - 0.6
-            msg = JointTrajectory(joint_names=["r_elbow"])
-            msg.points.append(JointTrajectoryPoint(positions=[target], velocities=[0.0]))
-            L.cmd.publish(msg)
-            assert L.spin_until(lambda: max(js) >= k0 + 750 * DT_NS, 20.0)  # 1.5 s
-            moved = [t for t in js if t > k0 and abs(elbow(t) - start) > 0.01]
-            assert moved, "the set-point was never executed"
-            t_move = min(moved)  # its reception, within a few steps
-            late = [elbow(t) for t in js if t > t_move + 600 * DT_NS]
-            log = (tmp_path / "logs" / "sim_node.log").read_text()
-            if timeout > 0:
-                held = elbow(t_move + 100 * DT_NS)  # 0.2 s on: held since about 0.02 s
-                assert abs(held - target) > 0.1, (start, held, target)
-                assert max(abs(q - held) for q in late) < 0.01
-                assert "no command for 0.020 s (ros.command_timeout): holding" in log
-            else:
-                assert max(abs(q - target) for q in late) < 0.03
-                assert "(ros.command_timeout): holding" not in log
-            b.check_alive()
-        finally:
-            L.close()
+        k0 = max(js)
+        start = elbow(k0)
+        target = start - 0.6
+        msg = JointTrajectory(joint_names=["r_elbow"])
+        msg.points.append(JointTrajectoryPoint(positions=[target], velocities=[0.0]))
+        L.cmd.publish(msg)
+        assert L.spin_until(lambda: max(js) >= k0 + 750 * DT_NS, 20.0)  # 1.5 s
+        moved = [t for t in js if t > k0 and abs(elbow(t) - start) > 0.01]
+        assert moved, "the set-point was never executed"
+        t_move = min(moved)  # its reception, within a few steps
+        late = [elbow(t) for t in js if t > t_move + 600 * DT_NS]
+        log = (tmp_path / "logs" / "sim_node.log").read_text()
+        if timeout > 0:
+            held = elbow(t_move + 100 * DT_NS)  # 0.2 s on: held since about 0.02 s
+            assert abs(held - target) > 0.1, (start, held, target)
+            assert max(abs(q - held) for q in late) < 0.01
+            assert "no command for 0.020 s (ros.command_timeout): holding" in log
+        else:
+            assert max(abs(q - target) for q in late) < 0.03
+            assert "(ros.command_timeout): holding" not in log
+        b.check_alive()
 
 
 def test_realtime_sim_node_runs_with_use_sim_time(tmp_path: Path) -> None:
@@ -874,39 +876,31 @@ def test_after_a_trajectory_its_final_point_stays_the_set_point(tmp_path: Path) 
     to under gravity, doubling the steady error (issue 22, item 4: 0.0128 -> 0.0256 rad).
     Fixed before the run: 0.8 s after the end the error is within 20 % of the error 0.15 s
     after it, and the log has no watchdog line."""
-    dom = domain_id()
-    with Bringup(tmp_path, dom) as b:
-        b.start("robot_sim_bridge", "sim_node", params={"ros.mode": "realtime"})
-        b.wait_ready(timeout=40)
-        L = Learner(dom)
-        try:
-            js = stamped_joint_states(L)
-            joint = "r_shoulder_pitch"
+    with realtime_sim(tmp_path) as (b, L, js):
+        joint = "r_shoulder_pitch"
 
-            def angle(t: int) -> float:
-                m = js[min(js, key=lambda k: abs(k - t))]
-                return float(m.position[m.name.index(joint)])
+        def angle(t: int) -> float:
+            m = js[min(js, key=lambda k: abs(k - t))]
+            return float(m.position[m.name.index(joint)])
 
-            k0 = max(js)
-            start = angle(k0)
-            target = start - 0.3
-            msg = JointTrajectory(joint_names=[joint])
-            for k, q in ((150, start - 0.15), (300, target)):  # 1 rad/s, 0.6 s
-                pt = JointTrajectoryPoint(positions=[q], velocities=[0.0])
-                tfs = divmod(k * DT_NS, 1_000_000_000)
-                pt.time_from_start.sec, pt.time_from_start.nanosec = tfs
-                msg.points.append(pt)
-            L.cmd.publish(msg)
-            assert L.spin_until(lambda: max(js) >= k0 + 1200 * DT_NS, 30.0)  # 2.4 s
-            moved = [t for t in js if t > k0 and abs(angle(t) - start) > 0.01]
-            assert moved, "the trajectory was never executed"
-            t_end = min(moved) + 300 * DT_NS  # its start within a few steps, then 0.6 s
-            early = abs(angle(t_end + 75 * DT_NS) - target)
-            late = abs(angle(t_end + 400 * DT_NS) - target)
-            assert early > 1e-4  # gravity does sag it: the test can tell
-            assert late <= 1.2 * early, (early, late)
-            log = (tmp_path / "logs" / "sim_node.log").read_text()
-            assert "(ros.command_timeout): holding" not in log
-            b.check_alive()
-        finally:
-            L.close()
+        k0 = max(js)
+        start = angle(k0)
+        target = start - 0.3
+        msg = JointTrajectory(joint_names=[joint])
+        for k, q in ((150, start - 0.15), (300, target)):  # 1 rad/s, 0.6 s
+            pt = JointTrajectoryPoint(positions=[q], velocities=[0.0])
+            tfs = divmod(k * DT_NS, 1_000_000_000)
+            pt.time_from_start.sec, pt.time_from_start.nanosec = tfs
+            msg.points.append(pt)
+        L.cmd.publish(msg)
+        assert L.spin_until(lambda: max(js) >= k0 + 1200 * DT_NS, 30.0)  # 2.4 s
+        moved = [t for t in js if t > k0 and abs(angle(t) - start) > 0.01]
+        assert moved, "the trajectory was never executed"
+        t_end = min(moved) + 300 * DT_NS  # its start within a few steps, then 0.6 s
+        early = abs(angle(t_end + 75 * DT_NS) - target)
+        late = abs(angle(t_end + 400 * DT_NS) - target)
+        assert early > 1e-4  # gravity does sag it: the test can tell
+        assert late <= 1.2 * early, (early, late)
+        log = (tmp_path / "logs" / "sim_node.log").read_text()
+        assert "(ros.command_timeout): holding" not in log
+        b.check_alive()
