@@ -56,6 +56,7 @@ __all__ = [
     "CartPoleParams",
     "force_from_gyro",
     "pole_reward",
+    "step_arrays",
     "success",
     "wrap_angle",
 ]
@@ -462,3 +463,46 @@ class CartPole:
     def reward(self, alpha: float = 0.5) -> FloatArray:
         """Eq. 9 for the current state, ``(B,)``."""
         return pole_reward(self.state[:, 2], alpha)
+
+
+def step_arrays(params: CartPoleParams, state: FloatArray, force: FloatArray) -> FloatArray:
+    """:meth:`CartPole.step` on NumPy arrays: ``state`` (B, 4) and ``force`` (B,) to the
+    state one control period later (the same equations, RK4 step and track stops).
+
+    For the many virtual cart-poles of a learned model's rollouts (``rpgpe_learner.learning.
+    model``), where a whole batch in one array beats a loop over carts; it agrees with
+    :meth:`CartPole.step` to rounding (``tests/test_model.py``), not bit for bit, and it
+    does not check its input (the caller's arrays are its own).
+    """
+    p = params
+    m, l = p.pole_mass, p.half_length
+    ml, mgl, J = m * l, m * p.gravity * l, p.pole_inertia
+    a11, bc, bp = p.cart_mass + m, p.cart_friction, p.pole_friction
+    f = np.clip(force, -p.force_limit, p.force_limit)
+    h = p.dt
+
+    def acc(v: FloatArray, q: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+        s, c = np.sin(q), ml * np.cos(q)
+        r1, r2 = f + ml * s * w * w - bc * v, mgl * s - bp * w
+        d = 1.0 / (a11 * J - c * c)
+        return (J * r1 - c * r2) * d, (a11 * r2 - c * r1) * d
+
+    x0, v0, q0, w0 = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+    a1, b1 = acc(v0, q0, w0)
+    v1, w1, q1 = v0 + 0.5 * h * a1, w0 + 0.5 * h * b1, q0 + 0.5 * h * w0
+    a2, b2 = acc(v1, q1, w1)
+    v2, w2, q2 = v0 + 0.5 * h * a2, w0 + 0.5 * h * b2, q0 + 0.5 * h * w1
+    a3, b3 = acc(v2, q2, w2)
+    v3, w3, q3 = v0 + h * a3, w0 + h * b3, q0 + h * w2
+    a4, b4 = acc(v3, q3, w3)
+    x = x0 + h / 6.0 * (v0 + 2.0 * (v1 + v2) + v3)
+    v = v0 + h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
+    q = q0 + h / 6.0 * (w0 + 2.0 * (w1 + w2) + w3)
+    w = w0 + h / 6.0 * (b1 + 2.0 * (b2 + b3) + b4)
+    lim = p.track_half_length
+    over = np.abs(x) >= lim
+    outwards = over & (x * v > 0.0)
+    w = np.where(outwards, w + ml * np.cos(q) * v / J, w)
+    v = np.where(outwards, 0.0, v)
+    x = np.where(over, np.copysign(lim, x), x)
+    return np.stack([x, v, np.pi - np.mod(np.pi - q, 2.0 * np.pi), w], axis=1)

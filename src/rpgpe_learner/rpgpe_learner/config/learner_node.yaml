@@ -3,7 +3,7 @@
 learner_node:
   ros__parameters:
     task: cartpole            # cartpole | basketball
-    method: riwpgpe           # reinforce | pgpe | iwpgpe | riwpgpe
+    method: riwpgpe           # reinforce | pgpe | iwpgpe | riwpgpe | cmaes | model
     iterations: 100
     seed: 0
     record: true              # write one rosbag2 (MCAP) bag per episode
@@ -29,6 +29,13 @@ learner_node:
       max_joint_velocity: 4.0
       success_angle: 0.3
       success_window: 0.5
+      # method model only (learning/model.py: the arm learned from the recorded episodes,
+      # the policy searched in virtual trials; docs/investigations/model.md)
+      model_members: 4        # models in the ensemble (1: no uncertainty)
+      model_population: 16    # virtual candidates per generation of the search
+      model_generations: 30   # generations of the search per iteration
+      model_history: 0        # learn from the last this many iterations (0: all)
+      model_ridge: 1.0e-6     # ridge penalty per row of standardised features
     basketball:
       duration: 0.5
       dt: 0.002

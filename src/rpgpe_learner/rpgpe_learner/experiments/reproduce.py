@@ -2,7 +2,8 @@
 
 The paper's (``fig4``, ``fig5``, ``basketball``) and the project's investigations (the
 ``ablation``, the reuse comparisons ``trust``, ``bound``, ``dims``, ``batch``, and
-``wide_tuning``, ``more_seeds``, ``batch5_peers``, ``tuned_reuse``, and issue 25's ``stay``),
+``wide_tuning``, ``more_seeds``, ``batch5_peers``, ``tuned_reuse``, issue 25's ``stay``, and
+issue 26's ``model``),
 one module each, all on
 the protocol of :mod:`rpgpe_learner.experiments.protocol`. ``run_experiment`` runs (or
 resumes) one and prints its tables; ``report`` prints the tables of a complete one from its
@@ -24,6 +25,7 @@ from rpgpe_learner.experiments import (
     dims,
     fig4,
     fig5,
+    learned_model,
     more_seeds,
     stay,
     trust,
@@ -50,6 +52,7 @@ REGISTRY: dict[str, Experiment] = {
         batch5_peers.EXPERIMENT,
         tuned_reuse.EXPERIMENT,
         stay.EXPERIMENT,
+        learned_model.EXPERIMENT,
     )
 }
 EXPERIMENTS = tuple(REGISTRY)

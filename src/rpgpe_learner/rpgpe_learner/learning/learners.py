@@ -1,6 +1,6 @@
 """The methods as the run loop drives them (:class:`Learner`: ask, tell, rho): PGPE, IW-PGPE
 and R-IW-PGPE (one :class:`~rpgpe_learner.learning.pgpe.RIWPGPE`, three settings),
-REINFORCE, and CMA-ES as an outside peer."""
+REINFORCE, CMA-ES as an outside peer, and the learned model (``learning.model``)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from rpgpe_learner.learning.model import ModelLearner
 from rpgpe_learner.learning.tasks import BasketballTask, CartPoleTask
 from rpgpe_learner.learning.trials import Explorer, TrialBatch
 
 FloatArray = NDArray[np.float64]
 
 
-METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe", "cmaes")
+METHODS = ("reinforce", "pgpe", "iwpgpe", "riwpgpe", "cmaes", "model")
 
 
 # ------------------------------------------------------------------------ learners
@@ -205,11 +206,19 @@ class CMAESLearner:
 
 def make_learner(
     method: str, task: CartPoleTask | BasketballTask, seed: int
-) -> PGPELearner | ReinforceLearner | CMAESLearner:
-    """The learner of ``method`` for ``task`` (all methods share the task's learning rate)."""
+) -> PGPELearner | ReinforceLearner | CMAESLearner | ModelLearner:
+    """The learner of ``method`` for ``task`` (all methods share the task's learning rate;
+    ``model`` needs its ``World`` attached, ``runtime.backends.model_world``)."""
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     policy = task.policy()
+    if method == "model":
+        if not isinstance(task, CartPoleTask):
+            raise ValueError(
+                "method model: expected the cartpole task, got the basketball (it has no "
+                "learned model yet)"
+            )
+        return ModelLearner(task, policy.dim, seed)
     if method == "reinforce":
         return ReinforceLearner(task, len(task.joints), policy.dim, seed)
     if method == "cmaes":

@@ -106,6 +106,11 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "flight_timeout": ("float", 0.0, False, math.inf),
     "goal_y": ("float", -math.inf, False, math.inf),  # any finite distance
     "plane_height": ("float", 0.0, False, math.inf),
+    "model_members": ("int", 1, True, math.inf),
+    "model_population": ("int", 2, True, math.inf),
+    "model_generations": ("int", 0, True, math.inf),
+    "model_history": ("int", 0, True, math.inf),
+    "model_ridge": ("float", 0.0, False, math.inf),
 }
 _UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl", "hold_kl"}  # inf switches them off
 
@@ -235,6 +240,12 @@ class CartPoleTask:
     max_joint_velocity: float = 4.0  # rad/s, desired velocities are clipped to this
     success_angle: float = 0.3  # rad: success = |psi| < this over the last success_window
     success_window: float = 0.5  # s
+    # --method model (learning.model): the learned arm and the search inside it
+    model_members: int = 4  # models in the ensemble (1: no uncertainty)
+    model_population: int = 16  # virtual candidates per generation of the search
+    model_generations: int = 30  # generations of the search per iteration
+    model_history: int = 0  # the model learns from the last this many iterations (0: all)
+    model_ridge: float = 1e-6  # ridge penalty per row of standardised features
 
     @property
     def steps(self) -> int:

@@ -395,6 +395,29 @@ def default_cartpole_params() -> dict[str, Any]:
     return cfg.node_parameters("psmove_bridge", "bridge_node")
 
 
+def model_world(task: CartPoleTask, cartpole_params: dict[str, Any] | None = None) -> Any:
+    """What ``--method model`` knows without a model (``learning.model.World``): the
+    commanded joints' ranges from the robot's description and the virtual cart-pole of
+    the bridge's parameters (software by design, its equations used as they are)."""
+    from psmove_bridge.cartpole import CartPoleParams, force_from_gyro, step_arrays
+
+    from robot_sim_bridge import sim
+    from rpgpe_learner.learning.model import World
+
+    cp = CartPoleParams.from_dict(
+        dict(cartpole_params if cartpole_params is not None else default_cartpole_params())
+    )
+    model = sim.load_model(sim.model_path("cartpole"))
+    idx = sim.joint_indices(task.joints)
+    return World(
+        lower=model.jnt_range[idx, 0].copy(),
+        upper=model.jnt_range[idx, 1].copy(),
+        step=lambda state, force: step_arrays(cp, state, force),
+        force=lambda w: force_from_gyro(w, cp.gyro_gain, cp.force_limit),
+        gyro_axis=cp.gyro_axis,
+    )
+
+
 def default_tracker_params() -> dict[str, Any]:
     return cfg.node_parameters("ball_tracker", "tracker_node")
 

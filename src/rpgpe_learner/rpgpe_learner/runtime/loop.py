@@ -90,6 +90,7 @@ def learn(
     run.mkdir(parents=True, exist_ok=True)
     task = make_task(task_name, overrides)
     learner = make_learner(method, task, seed)
+    attach_world(learner, task, record)
     own = backend is None
     if backend is None:
         backend = make_backend(task, log=record, workers=workers)
@@ -204,8 +205,21 @@ def run_loop(
             if record and todo.size and not getattr(backend, "records_episodes", False):
                 bags.submit(run, it, task_name, backend, params, mean, std, batch, todo, clock)
             done_trials = None
+            told: dict[str, Any] = {}
+            if getattr(learner, "needs_episodes", False):  # the model learns from the bags
+                from rpgpe_learner.experience.traces import read_iteration
+
+                bags.wait()
+                task = learner.task  # type: ignore[attr-defined]
+                told["episodes"] = read_iteration(
+                    run,
+                    it,
+                    range(params.shape[0]),
+                    task.joints,
+                    learner.world.gyro_axis,  # type: ignore[attr-defined]
+                )
             diag = learner.tell(
-                batch, mean_policy_success=None if evaluation is None else evaluation[1]
+                batch, mean_policy_success=None if evaluation is None else evaluation[1], **told
             )
             ok = batch.valid
             trials_so_far += int(np.sum(ok))
@@ -246,6 +260,20 @@ def run_loop(
             if progress is not None:
                 progress(format_progress(row, iterations))
     return summary
+
+
+def attach_world(learner: Any, task: CartPoleTask | BasketballTask, record: bool) -> None:
+    """Give ``--method model`` what it knows without a model (``runtime.backends.
+    model_world``); it learns from the episode bags, so a run without them is refused."""
+    if not hasattr(learner, "attach"):
+        return
+    if not record:
+        raise ValueError(
+            "method model: expected recording on (it learns from the episode bags), got record off"
+        )
+    from rpgpe_learner.runtime.backends import model_world
+
+    learner.attach(model_world(task))  # type: ignore[arg-type]
 
 
 #: bag bytes per trial before any was written (measured: cart-pole 0.6 MB, basketball 16 MB)

@@ -35,7 +35,8 @@ def resumable_summary(run_dir: str | Path) -> dict[str, Any]:
     """The ``summary.json`` of a run that ``--resume`` can continue.
 
     Raises :class:`ResumeError` naming what is wrong: no summary, or a method whose state
-    the episode bags do not hold (REINFORCE, CMA-ES).
+    the episode bags do not hold (REINFORCE, CMA-ES). ``--method model`` resumes by fitting
+    its model again from the bags, iteration by iteration.
     """
     summary_path = Path(run_dir) / "summary.json"
     if Path(run_dir).exists() and not Path(run_dir).is_dir():
@@ -62,7 +63,8 @@ def resumable_summary(run_dir: str | Path) -> dict[str, Any]:
             "cmaes": "its evolution paths and covariance are not recorded",
         }[method]
         raise ResumeError(
-            f"method: resume needs a PGPE-family run (pgpe, iwpgpe, riwpgpe), got {method!r} "
+            f"method: resume needs a PGPE-family or model run (pgpe, iwpgpe, riwpgpe, model), "
+            f"got {method!r} "
             f"({why})"
         )
     return summary
@@ -117,7 +119,7 @@ def resume_run(
         scan.records.remove(r)
     task = tasks.make_task(task_name, tasks.recorded_overrides(summary))
     learner = learners.make_learner(method, task, seed)
-    assert isinstance(learner, learners.PGPELearner)
+    loop.attach_world(learner, task, record)
     by_iter: dict[int, dict[int, Any]] = {}
     for r in scan.records:
         by_iter.setdefault(r.iteration, {})[r.trial] = r
@@ -134,7 +136,7 @@ def resume_run(
     # (an iteration recorded only in part is the one to finish: the loop evaluates its mean
     # policy again when it runs the rest)
     lost = [i for i in sorted(by_iter) if i not in held and len(by_iter[i]) >= task.trials]
-    if lost and learner.opt.hold_kl < float("inf"):
+    if lost and isinstance(learner, learners.PGPELearner) and learner.opt.hold_kl < float("inf"):
         every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
         held.update(_evaluate_lost(run, task, method, seed, by_iter, lost, held, every))
     while k in by_iter:
@@ -145,7 +147,7 @@ def resume_run(
                 for i, r in trials.items()
             }
             # check the kept trials against what ask() draws at this iteration
-            expected = learner.opt.ask()
+            expected = learner.ask()[0]
             for i, r in trials.items():
                 if not np.array_equal(expected[i], r.w):
                     raise ResumeError(
@@ -158,7 +160,10 @@ def resume_run(
         returns = np.array([r.ret if r.valid else np.nan for r in ordered])
         valid = np.array([r.valid for r in ordered])
         try:
-            learner.opt.replay(samples, returns, valid=valid, hold=learner.holds(held.get(k)))
+            if isinstance(learner, learners.PGPELearner):
+                learner.opt.replay(samples, returns, valid=valid, hold=learner.holds(held.get(k)))
+            else:
+                _replay_model(learner, run, k, ordered, progress)
         except ValueError as exc:
             raise ResumeError(f"{run}: cannot replay iteration {k}: {exc}") from exc
         k += 1
@@ -218,6 +223,34 @@ def resume_run(
     finally:
         if own:
             runtime_workers.close_backend(backend)
+
+
+def _replay_model(
+    learner: Any, run: Path, k: int, ordered: list[Any], progress: Callable[[str], None] | None
+) -> None:
+    """Replay iteration ``k`` of a ``--method model`` run: its recorded w must be what
+    ``ask`` gives, and ``tell`` fits the model again from the iteration's bags and searches
+    again (deterministic: the same rho, the same next trials; as long as the search took)."""
+    from rpgpe_learner.experience.traces import read_iteration
+    from rpgpe_learner.learning.trials import TrialBatch
+
+    expected = learner.ask()[0]
+    for i, r in enumerate(ordered):
+        if not np.array_equal(expected[i], r.w):
+            raise ValueError(
+                f"trial {i} does not match what the learner samples with its seed; the "
+                "recorded run differs from its summary"
+            )
+    if progress is not None:
+        progress(f"resume: iteration {k}: fitting the model and searching in it again")
+    batch = TrialBatch(
+        returns=np.array([r.ret for r in ordered]),
+        valid=np.array([r.valid for r in ordered]),
+        success=np.array([bool(r.extras.get("success", [0.0])[0] > 0.5) for r in ordered]),
+    )
+    task = learner.task
+    traces = read_iteration(run, k, range(len(ordered)), task.joints, learner.world.gyro_axis)
+    learner.tell(batch, episodes=traces)
 
 
 def _evaluate_lost(
