@@ -15,6 +15,10 @@ ITERATIONS ?= 40
 # the swing-up in 40 iterations; over seeds 0-9, 4 of 10 do: docs/investigations/stay.md)
 SEED ?= 0
 TRANSPORT ?= ros
+# the method (riwpgpe: the paper's; model: the learned model, docs/investigations/model.md)
+# and task parameters for --set, e.g. make run METHOD=model ITERATIONS=10 SET=trials=5
+METHOD ?= riwpgpe
+SET ?=
 REPRO_ARGS ?=
 
 .PHONY: venv build run test lint typecheck pytest bench reproduce clean
@@ -36,8 +40,9 @@ ros2_ws/install/.built: $(VENV)/.installed $(PKG_SRC)
 # The whole system over ROS on the simulator: sim_node, bridge_node and learner_node as
 # separate processes, R-IW-PGPE on the cart-pole swing-up, every episode recorded.
 run: build
-	$(BIN)/rpgpe learn --task cartpole --method riwpgpe --transport $(TRANSPORT) \
-	    --iterations $(ITERATIONS) --seed $(SEED) --run-dir $(RUN_DIR)
+	$(BIN)/rpgpe learn --task cartpole --method $(METHOD) --transport $(TRANSPORT) \
+	    --iterations $(ITERATIONS) --seed $(SEED) --run-dir $(RUN_DIR) \
+	    $(addprefix --set ,$(SET))
 
 lint: venv
 	$(BIN)/ruff check src tests

@@ -173,6 +173,31 @@ def test_cartpole_over_ros_learns_and_matches_inprocess_bit_for_bit(
     assert np.array_equal(returns_of(rec_run), ros_returns)
 
 
+def test_method_model_over_ros_learns_the_same_model_as_inprocess(tmp_path: Path) -> None:
+    """--method model over ROS and in-process: the same bags, so the same model, the same
+    search and the same trials, bit for bit (the learner's seconds aside)."""
+    small = {"trials": 2, "model_generations": 2, "model_population": 4, "model_members": 2}
+    kw: dict[str, Any] = {
+        "task_name": "cartpole", "method": "model", "iterations": 2, "seed": 2611,
+        "overrides": small, "progress": None,
+    }  # fmt: skip
+    ros = learn_over_ros(run_dir=tmp_path / "ros", domain_id=new_domain(), **kw)
+    ref = loop.learn(run_dir=tmp_path / "inprocess", **kw)
+
+    def timeless(summary: dict[str, Any]) -> list[Any]:
+        return [
+            (r["returns"], r["mean_policy_return"],
+             {k: v for k, v in r["diagnostics"].items() if not k.endswith("_s")})
+            for r in summary["iterations"]
+        ]  # fmt: skip
+
+    assert ros["transport"] == "ros" and ros["method"] == "model"
+    assert timeless(ros) == timeless(ref)
+    assert "model_heldout_gyro_rmse" in ros["iterations"][1]["diagnostics"]
+    a, b = loop.load_rho(tmp_path / "ros"), loop.load_rho(tmp_path / "inprocess")
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
 def test_cartpole_bags_hold_every_message_of_the_trial(cartpole_run: dict[str, Any]) -> None:
     run = cartpole_run["run"]
     paths = experience_store.list_episodes(run)

@@ -32,12 +32,19 @@ def bench_ros() -> int:
     return run()
 
 
+def bench_model() -> int:
+    from rpgpe_learner.benchmarks.model import bench_model as run
+
+    return run()
+
+
 BENCHMARKS: dict[str, Callable[[], int]] = {
     "core": bench_core,
     "sim": bench_sim,
     "inprocess": bench_inprocess,
     "tracker": bench_tracker,
     "ros": bench_ros,
+    "model": bench_model,
 }
 
 

@@ -22,7 +22,9 @@ TOPICS = ("/joint_states", "/joint_commands", "/psmove/imu")
 
 def read_trace(path: str | os.PathLike[str], joints: Sequence[str], gyro_axis: int) -> EpisodeTrace:
     """The trace of the cart-pole episode bag at ``path``: the ``joints`` (the task's
-    commanded joints, by name) and the PS Move's angular velocity about ``gyro_axis``.
+    commanded joints, by name) and the PS Move's angular velocity about ``gyro_axis`` after
+    each step (a reading stamped at the reset, as sim_node publishes, is left out: the
+    in-process bags have none).
 
     Raises:
         IncompleteEpisodeError: the bag cannot be read, or its messages do not make one
@@ -33,7 +35,7 @@ def read_trace(path: str | os.PathLike[str], joints: Sequence[str], gyro_axis: i
     gyro: list[float] = []
     where = Path(path)
     with EpisodeReader(path) as reader:
-        for topic, _, _, msg in reader.messages(TOPICS):
+        for topic, _, t_ns, msg in reader.messages(TOPICS):
             if topic == "/joint_states":
                 names = list(msg.name)
                 try:
@@ -51,7 +53,7 @@ def read_trace(path: str | os.PathLike[str], joints: Sequence[str], gyro_axis: i
                     )
                 point = msg.points[0]
                 commands.append((list(point.positions), list(point.velocities)))
-            else:
+            elif t_ns > 0:  # the reading at reset (sim_node publishes one) is not a step's
                 w = msg.angular_velocity
                 gyro.append(float((w.x, w.y, w.z)[gyro_axis]))
     steps = len(commands)

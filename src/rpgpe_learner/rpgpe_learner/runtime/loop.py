@@ -209,6 +209,7 @@ def run_loop(
             if getattr(learner, "needs_episodes", False):  # the model learns from the bags
                 from rpgpe_learner.experience.traces import read_iteration
 
+                t_read = time.perf_counter()
                 bags.wait()
                 task = learner.task  # type: ignore[attr-defined]
                 told["episodes"] = read_iteration(
@@ -218,9 +219,12 @@ def run_loop(
                     task.joints,
                     learner.world.gyro_axis,  # type: ignore[attr-defined]
                 )
+                told_read_s = time.perf_counter() - t_read
             diag = learner.tell(
                 batch, mean_policy_success=None if evaluation is None else evaluation[1], **told
             )
+            if told:  # the seconds the bags took to be written (in-process) and read back
+                diag["model_read_s"] = told_read_s
             ok = batch.valid
             trials_so_far += int(np.sum(ok))
             row = IterationSummary(

@@ -35,7 +35,8 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     succ = [100.0 * r["success_rate"] for r in rows]
     diag = [r.get("diagnostics") or {} for r in rows]
     recursion = any("ess_total_last" in d for d in diag)
-    panels = 4 if recursion else 2
+    model = any("model_episodes" in d for d in diag)
+    panels = 4 if recursion else 3 if model else 2
     fig, axes = plt.subplots(
         panels,
         1,
@@ -65,12 +66,32 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     ax2.grid(alpha=0.3)
     if recursion:
         _plot_recursion(axes[2], axes[3], it, diag)
+    elif model:
+        _plot_model(axes[2], it, diag)
     axes[-1].set_xlabel("iteration")
     fig.tight_layout()
     png = Path(out) if out is not None else Path(run_dir) / "learning_curve.png"
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return png
+
+
+def _plot_model(ax: Any, it: list[int], diag: list[dict[str, Any]]) -> None:
+    """``--method model``: the held-out error of the model fitted before each iteration,
+    on that iteration's episodes (the PS Move's angular velocity, open loop), against the
+    recorded angular velocity's RMS: the model can be trusted where the error is well below."""
+
+    def col(key: str) -> list[float]:
+        return [float("nan") if d.get(key) is None else float(d[key]) for d in diag]
+
+    ax.plot(it, col("model_heldout_gyro_rmse"), color="tab:orange", marker=".",
+            label="model's error on the iteration's episodes (RMSE)")  # fmt: skip
+    ax.plot(it, col("model_heldout_gyro_rms"), color="0.5", ls="--",
+            label="their recorded angular velocity (RMS)")  # fmt: skip
+    ax.set_ylabel("PS Move\nrad/s")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=7)
 
 
 def _plot_recursion(ax3: Any, ax4: Any, it: list[int], diag: list[dict[str, Any]]) -> None:
