@@ -11,8 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from rpgpe_learner import cli
 from rpgpe_learner.experience import episodes
 from rpgpe_learner.experience.store import episode_path
 from rpgpe_learner.experience.traces import read_iteration, read_trace
@@ -21,6 +19,8 @@ from rpgpe_learner.learning.tasks import make_task
 from rpgpe_learner.runtime import loop
 from rpgpe_learner.runtime.backends import CartPoleInProcess, model_world
 from rpgpe_learner.runtime.resume import resume_run
+
+from rpgpe_learner import cli
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 

@@ -368,7 +368,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="run benchmarks and print their figures")
     bench.add_argument(
-        "what", nargs="?", default="all", help="core | sim | inprocess | tracker | ros | model | all"
+        "what",
+        nargs="?",
+        default="all",
+        help="core | sim | inprocess | tracker | ros | model | all",
     )
 
     estop = sub.add_parser(
