@@ -194,3 +194,12 @@ def test_a_traces_episode_count_must_match_the_trials() -> None:
     batch = TrialBatch(returns=np.zeros(2), valid=np.ones(2, bool), success=np.zeros(2, bool))
     with pytest.raises(ValueError, match="expected the 2 recorded episodes of iteration 0, got 1"):
         learner.tell(batch, episodes=[None])  # type: ignore[list-item]
+
+
+def test_the_search_score_takes_the_margin_off_the_return() -> None:
+    task = make_task("cartpole", {"model_margin": 0.15, "model_margin_weight": 1000.0})
+    ret = np.array([[400.0, 410.0], [400.0, 400.0]])
+    worst = np.array([[0.1, 0.25], [0.15, 0.35]])  # excess 0 and 0.1; 0 and 0.2 rad
+    assert np.allclose(M.search_score(task, ret, worst), [(400 + 310) / 2, (400 + 200) / 2])
+    off = make_task("cartpole")  # model_margin 0: the return alone
+    assert np.array_equal(M.search_score(off, ret, worst), ret.mean(axis=1))

@@ -36,6 +36,9 @@ learner_node:
       model_generations: 30   # generations of the search per iteration
       model_history: 0        # learn from the last this many iterations (0: all)
       model_ridge: 1.0e-6     # ridge penalty per row of standardised features
+      model_margin: 0.0       # the search's objective: the return, less model_margin_weight
+      model_margin_weight: 1000.0  # per rad of the pole's worst angle of the success window
+                              # beyond model_margin rad (0: the return alone)
     basketball:
       duration: 0.5
       dt: 0.002

@@ -108,7 +108,7 @@ def _reference(results: Path) -> dict[str, Any]:
     return doc
 
 
-def _compute(out: Path, runs: list[RunSpec]) -> dict[str, Any]:
+def compute(out: Path, runs: list[RunSpec]) -> dict[str, Any]:
     """Per run: the learner's seconds per iteration (fit + search; max and median) and the
     model's held-out PS Move error per iteration (rad/s)."""
     doc: dict[str, Any] = {}
@@ -148,13 +148,13 @@ def _experiment(
                 p["final_robustness"] = kept[p["seed"]].get("final_robustness")
             doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
         metrics["robustness"] = saved["robustness"]
-    metrics["compute"] = _compute(out, every)
+    metrics["compute"] = compute(out, every)
     reference = _reference(Path(options.results))
     metrics["reference"] = {REFERENCE[0]: reference}
     metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
     both = dict(metrics, groups={**metrics["groups"], REFERENCE[0]: reference})
     lines = [criteria_table(both), "", _budget_note(metrics, reference), ""]
-    lines += [_compute_table(metrics, arms), "", _error_table(metrics, arms)]
+    lines += [compute_table(metrics, arms), "", error_table(metrics, arms)]
     return metrics, lines, lambda: plot(out, arms)
 
 
@@ -167,7 +167,7 @@ def _budget_note(metrics: dict[str, Any], reference: dict[str, Any]) -> str:
     )
 
 
-def _compute_table(metrics: dict[str, Any], arms: dict[str, list[RunSpec]]) -> str:
+def compute_table(metrics: dict[str, Any], arms: dict[str, list[RunSpec]]) -> str:
     lines = [
         "| arm | learner seconds per iteration (fit + search), median over iterations and "
         "seeds | the slowest iteration of any seed |",
@@ -180,7 +180,7 @@ def _compute_table(metrics: dict[str, Any], arms: dict[str, list[RunSpec]]) -> s
     return "\n".join(lines) + "\n\nOn this machine (2 cores), one run per core."
 
 
-def _error_table(metrics: dict[str, Any], arms: dict[str, list[RunSpec]]) -> str:
+def error_table(metrics: dict[str, Any], arms: dict[str, list[RunSpec]]) -> str:
     """Median over seeds of the held-out PS Move error, per iteration."""
     its = [1, 2, 3, 4, 6, 8, 12, ITERATIONS - 1]
     lines = [
@@ -202,7 +202,7 @@ def _error_table(metrics: dict[str, Any], arms: dict[str, list[RunSpec]]) -> str
     )
 
 
-def plot(out: Path, arms: dict[str, list[RunSpec]]) -> Path:
+def plot(out: Path, arms: dict[str, list[RunSpec]], name: str = "model.png") -> Path:
     """Per arm, per seed: the mean policy's success at each evaluation against the robot
     trials the learner had seen (dark: it succeeds)."""
     import matplotlib
@@ -234,7 +234,7 @@ def plot(out: Path, arms: dict[str, list[RunSpec]]) -> Path:
     fig.suptitle("--method model: the mean policy's success (cart-pole; dark: it succeeds)",
                  fontsize=10)  # fmt: skip
     fig.tight_layout()
-    png = out / "model.png"
+    png = out / name
     fig.savefig(png, dpi=110)
     plt.close(fig)
     return png

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from rpgpe_learner.learning.tasks import CartPoleEpisode, CartPoleTask
 from rpgpe_learner.learning.trials import Explorer, TrialBatch
@@ -233,6 +234,19 @@ def virtual_trials(
     reward and success), the robot replaced by the model, from the joints' start ``q0``,
     ``qd0`` and the cart-pole hanging at rest.
     """
+    ret, succ, _ = rollout(task, world, models, params, q0, qd0)
+    return ret, succ
+
+
+def rollout(
+    task: CartPoleTask,
+    world: World,
+    models: Sequence[ArmModel],
+    params: FloatArray,
+    q0: FloatArray,
+    qd0: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`virtual_trials` and the pole's worst angle of the success window, (P, K)."""
     p, k = params.shape[0], len(models)
     rows = np.repeat(params, k, axis=0)  # candidate-major: row i * k + m is model m
     b = p * k
@@ -246,7 +260,21 @@ def virtual_trials(
         q_des, qd_des = ep.step(q, state[:, [2, 3, 1]])
         q, qd, w = arm.step(q, qd, q_des, qd_des)
         state = world.step(state, world.force(w))
-    return ep.returns.reshape(p, k), ep.success().reshape(p, k).astype(float)
+    return (
+        ep.returns.reshape(p, k),
+        ep.success().reshape(p, k).astype(float),
+        ep.max_abs_psi_window.reshape(p, k),
+    )
+
+
+def search_score(task: CartPoleTask, returns: FloatArray, worst: FloatArray) -> Any:
+    """What the search maximises, per candidate: the mean over the members of the return,
+    less ``model_margin_weight`` per rad by which the pole's worst angle of the success
+    window exceeds ``model_margin`` (``model_margin`` 0: the return alone)."""
+    if task.model_margin > 0.0:
+        excess = np.maximum(0.0, worst - task.model_margin)
+        returns = returns - task.model_margin_weight * excess
+    return returns.mean(axis=1)
 
 
 class ModelLearner:
@@ -285,10 +313,12 @@ class ModelLearner:
     def ask(self) -> tuple[FloatArray, Explorer | None]:
         if self._pending is None:
             n = self.trials
-            if self._iteration == 0:
-                rows = np.array(self.es.ask(n), dtype=float)
-            else:
-                rows = np.vstack([self.rho()[0][None], np.array(self.es.ask(n - 1), dtype=float)])
+            with threadpool_limits(limits=1, user_api="blas"):
+                if self._iteration == 0:
+                    rows = np.array(self.es.ask(n), dtype=float)
+                else:
+                    more = np.array(self.es.ask(n - 1), dtype=float)
+                    rows = np.vstack([self.rho()[0][None], more])
             self._pending = rows
         return self._pending.copy(), None
 
@@ -307,6 +337,13 @@ class ModelLearner:
                 f"method model: expected the {self.trials} recorded episodes of iteration "
                 f"{self._iteration}, got {got}"
             )
+        # one BLAS thread: sums in another order give another search (CMA-ES amplifies the
+        # last bit), so a run is reproducible from its seed on any machine
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._tell(episodes)
+
+    def _tell(self, episodes: Sequence[EpisodeTrace]) -> dict[str, Any]:
+        assert self.world is not None
         t0 = time.perf_counter()
         diag: dict[str, Any] = {}
         if self.models:  # held out: the model fitted before these episodes
@@ -319,12 +356,11 @@ class ModelLearner:
         self.models = fit_ensemble(traces, self.task.model_members, self.task.model_ridge, self.rng)
         q0 = np.mean([t.q[0] for t in traces], axis=0)
         qd0 = np.mean([t.qd[0] for t in traces], axis=0)
-        self._start = (q0, qd0)
         t1 = time.perf_counter()
         for _ in range(self.task.model_generations):
             cand = np.array(self.es.ask(), dtype=float)
-            ret, _ = virtual_trials(self.task, self.world, self.models, cand, q0, qd0)
-            self.es.tell(list(cand), list(-ret.mean(axis=1)))
+            ret, _, worst = rollout(self.task, self.world, self.models, cand, q0, qd0)
+            self.es.tell(list(cand), list(-search_score(self.task, ret, worst)))
         t2 = time.perf_counter()
         ret, succ = virtual_trials(self.task, self.world, self.models, self.rho()[0][None], q0, qd0)
         self._pending = None

@@ -111,6 +111,8 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "model_generations": ("int", 0, True, math.inf),
     "model_history": ("int", 0, True, math.inf),
     "model_ridge": ("float", 0.0, False, math.inf),
+    "model_margin": ("float", 0.0, True, math.inf),
+    "model_margin_weight": ("float", 0.0, True, math.inf),
 }
 _UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl", "hold_kl"}  # inf switches them off
 
@@ -246,6 +248,10 @@ class CartPoleTask:
     model_generations: int = 30  # generations of the search per iteration
     model_history: int = 0  # the model learns from the last this many iterations (0: all)
     model_ridge: float = 1e-6  # ridge penalty per row of standardised features
+    # the search's objective: the return, less model_margin_weight per rad by which the pole's
+    # worst angle of the success window exceeds model_margin (rad; 0: the return alone)
+    model_margin: float = 0.0
+    model_margin_weight: float = 1000.0
 
     @property
     def steps(self) -> int:
