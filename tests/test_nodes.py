@@ -159,6 +159,51 @@ def system(tmp_path: Path) -> Iterator[tuple[Bringup, Learner]]:
             learner.close()
 
 
+def test_the_bags_record_the_qos_the_nodes_offer(system: tuple[Bringup, Learner]) -> None:
+    """Issue 22, item 7: every topic sim_node and bridge_node publish on the cart-pole is
+    recorded with the QoS its publisher offers (reliability, durability, depth), so that a
+    replay offering the recorded QoS is the live system (the bags said depth 10 for sim_node's
+    depth 1)."""
+    from rpgpe_learner.experience.messages import DEFAULT_QOS, TOPIC_QOS
+
+    _, learner = system
+    offered = {
+        "/clock": "sim_node",
+        "/joint_states": "sim_node",
+        "/psmove/imu": "sim_node",
+        "/sim/trial_done": "sim_node",
+        "/cartpole/joint_states": "bridge_node",
+    }
+    found: dict[str, Any] = {}
+
+    def seen() -> bool:
+        for topic, node in offered.items():
+            pubs = [
+                p for p in learner.node.get_publishers_info_by_topic(topic) if p.node_name == node
+            ]
+            if pubs:
+                found[topic] = pubs[0].qos_profile
+        return len(found) == len(offered)
+
+    assert learner.spin_until(seen), sorted(set(offered) - set(found))
+    # the depth is not in the graph (discovery gives 0): the nodes' parameters say it
+    from rcl_interfaces.srv import GetParameters
+
+    depth = {}
+    for node in ("sim_node", "bridge_node"):
+        cli = learner.node.create_client(GetParameters, f"/{node}/get_parameters")
+        assert cli.wait_for_service(timeout_sec=10.0), node
+        fut = cli.call_async(GetParameters.Request(names=["ros.qos_depth"]))
+        learner.ex.spin_until_future_complete(fut, timeout_sec=10.0)
+        depth[node] = fut.result().values[0].integer_value
+    for topic, qos in found.items():
+        rec = TOPIC_QOS.get(topic, DEFAULT_QOS)
+        live = (qos.reliability.name, qos.durability.name)
+        assert live == (rec.reliability.name, rec.durability.name), topic
+        if qos.durability.name == "VOLATILE":  # the per-step topics
+            assert rec.depth == depth[offered[topic]], topic
+
+
 def test_lockstep_command_moves_joints_and_drives_the_cartpole(
     system: tuple[Bringup, Learner],
 ) -> None:

@@ -62,10 +62,26 @@ def qos_profile(*, latched: bool = False, depth: int = 10) -> Qos:
     )
 
 
-#: what the project's publishers offer where it is not ``qos_profile()``: the camera pose
-#: (sim_node) and the ball crossing (tracker_node), latched, and the trial records
-#: (learner_node, the last 100 kept)
+#: what the project's publishers offer with their default parameters, as the bags record it
+#: (``offered_qos_profiles``), so that a replay offering the recorded QoS is the live
+#: system's: sim_node's per-step topics (``ros.qos_depth`` 1) and images (``ros.
+#: image_qos_depth`` 200), learner_node's commands (depth 1), bridge_node's cart-pole
+#: (``ros.qos_depth`` 1000), tracker_node's ball positions (200); latched: the camera pose,
+#: the end of a trial (sim_node), the ball crossing (tracker_node), the trial records
+#: (learner_node, the last 100 kept). Other parameters (config/hardware.yaml) are not
+#: what the bags say. ``tests/test_nodes.py`` checks them against the running nodes.
 TOPIC_QOS: dict[str, Qos] = {
+    "/clock": qos_profile(depth=1),
+    "/joint_states": qos_profile(depth=1),
+    "/psmove/imu": qos_profile(depth=1),
+    "/joint_commands": qos_profile(depth=1),
+    "/cartpole/joint_states": qos_profile(depth=1000),
+    **{
+        f"/stereo/{side}/{what}": qos_profile(depth=200)
+        for side in ("left", "right")
+        for what in ("image_raw", "camera_info")
+    },
+    "/ball/position": qos_profile(depth=200),
     "/stereo/left/pose": qos_profile(latched=True, depth=1),
     "/ball/crossing": qos_profile(latched=True, depth=1),
     "/sim/trial_done": qos_profile(latched=True, depth=1),
