@@ -20,8 +20,12 @@ not independent of them):
   per rad (an excess of 0.1 rad costs 100, about a quarter of a successful return); neither
   is tuned, they are set here once;
 - evaluation seeds 0-9; the arm without the margin is ``rpgpe reproduce model``'s, read from
-  ``RESULTS/model``, not run again;
-- the criteria of :mod:`~rpgpe_learner.experiments.protocol`.
+  ``RESULTS/model``, not run again; and, independent of what gave the idea, both arms on
+  seeds 10-14, which no run had used;
+- the criteria of :mod:`~rpgpe_learner.experiments.protocol`;
+- the margin becomes ``--method model``'s default if, on seeds 10-14 and on seeds 0-9 alike,
+  it reaches sustained success in at least as many seeds as the arm without it and a higher
+  mean final success share.
 
 Prediction, written before the runs: with the margin the final success share rises above
 0.9 and sustained success is reached in at least 9 of 10 seeds; final robustness rises but
@@ -48,14 +52,21 @@ TASK = "cartpole"
 MARGIN = {"model_margin": 0.15, "model_margin_weight": 1000.0}
 LABEL = "model with a success margin (0.15 rad, 1000 per rad)"
 BASE = next(iter(learned_model.ARMS))  # the model's arm of rpgpe reproduce model
+FRESH_SEEDS = range(10, 15)
+FRESH = {LABEL: f"{LABEL}, seeds 10-14", BASE: f"{BASE}, seeds 10-14"}
 
 
 def specs() -> list[RunSpec]:
+    """The margin on seeds 0-9, and both arms on seeds 10-14."""
     it, n = learned_model.ITERATIONS, learned_model.TRIALS
-    return [
-        RunSpec(f"margin_seed{s}", TASK, "model", s, it, {"trials": n, **MARGIN}, LABEL)
-        for s in learned_model.EVAL_SEEDS
-    ]
+    margin = {"trials": n, **MARGIN}
+    out = [RunSpec(f"margin_seed{s}", TASK, "model", s, it, margin, LABEL) for s in
+           learned_model.EVAL_SEEDS]  # fmt: skip
+    out += [RunSpec(f"margin_seed{s}", TASK, "model", s, it, margin, FRESH[LABEL]) for s in
+            FRESH_SEEDS]  # fmt: skip
+    out += [RunSpec(f"model_seed{s}", TASK, "model", s, it, {"trials": n}, FRESH[BASE]) for s in
+            FRESH_SEEDS]  # fmt: skip
+    return out
 
 
 def _experiment(
@@ -74,17 +85,23 @@ def _experiment(
         add_robustness(metrics, out, runs)
     else:
         saved = json.loads((out / "metrics.json").read_text())
-        kept = {p["seed"]: p for p in saved["groups"][LABEL]["seeds"]}
-        for p in metrics["groups"][LABEL]["seeds"]:
-            p["final_robustness"] = kept[p["seed"]].get("final_robustness")
-        metrics["groups"][LABEL]["seeds_robust"] = saved["groups"][LABEL].get("seeds_robust", 0)
+        for label, doc in metrics["groups"].items():
+            kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
+            for p in doc["seeds"]:
+                p["final_robustness"] = kept[p["seed"]].get("final_robustness")
+            doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
         metrics["robustness"] = saved["robustness"]
     metrics["compute"] = learned_model.compute(out, runs)
     base = json.loads((Path(options.results) / "model" / "metrics.json").read_text())
     metrics["without_margin"] = {BASE: base["groups"][BASE]}
     metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
-    both = dict(metrics, groups={BASE: base["groups"][BASE], **metrics["groups"]})
-    arms = {LABEL: runs}
+    groups = metrics["groups"]
+    both = dict(
+        metrics,
+        groups={BASE: base["groups"][BASE], LABEL: groups[LABEL], **{
+            FRESH[BASE]: groups[FRESH[BASE]], FRESH[LABEL]: groups[FRESH[LABEL]]}},
+    )  # fmt: skip
+    arms = {g: [s for s in runs if s.group == g] for g in (LABEL, FRESH[BASE], FRESH[LABEL])}
     lines = [criteria_table(both), "", learned_model.compute_table(metrics, arms), ""]
     lines.append(learned_model.error_table(metrics, arms))
     return metrics, lines, lambda: learned_model.plot(out, arms, "model_margin.png")
@@ -92,7 +109,8 @@ def _experiment(
 
 EXPERIMENT = fixed_experiment(
     "model_margin",
-    "the learned model's search with a success margin, against the model without it (seeds 0-9)",
+    "the learned model's search with a success margin, against the model without it (seeds "
+    "0-9, and both on the fresh seeds 10-14)",
     _experiment,
     newline=True,
 )
