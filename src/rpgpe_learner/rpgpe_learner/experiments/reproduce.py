@@ -3,7 +3,7 @@
 The paper's (``fig4``, ``fig5``, ``basketball``) and the project's investigations (the
 ``ablation``, the reuse comparisons ``trust``, ``bound``, ``dims``, ``batch``, and
 ``wide_tuning``, ``more_seeds``, ``batch5_peers``, ``tuned_reuse``, issue 25's ``stay``, and
-issue 26's ``model`` and ``model_margin``),
+issue 26's ``model`` and ``model_choice``),
 one module each, all on
 the protocol of :mod:`rpgpe_learner.experiments.protocol`. ``run_experiment`` runs (or
 resumes) one and prints its tables; ``report`` prints the tables of a complete one from its
@@ -26,7 +26,7 @@ from rpgpe_learner.experiments import (
     fig4,
     fig5,
     learned_model,
-    model_margin,
+    model_choice,
     more_seeds,
     stay,
     trust,
@@ -54,7 +54,7 @@ REGISTRY: dict[str, Experiment] = {
         tuned_reuse.EXPERIMENT,
         stay.EXPERIMENT,
         learned_model.EXPERIMENT,
-        model_margin.EXPERIMENT,
+        model_choice.EXPERIMENT,
     )
 }
 EXPERIMENTS = tuple(REGISTRY)
