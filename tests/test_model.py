@@ -201,5 +201,36 @@ def test_the_search_score_takes_the_margin_off_the_return() -> None:
     ret = np.array([[400.0, 410.0], [400.0, 400.0]])
     worst = np.array([[0.1, 0.25], [0.15, 0.35]])  # excess 0 and 0.1; 0 and 0.2 rad
     assert np.allclose(M.search_score(task, ret, worst), [(400 + 310) / 2, (400 + 200) / 2])
-    off = make_task("cartpole")  # model_margin 0: the return alone
+    off = make_task("cartpole", {"model_margin": 0.0})  # the return alone
     assert np.array_equal(M.search_score(off, ret, worst), ret.mean(axis=1))
+
+
+def test_each_perturbed_start_is_the_rollout_from_that_start(recorded: dict[str, object]) -> None:
+    """model_starts: column j * K + m of a rollout with S starts is candidate i's virtual
+    trial from start j in member m, as a rollout from that start alone gives it."""
+    task, run = recorded["task"], recorded["run"]
+    traces = read_iteration(run, 0, range(6), task.joints, 1)  # type: ignore[arg-type,attr-defined]
+    members = M.fit_ensemble(traces, 2, 1e-6, np.random.default_rng(2606))
+    world = model_world(task)  # type: ignore[arg-type]
+    many = make_task("cartpole", {"model_starts": 3})
+    starts = M.draw_starts(many, np.random.default_rng(2607), 5)
+    assert M.draw_starts(make_task("cartpole"), np.random.default_rng(0), 5) is None
+    arm, pole = starts
+    assert arm.shape == (3, 5) and pole.shape == (3, 2)
+    assert np.all(np.abs(arm) <= many.model_start_arm) and np.ptp(arm) > 0
+    assert np.all(np.abs(pole) <= [many.model_start_pole_angle, many.model_start_pole_velocity])
+    params = np.random.default_rng(2608).normal(0.0, 0.5, (2, task.policy().dim))  # type: ignore[attr-defined]
+    q0, qd0 = traces[0].q[0], traces[0].qd[0]
+    ret, _, worst = M.rollout(task, world, members, params, q0, qd0, starts)  # type: ignore[arg-type]
+    assert ret.shape == (2, 6)
+    for j in range(3):
+        one = (np.zeros((1, 5)), pole[j : j + 1])
+        r, _, w = M.rollout(task, world, members, params, q0 + arm[j], qd0, one)  # type: ignore[arg-type]
+        assert np.allclose(ret[:, 2 * j : 2 * j + 2], r, rtol=1e-9, atol=1e-9), j
+        assert np.allclose(worst[:, 2 * j : 2 * j + 2], w, rtol=1e-9, atol=1e-9), j
+    nominal = M.rollout(task, world, members, params, q0, qd0)[0]  # type: ignore[arg-type]
+    assert not np.allclose(ret[:, :2], nominal)  # the starts do perturb the trial
+    for pole_only in ([0.1, 0.0], [0.0, 0.2]):  # the pole's angle and its velocity, each
+        only = (np.zeros((1, 5)), np.array([pole_only]))
+        moved = M.rollout(task, world, members, params, q0, qd0, only)  # type: ignore[arg-type]
+        assert not np.allclose(moved[0], nominal), pole_only

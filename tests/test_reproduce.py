@@ -304,6 +304,8 @@ ROOT = Path(__file__).resolve().parents[1]
         ("more_seeds", "more_seeds", "more_seeds"),
         ("batch5_peers", "batch5_peers", "batch5_peers"),
         ("stay", "stay", "stay"),
+        ("model", "model", "model"),
+        ("model_choice", "model_choice", "model"),
     ],
 )
 def test_the_published_tables_are_what_the_committed_files_give(

@@ -31,14 +31,20 @@ learner_node:
       success_window: 0.5
       # method model only (learning/model.py: the arm learned from the recorded episodes,
       # the policy searched in virtual trials; docs/investigations/model.md)
-      model_members: 4        # models in the ensemble (1: no uncertainty)
+      model_members: 1        # models in the ensemble (1: no uncertainty; 1 and the margin
+                              # chosen by rpgpe reproduce model_choice)
       model_population: 16    # virtual candidates per generation of the search
       model_generations: 30   # generations of the search per iteration
       model_history: 0        # learn from the last this many iterations (0: all)
       model_ridge: 1.0e-6     # ridge penalty per row of standardised features
-      model_margin: 0.0       # the search's objective: the return, less model_margin_weight
+      model_margin: 0.15      # the search's objective: the return, less model_margin_weight
       model_margin_weight: 1000.0  # per rad of the pole's worst angle of the success window
                               # beyond model_margin rad (0: the return alone)
+      model_starts: 0         # virtual trials per candidate from perturbed starts, drawn each
+                              # generation within (0: the nominal start alone):
+      model_start_pole_angle: 0.1     # rad, the pole's angle from hanging at rest
+      model_start_pole_velocity: 0.2  # rad/s, its angular velocity
+      model_start_arm: 0.02           # rad, each arm joint from home
     basketball:
       duration: 0.5
       dt: 0.002

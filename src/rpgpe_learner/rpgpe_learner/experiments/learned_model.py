@@ -56,6 +56,10 @@ ITERATIONS = 16
 TRIALS = 5
 EVAL_SEEDS = range(10)
 ABLATION_SEEDS = range(5)
+#: the model's defaults of the time of these runs, pinned below every arm's overrides
+#: (``rpgpe reproduce model_choice`` and ``model_starts`` changed them since), so the command
+#: still produces the committed runs
+PINNED: dict[str, Any] = {"model_members": 4, "model_margin": 0.0, "model_starts": 0}
 #: arm label -> (run-name prefix, overrides, seeds)
 ARMS: dict[str, tuple[str, dict[str, Any], range]] = {
     "model (4 members, every iteration's data)": ("model", {}, EVAL_SEEDS),
@@ -79,7 +83,13 @@ def specs() -> dict[str, list[RunSpec]]:
     return {
         label: [
             RunSpec(
-                f"{prefix}_seed{s}", TASK, "model", s, ITERATIONS, {"trials": TRIALS, **ov}, label
+                f"{prefix}_seed{s}",
+                TASK,
+                "model",
+                s,
+                ITERATIONS,
+                {"trials": TRIALS, **PINNED, **ov},
+                label,
             )
             for s in seeds
         ]

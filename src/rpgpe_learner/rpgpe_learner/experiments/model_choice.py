@@ -54,8 +54,8 @@ from rpgpe_learner.experiments.protocol import Options, RunSpec, fixed_experimen
 from rpgpe_learner.experiments.tables import criteria_table
 
 TASK = "cartpole"
-ONE = {"model_members": 1}
-MARGIN = {"model_members": 1, "model_margin": 0.15, "model_margin_weight": 1000.0}
+ONE = {**learned_model.PINNED, "model_members": 1}
+MARGIN = {**ONE, "model_margin": 0.15, "model_margin_weight": 1000.0}
 ENSEMBLE = "model (4 members, every iteration's data)"  # rpgpe reproduce model's arm
 ONE_LABEL = "model without uncertainty (1 member)"  # and its ablation's
 MARGIN_LABEL = "one model with a success margin (0.15 rad, 1000 per rad)"
@@ -84,8 +84,10 @@ def borrowed() -> list[RunSpec]:
     return [*arms[ENSEMBLE], *arms[ONE_LABEL]]
 
 
-def choose_arm(groups: dict[str, Any]) -> str:
-    """The chosen arm of the seeds 0-9 groups (the protocol's rule)."""
+def choose_arm(
+    groups: dict[str, Any], labels: tuple[str, ...] = (ENSEMBLE, ONE_LABEL, MARGIN_LABEL)
+) -> str:
+    """The chosen arm among ``labels`` of the seeds 0-9 groups (the protocol's rule)."""
 
     def key(label: str) -> tuple[float, float, float]:
         g = groups[label]
@@ -96,7 +98,19 @@ def choose_arm(groups: dict[str, Any]) -> str:
             float("inf") if sustained is None else float(sustained),
         )
 
-    return min((ENSEMBLE, ONE_LABEL, MARGIN_LABEL), key=key)
+    return min(labels, key=key)
+
+
+def keep_robustness(metrics: dict[str, Any], out: Path) -> None:
+    """``--report``: the final robustness as measured when the runs ran (``out``'s
+    metrics.json), into ``metrics``."""
+    saved = json.loads((out / "metrics.json").read_text())
+    for label, doc in metrics["groups"].items():
+        kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
+        for p in doc["seeds"]:
+            p["final_robustness"] = kept[p["seed"]].get("final_robustness")
+        doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
+    metrics["robustness"] = saved["robustness"]
 
 
 def _experiment(
@@ -123,13 +137,7 @@ def _experiment(
     if run:
         add_robustness(metrics, out, every)
     else:
-        saved = json.loads((out / "metrics.json").read_text())
-        for label, doc in metrics["groups"].items():
-            kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
-            for p in doc["seeds"]:
-                p["final_robustness"] = kept[p["seed"]].get("final_robustness")
-            doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
-        metrics["robustness"] = saved["robustness"]
+        keep_robustness(metrics, out)
     metrics["compute"] = learned_model.compute(out, runs)
     chosen = choose_arm(metrics["groups"])
     metrics["chosen"] = chosen

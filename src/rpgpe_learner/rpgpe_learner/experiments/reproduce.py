@@ -3,7 +3,7 @@
 The paper's (``fig4``, ``fig5``, ``basketball``) and the project's investigations (the
 ``ablation``, the reuse comparisons ``trust``, ``bound``, ``dims``, ``batch``, and
 ``wide_tuning``, ``more_seeds``, ``batch5_peers``, ``tuned_reuse``, issue 25's ``stay``, and
-issue 26's ``model`` and ``model_choice``),
+issue 26's ``model``, ``model_choice`` and ``model_starts``),
 one module each, all on
 the protocol of :mod:`rpgpe_learner.experiments.protocol`. ``run_experiment`` runs (or
 resumes) one and prints its tables; ``report`` prints the tables of a complete one from its
@@ -27,6 +27,7 @@ from rpgpe_learner.experiments import (
     fig5,
     learned_model,
     model_choice,
+    model_starts,
     more_seeds,
     stay,
     trust,
@@ -55,6 +56,7 @@ REGISTRY: dict[str, Experiment] = {
         stay.EXPERIMENT,
         learned_model.EXPERIMENT,
         model_choice.EXPERIMENT,
+        model_starts.EXPERIMENT,
     )
 }
 EXPERIMENTS = tuple(REGISTRY)

@@ -19,7 +19,13 @@ The model (:class:`ArmModel`), per 2 ms control period:
 Uncertainty: an ensemble of ``model_members`` models, the first fitted on every episode, the
 others on bootstrap resamples of the episodes (PETS, Chua et al. 2018, with resampled
 episodes, not steps: a step-level bootstrap of 2 ms steps would hide how much episodes
-differ). A candidate policy's virtual return is its mean over the members.
+differ). A candidate policy's virtual return is its mean over the members. The default is
+one model (``rpgpe reproduce model_choice``: the ensemble of four did worse on this task).
+
+The search's objective (``search_score``): the virtual return, less ``model_margin_weight``
+per rad by which the pole's worst angle of the success window exceeds ``model_margin``
+(default 0.15 rad, half the success angle, chosen by ``model_choice``: it asks the model
+for a swing-up that holds the pole with room to spare).
 
 The search: one CMA-ES (the ``cma`` package) lives across iterations, ``model_generations``
 generations of ``model_population`` virtual candidates per iteration, started where it
@@ -31,6 +37,12 @@ Per iteration it reports (``tell``'s diagnostics, in summary.json): the held-out
 error of the model fitted before the iteration's episodes, simulated open loop over each of
 them from its recorded commands (PS Move angular velocity RMSE, rad/s, and joint RMSE, rad),
 the model's return for rho's mean, and the seconds spent fitting and searching.
+
+Robustness (``model_starts`` > 0): each candidate's virtual trials run from that many
+perturbed starts of the pole and the arm, drawn afresh each generation (the same for every
+candidate of a generation), and its virtual return is the mean over starts and members. The
+virtual cart-pole's start is software, so perturbing it is exact; the arm's start is the
+model's.
 """
 
 from __future__ import annotations
@@ -245,26 +257,46 @@ def rollout(
     params: FloatArray,
     q0: FloatArray,
     qd0: FloatArray,
+    starts: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """:func:`virtual_trials` and the pole's worst angle of the success window, (P, K)."""
-    p, k = params.shape[0], len(models)
-    rows = np.repeat(params, k, axis=0)  # candidate-major: row i * k + m is model m
-    b = p * k
-    q = np.repeat(q0[None], b, axis=0)
+    """:func:`virtual_trials` and the pole's worst angle of the success window, (P, K);
+    with ``starts`` = ``(arm offsets (S, J), pole offsets (S, 2))`` every candidate runs
+    from each of the S perturbed starts in every model, (P, S * K)."""
+    if starts is None:
+        starts = (np.zeros((1, q0.size)), np.zeros((1, 2)))
+    arm_off, pole_off = starts
+    p, k, s = params.shape[0], len(models), arm_off.shape[0]
+    # candidate-major, then start, then model: row (i * s + j) * k + m (Ensemble: member m)
+    rows = np.repeat(params, s * k, axis=0)
+    b = p * s * k
+    q = q0[None] + np.repeat(np.tile(arm_off, (p, 1)), k, axis=0)
     qd = np.repeat(qd0[None], b, axis=0)
     ep = CartPoleEpisode(task, rows, q, world.lower, world.upper)
     state = np.zeros((b, 4))
-    state[:, 2] = np.pi
+    state[:, 2:] = np.repeat(np.tile(pole_off, (p, 1)), k, axis=0)
+    state[:, 2] += np.pi
     arm = Ensemble(models)
     for _ in range(task.steps):
         q_des, qd_des = ep.step(q, state[:, [2, 3, 1]])
         q, qd, w = arm.step(q, qd, q_des, qd_des)
         state = world.step(state, world.force(w))
     return (
-        ep.returns.reshape(p, k),
-        ep.success().reshape(p, k).astype(float),
-        ep.max_abs_psi_window.reshape(p, k),
+        ep.returns.reshape(p, s * k),
+        ep.success().reshape(p, s * k).astype(float),
+        ep.max_abs_psi_window.reshape(p, s * k),
     )
+
+
+def draw_starts(task: CartPoleTask, rng: np.random.Generator, joints: int) -> Any:
+    """``model_starts`` perturbed starts for :func:`rollout` (None with ``model_starts`` 0):
+    uniform within the task's half-widths, as ``learning.tasks.Perturbation`` draws the
+    robustness check's."""
+    if task.model_starts == 0:
+        return None
+    n = task.model_starts
+    arm = rng.uniform(-task.model_start_arm, task.model_start_arm, (n, joints))
+    half = np.array([task.model_start_pole_angle, task.model_start_pole_velocity])
+    return arm, rng.uniform(-half, half, (n, 2))
 
 
 def search_score(task: CartPoleTask, returns: FloatArray, worst: FloatArray) -> Any:
@@ -359,7 +391,8 @@ class ModelLearner:
         t1 = time.perf_counter()
         for _ in range(self.task.model_generations):
             cand = np.array(self.es.ask(), dtype=float)
-            ret, _, worst = rollout(self.task, self.world, self.models, cand, q0, qd0)
+            starts = draw_starts(self.task, self.rng, q0.size)
+            ret, _, worst = rollout(self.task, self.world, self.models, cand, q0, qd0, starts)
             self.es.tell(list(cand), list(-search_score(self.task, ret, worst)))
         t2 = time.perf_counter()
         ret, succ = virtual_trials(self.task, self.world, self.models, self.rho()[0][None], q0, qd0)

@@ -113,6 +113,10 @@ _RULES: dict[str, tuple[str, float, bool, float]] = {
     "model_ridge": ("float", 0.0, False, math.inf),
     "model_margin": ("float", 0.0, True, math.inf),
     "model_margin_weight": ("float", 0.0, True, math.inf),
+    "model_starts": ("int", 0, True, math.inf),
+    "model_start_pole_angle": ("float", 0.0, True, math.inf),
+    "model_start_pole_velocity": ("float", 0.0, True, math.inf),
+    "model_start_arm": ("float", 0.0, True, math.inf),
 }
 _UNBOUNDED_OK = {"max_weight", "max_std_shift", "max_mean_kl", "hold_kl"}  # inf switches them off
 
@@ -243,15 +247,24 @@ class CartPoleTask:
     success_angle: float = 0.3  # rad: success = |psi| < this over the last success_window
     success_window: float = 0.5  # s
     # --method model (learning.model): the learned arm and the search inside it
-    model_members: int = 4  # models in the ensemble (1: no uncertainty)
+    model_members: int = 1  # models in the ensemble (1: no uncertainty; model_choice chose 1)
     model_population: int = 16  # virtual candidates per generation of the search
     model_generations: int = 30  # generations of the search per iteration
     model_history: int = 0  # the model learns from the last this many iterations (0: all)
     model_ridge: float = 1e-6  # ridge penalty per row of standardised features
     # the search's objective: the return, less model_margin_weight per rad by which the pole's
-    # worst angle of the success window exceeds model_margin (rad; 0: the return alone)
-    model_margin: float = 0.0
+    # worst angle of the success window exceeds model_margin (rad; 0: the return alone;
+    # 0.15 chosen by rpgpe reproduce model_choice)
+    model_margin: float = 0.15
     model_margin_weight: float = 1000.0
+    # the search's virtual trials: each candidate from model_starts perturbed starts, drawn
+    # afresh each generation within these half-widths (the robustness check's: the pole's
+    # angle, rad, and angular velocity, rad/s, from hanging at rest, each arm joint, rad,
+    # from home); 0: from the nominal start alone
+    model_starts: int = 0
+    model_start_pole_angle: float = 0.1
+    model_start_pole_velocity: float = 0.2
+    model_start_arm: float = 0.02
 
     @property
     def steps(self) -> int:
