@@ -234,3 +234,23 @@ def test_each_perturbed_start_is_the_rollout_from_that_start(recorded: dict[str,
         only = (np.zeros((1, 5)), np.array([pole_only]))
         moved = M.rollout(task, world, members, params, q0, qd0, only)  # type: ignore[arg-type]
         assert not np.allclose(moved[0], nominal), pole_only
+
+
+def test_a_run_recorded_before_the_new_defaults_is_rebuilt_with_its_own() -> None:
+    """rpgpe reproduce model's runs predate the margin and the starts (and ran with 4
+    members): resume and evaluate rebuild their task as it ran, not with today's defaults."""
+    import json
+
+    from rpgpe_learner.learning.tasks import recorded_overrides
+
+    root = Path(__file__).resolve().parents[1]
+    doc = json.loads((root / "results/model/runs/model_seed0/summary.json").read_text())
+    assert "model_margin" not in doc["task_parameters"]  # recorded before it existed
+    task = make_task("cartpole", recorded_overrides(doc))
+    assert (task.model_members, task.model_margin, task.model_starts) == (4, 0.0, 0)
+    assert make_task("cartpole").model_margin > 0.0  # the default did change
+    # a basketball run has neither field: rebuilding it must not invent them
+    shot = json.loads(
+        (root / "results/basketball_paper/runs/riwpgpe_seed0/summary.json").read_text()
+    )
+    make_task("basketball", recorded_overrides(shot))

@@ -474,7 +474,7 @@ TASKS = ("cartpole", "basketball")
 
 
 #: parameters that runs recorded before them did not have, with the value they ran with
-_BEFORE_RECORDED = {"hold_kl": math.inf}
+_BEFORE_RECORDED = {"hold_kl": math.inf, "model_margin": 0.0, "model_starts": 0}
 
 
 def recorded_overrides(summary: Mapping[str, Any]) -> dict[str, Any]:
@@ -494,7 +494,9 @@ def recorded_overrides(summary: Mapping[str, Any]) -> dict[str, Any]:
     recorded = summary.get("task_parameters") or {}
     out = back(recorded)
     if recorded:
-        out.update({k: v for k, v in _BEFORE_RECORDED.items() if k not in recorded})
+        task_cls = BasketballTask if summary.get("task") == "basketball" else CartPoleTask
+        own = {f.name for f in fields(task_cls)}
+        out.update({k: v for k, v in _BEFORE_RECORDED.items() if k in own and k not in recorded})
     out.update(back(summary.get("overrides") or {}))
     return out
 
