@@ -131,7 +131,13 @@ def test_the_model_learner_improves_the_swing_up_in_three_iterations(tmp_path: P
         iterations=3,
         seed=2605,
         run_dir=tmp_path,
-        overrides={"trials": 3, "model_generations": 15, "model_population": 8, "model_members": 2},
+        overrides={
+            "trials": 3,
+            "model_generations": 15,
+            "model_population": 8,
+            "model_members": 2,
+            "model_starts": 0,  # this test's settings predate the starts (the ROS test uses them)
+        },
         progress=None,
     )
     assert summary["final_mean_policy"]["return"] > 150.0, summary["final_mean_policy"]
@@ -214,7 +220,10 @@ def test_each_perturbed_start_is_the_rollout_from_that_start(recorded: dict[str,
     world = model_world(task)  # type: ignore[arg-type]
     many = make_task("cartpole", {"model_starts": 3})
     starts = M.draw_starts(many, np.random.default_rng(2607), 5)
-    assert M.draw_starts(make_task("cartpole"), np.random.default_rng(0), 5) is None
+    assert (
+        M.draw_starts(make_task("cartpole", {"model_starts": 0}), np.random.default_rng(0), 5)
+        is None
+    )
     arm, pole = starts
     assert arm.shape == (3, 5) and pole.shape == (3, 2)
     assert np.all(np.abs(arm) <= many.model_start_arm) and np.ptp(arm) > 0
@@ -248,7 +257,8 @@ def test_a_run_recorded_before_the_new_defaults_is_rebuilt_with_its_own() -> Non
     assert "model_margin" not in doc["task_parameters"]  # recorded before it existed
     task = make_task("cartpole", recorded_overrides(doc))
     assert (task.model_members, task.model_margin, task.model_starts) == (4, 0.0, 0)
-    assert make_task("cartpole").model_margin > 0.0  # the default did change
+    now = make_task("cartpole")
+    assert now.model_margin > 0.0 and now.model_starts > 0  # the defaults did change
     # a basketball run has neither field: rebuilding it must not invent them
     shot = json.loads(
         (root / "results/basketball_paper/runs/riwpgpe_seed0/summary.json").read_text()

@@ -306,6 +306,7 @@ ROOT = Path(__file__).resolve().parents[1]
         ("stay", "stay", "stay"),
         ("model", "model", "model"),
         ("model_choice", "model_choice", "model"),
+        ("model_starts", "model_starts", "model"),
     ],
 )
 def test_the_published_tables_are_what_the_committed_files_give(
