@@ -16,7 +16,7 @@ ITERATIONS ?= 40
 SEED ?= 0
 TRANSPORT ?= ros
 # the method (riwpgpe: the paper's; model: the learned model, docs/investigations/model.md)
-# and task parameters for --set, e.g. make run METHOD=model ITERATIONS=10 SET=trials=5
+# and task parameters for --set, e.g. make run METHOD=model ITERATIONS=16 SET=trials=5
 METHOD ?= riwpgpe
 SET ?=
 REPRO_ARGS ?=

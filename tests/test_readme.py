@@ -95,3 +95,45 @@ def test_video_help_says_that_iterations_and_trials_count_from_0(
         cli.main(["video", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "iterations count from 0" in out and "counting from 0" in out
+
+
+def test_the_model_runs_figures_are_the_committed_runs_of_todays_defaults() -> None:
+    """The README's paragraph on ``make run METHOD=model``: its seed-0 line is the committed
+    in-process run (the transports agree bit for bit, tests/test_ros_learning.py), that run
+    has today's defaults (so the command quoted gives it), and the over-seeds counts are
+    rpgpe reproduce model_starts' metrics."""
+    import json
+
+    from rpgpe_learner.learning.tasks import make_task, recorded_overrides
+
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    mark = "<!-- the model's make run: tests/test_readme.py checks these figures -->"
+    assert mark in readme, "README.md: the model's paragraph lost its marker"
+    text = readme.split(mark, 1)[1].split("\n## ", 1)[0][:900]
+    assert "make run METHOD=model ITERATIONS=16 SET=trials=5" in readme
+    run = ROOT / "results/model_starts/runs/starts_seed0/summary.json"
+    doc = json.loads(run.read_text())
+    assert (doc["seed"], len(doc["iterations"])) == (0, 16)
+    final = doc["final_mean_policy"]
+    verdict = "it holds the pole up" if final["success"] else "it does not hold the pole up"
+    assert f'"return {final["return"]:.3f}; {verdict}"' in text, text
+    # the experiments pin hold_kl (protocol.PINNED_OVERRIDES), which --method model never
+    # reads (only the PGPE learners' tell does): the run is today's make run otherwise
+    ran = make_task("cartpole", {**recorded_overrides(doc), "hold_kl": 1.0})
+    assert ran == make_task("cartpole", {"trials": 5, "hold_kl": 1.0})
+    metrics = json.loads((ROOT / "results/model_starts/metrics.json").read_text())
+    seeds = [
+        s
+        for label, g in metrics["groups"].items()
+        if "perturbed starts" in label
+        for s in g["seeds"]
+    ]
+    assert sorted(s["seed"] for s in seeds) == list(range(15))
+    held = sum(s["final_mean_policy_success"] for s in seeds)
+    robust = sum(s["final_robustness"] >= 18 for s in seeds)
+    sustained = [s["trials_to_sustained_success"] for s in seeds]
+    reached = [t for t in sustained if t is not None]
+    assert f"holds the pole in {held} of 15" in text, text
+    assert f"in {robust} of 15" in text, text
+    assert f"{len(reached)} of 15 reach sustained" in text, text
+    assert f"after {min(reached)}-{max(reached)} trials" in text, text
