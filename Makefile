@@ -10,15 +10,21 @@ PKG_SRC := $(shell find src -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 RUN_DIR ?= runs/demo_$(shell date +%Y%m%d_%H%M%S)
-ITERATIONS ?= 40
-# the learner's own default seed, not chosen by its outcome (seed 0 is one that does not learn
-# the swing-up in 40 iterations; over seeds 0-9, 4 of 10 do: docs/investigations/stay.md)
+# the learner's own default seed, not chosen by its outcome
 SEED ?= 0
 TRANSPORT ?= ros
-# the method (riwpgpe: the paper's; model: the learned model, docs/investigations/model.md)
-# and task parameters for --set, e.g. make run METHOD=model ITERATIONS=16 SET=trials=5
-METHOD ?= riwpgpe
+# the method, and task parameters for --set: model (the learned model of issue 26, 16
+# iterations of 5 trials; over seeds 0-14 its final mean policy holds the pole in 12 of 15:
+# docs/investigations/model.md) or the paper's riwpgpe (40 iterations of 10 trials; over
+# seeds 0-9, 4 of 10, seed 0 not among them: docs/investigations/stay.md), or any --method
+METHOD ?= model
+ifeq ($(METHOD),model)
+ITERATIONS ?= 16
+SET ?= trials=5
+else
+ITERATIONS ?= 40
 SET ?=
+endif
 REPRO_ARGS ?=
 
 .PHONY: venv build run test lint typecheck pytest bench reproduce clean
@@ -38,7 +44,7 @@ ros2_ws/install/.built: $(VENV)/.installed $(PKG_SRC)
 	touch $@
 
 # The whole system over ROS on the simulator: sim_node, bridge_node and learner_node as
-# separate processes, R-IW-PGPE on the cart-pole swing-up, every episode recorded.
+# separate processes, the cart-pole swing-up (METHOD), every episode recorded.
 run: build
 	$(BIN)/rpgpe learn --task cartpole --method $(METHOD) --transport $(TRANSPORT) \
 	    --iterations $(ITERATIONS) --seed $(SEED) --run-dir $(RUN_DIR) \

@@ -1,7 +1,9 @@
-"""The README's quoted output of ``make run`` is what the committed code prints: its
-in-process twin (the same seed, iterations and defaults; the transports give the same
-returns bit for bit, tests/test_ros_learning.py) runs here and must print the quoted lines
-(issue 24, item 2)."""
+"""The README's quoted output of ``make run`` is what the committed code prints (issue 24,
+item 2). ``make run`` (the learned model, 16 iterations of 5 trials) is quoted from its
+committed in-process run, and the committed code must still make that run: its first
+iterations run here and must give the committed returns bit for bit (the transports give
+the same returns, tests/test_ros_learning.py). ``make run METHOD=riwpgpe`` (40 iterations,
+22 s in one process) runs here whole and must print the quoted lines."""
 
 from __future__ import annotations
 
@@ -14,30 +16,97 @@ from rpgpe_learner import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 MARK = "<!-- the output of make run: tests/test_readme.py checks it -->"
+MARK_PAPER = "<!-- the output of make run METHOD=riwpgpe: tests/test_readme.py checks it -->"
+#: make run's committed in-process twin (rpgpe reproduce model_starts, seed 0)
+TWIN = ROOT / "results/model_starts/runs/starts_seed0/summary.json"
+
+
+def _make_defaults(name: str) -> list[str]:
+    """Every ``name ?= value`` of the Makefile, in order (make run's METHOD=model branch
+    first, then the other methods')."""
+    found = re.findall(rf"^{name} \?= ?(\S*)$", (ROOT / "Makefile").read_text(), re.M)
+    assert found, f"Makefile: expected '{name} ?= ...'"
+    return found
 
 
 def _make_default(name: str) -> str:
-    m = re.search(rf"^{name} \?= (\S+)$", (ROOT / "Makefile").read_text(), re.M)
-    assert m, f"Makefile: expected '{name} ?= ...'"
-    return m.group(1)
+    return _make_defaults(name)[0]
 
 
-def test_the_quoted_make_run_output_is_the_committed_codes(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def _set_overrides(value: str) -> dict[str, int]:
+    pairs = [item.split("=", 1) for item in value.split()]
+    return {k: int(v) for k, v in pairs}
+
+
+def _final_lines(summary: dict[str, object]) -> list[str]:
+    """The two lines ``rpgpe learn`` ends with, made from a summary as commands.py makes
+    them (the quoted lines are checked against these, so a changed format fails too)."""
+    from rpgpe_learner import commands
+
+    assert "rpgpe: done: " in Path(commands.__file__).read_text()
+    last = summary["iterations"][-1]  # type: ignore[index]
+    final = summary["final_mean_policy"]  # type: ignore[index]
+    verdict = "it holds the pole up" if final["success"] else "it does not hold the pole up yet"
+    return [
+        f"rpgpe: done: {last['trials_so_far']} trials, last mean return "
+        f"{last['mean_return']:.3f}{commands.RETURN_SCALE['cartpole']}, success "
+        f"{100 * last['success_rate']:.0f}%",
+        f"rpgpe: mean policy (no exploration) after {final['after_trials']} trials: return "
+        f"{final['return']:.3f}; {verdict}",
+    ]
+
+
+def test_the_quoted_make_run_output_is_the_committed_run_that_the_code_makes(
+    tmp_path: Path,
 ) -> None:
+    import json
+
+    from rpgpe_learner.runtime import loop
+
     readme = (ROOT / "README.md").read_text()
     assert MARK in readme, "README.md: the quoted make run output lost its marker"
     block = readme.split(MARK, 1)[1].split("```", 2)[1]
     quoted = [line for line in block.splitlines() if line.startswith("rpgpe: ")]
-    assert len(quoted) == 2, quoted
-    seed, iterations = _make_default("SEED"), _make_default("ITERATIONS")
+    doc = json.loads(TWIN.read_text())
+    assert quoted == _final_lines(doc), (
+        f"README.md quotes {quoted}; {TWIN} gives {_final_lines(doc)}"
+    )
+    # the twin is make run's: its method, seed, iterations and trials
+    method, seed = _make_default("METHOD"), int(_make_default("SEED"))
+    its, overrides = int(_make_default("ITERATIONS")), _set_overrides(_make_default("SET"))
+    assert (doc["method"], doc["seed"], len(doc["iterations"])) == (method, seed, its)
+    assert doc["task_parameters"]["trials"] == overrides["trials"]
+    # and the committed code makes it: its first iterations, here, bit for bit
+    first = 3
+    summary = loop.learn(task_name="cartpole", method=method, iterations=first, seed=seed,
+                         run_dir=tmp_path / "twin", overrides=overrides, progress=None)  # fmt: skip
+    for k in range(first):
+        got, want = summary["iterations"][k]["returns"], doc["iterations"][k]["returns"]
+        assert got == want, f"iteration {k + 1}: the committed code gives {got}, {TWIN} {want}"
+
+
+def test_the_papers_make_run_output_is_the_committed_codes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``make run METHOD=riwpgpe``: its in-process twin (the Makefile's iterations for a
+    method other than model, the seed) runs here and prints what the README quotes."""
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert MARK_PAPER in readme, "README.md: the paper's make run output lost its marker"
+    text = readme.split(MARK_PAPER, 1)[1][:600]
+    seed, iterations = _make_default("SEED"), _make_defaults("ITERATIONS")[1]
+    assert _make_defaults("SET")[1] == ""  # no --set for the other methods
     args = ["learn", "--task", "cartpole", "--method", "riwpgpe", "--seed", seed,
             "--iterations", iterations, "--no-record", "--quiet", "--run-dir",
             str(tmp_path / "twin")]  # fmt: skip
     assert cli.main(args) == 0
     printed = capsys.readouterr().out.splitlines()
-    for line in quoted:
-        assert line in printed, f"README.md quotes {line!r}; the committed code prints {printed}"
+    final = next(line for line in printed if line.startswith("rpgpe: mean policy"))
+    said = final.split(": return ", 1)[1]  # "323.975; it does not hold the pole up yet"
+    assert f'"return {said}"' in text, f"README.md: expected {said!r} after its marker"
+    done = next(line for line in printed if line.startswith("rpgpe: done: "))
+    last = done.split("last mean return ", 1)[1].split(" ", 1)[0]
+    assert f"{last} in the last" in text, f"README.md: expected the last mean return {last}"
+    assert f"{iterations} iterations of 10 trials" in readme
 
 
 def _quick_start() -> str:
@@ -54,7 +123,9 @@ def test_the_quick_start_says_what_make_run_does_as_the_makefile_does_it() -> No
     makefile = (ROOT / "Makefile").read_text()
     assert "RUN_DIR ?= runs/demo_$(shell date +%Y%m%d_%H%M%S)" in makefile
     assert "`runs/demo_<date>_<time>/`" in text
-    assert f"for {_make_default('ITERATIONS')} iterations of 10 trials" in text
+    trials = _set_overrides(_make_default("SET"))["trials"]
+    assert _make_default("METHOD") == "model" and "with the learned model" in text
+    assert f"for {_make_default('ITERATIONS')} iterations of {trials} trials" in text
     assert f"seed {_make_default('SEED')} (the learner's own default)" in text
     from rpgpe_learner.learning import tasks
 
@@ -98,10 +169,9 @@ def test_video_help_says_that_iterations_and_trials_count_from_0(
 
 
 def test_the_model_runs_figures_are_the_committed_runs_of_todays_defaults() -> None:
-    """The README's paragraph on ``make run METHOD=model``: its seed-0 line is the committed
-    in-process run (the transports agree bit for bit, tests/test_ros_learning.py), that run
-    has today's defaults (so the command quoted gives it), and the over-seeds counts are
-    rpgpe reproduce model_starts' metrics."""
+    """The README's figures on ``make run``'s learned model: its twin has today's defaults
+    (so make run gives it), and the over-seeds counts are rpgpe reproduce model_starts'
+    metrics, over every seed it ran."""
     import json
 
     from rpgpe_learner.learning.tasks import make_task, recorded_overrides
@@ -110,13 +180,7 @@ def test_the_model_runs_figures_are_the_committed_runs_of_todays_defaults() -> N
     mark = "<!-- the model's make run: tests/test_readme.py checks these figures -->"
     assert mark in readme, "README.md: the model's paragraph lost its marker"
     text = readme.split(mark, 1)[1].split("\n## ", 1)[0][:900]
-    assert "make run METHOD=model ITERATIONS=16 SET=trials=5" in readme
-    run = ROOT / "results/model_starts/runs/starts_seed0/summary.json"
-    doc = json.loads(run.read_text())
-    assert (doc["seed"], len(doc["iterations"])) == (0, 16)
-    final = doc["final_mean_policy"]
-    verdict = "it holds the pole up" if final["success"] else "it does not hold the pole up"
-    assert f'"return {final["return"]:.3f}; {verdict}"' in text, text
+    doc = json.loads(TWIN.read_text())
     # the experiments pin hold_kl (protocol.PINNED_OVERRIDES), which --method model never
     # reads (only the PGPE learners' tell does): the run is today's make run otherwise
     ran = make_task("cartpole", {**recorded_overrides(doc), "hold_kl": 1.0})
