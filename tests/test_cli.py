@@ -566,3 +566,55 @@ def test_an_exported_domain_beyond_dds_is_one_line_for_estop(
         assert cli.main(["estop"]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"ROS_DOMAIN_ID: {message}" in err, err
+
+
+@pytest.mark.parametrize(
+    ("method", "where"), [("riwpgpe", "first"), ("riwpgpe", "middle"), ("model", "middle")]
+)
+def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], method: str, where: str
+) -> None:
+    """Issue 23, item 2: a bag damaged in the first or a middle iteration (the last one is
+    the test above) is moved aside, its trial runs again with the parameters it had, its
+    return is checked against summary.json's, and the resumed run is the uninterrupted
+    one, return for return; a return that does not match is refused in one line, nothing
+    of the run lost. The learned model fits itself again from the bag written again."""
+    args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
+    if method == "model":
+        small = ["model_generations=2", "model_population=4", "model_starts=2"]
+        args = ["--method", "model", "--set", "trials=2", "--quiet"]
+        args += [a for v in small for a in ("--set", v)]
+    whole = tmp_path / "whole"
+    assert cli.main(["learn", "--iterations", "4", "--run-dir", str(whole), *args]) == 0
+    run = tmp_path / "r"
+    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *args]) == 0
+    k = {"first": 0, "middle": 1}[where]
+    name = f"iter{k:04d}_trial01"
+    bag = run / "episodes" / name / f"{name}.mcap"
+    bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    capsys.readouterr()
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
+    out = capsys.readouterr().out
+    assert f"moved {name} to quarantine/{name}" in out, out
+    assert (
+        f"resume: iteration {k}: trial(s) [1] ran again: the returns summary.json recorded" in out
+    )
+    after = json.loads((run / "summary.json").read_text())
+    want = json.loads((whole / "summary.json").read_text())
+    assert [r["returns"] for r in after["iterations"]] == [r["returns"] for r in want["iterations"]]
+    assert after["final_mean_policy"]["return"] == want["final_mean_policy"]["return"]
+    assert bag.exists() and (run / "quarantine" / name).is_dir()
+    # a second resume finds every bag whole: nothing runs again
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
+    assert "ran again" not in capsys.readouterr().out
+    # a run whose recorded return the re-run does not give: refused, nothing lost
+    doc = json.loads((run / "summary.json").read_text())
+    doc["iterations"][k]["returns"][1] += 1.0
+    (run / "summary.json").write_text(json.dumps(doc))
+    bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    kept = sorted(p.name for p in (run / "episodes").iterdir())
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not reproduce the run" in err, err
+    assert json.loads((run / "summary.json").read_text()) == doc
+    assert sorted(p.name for p in (run / "episodes").iterdir()) == [n for n in kept if n != name]

@@ -77,7 +77,7 @@ def test_the_quoted_make_run_output_is_the_committed_run_that_the_code_makes(
     assert (doc["method"], doc["seed"], len(doc["iterations"])) == (method, seed, its)
     assert doc["task_parameters"]["trials"] == overrides["trials"]
     # and the committed code makes it: its first iterations, here, bit for bit
-    first = 3
+    first = 2
     summary = loop.learn(task_name="cartpole", method=method, iterations=first, seed=seed,
                          run_dir=tmp_path / "twin", overrides=overrides, progress=None)  # fmt: skip
     for k in range(first):

@@ -759,3 +759,37 @@ def test_basketball_over_ros_two_iterations_with_images(tmp_path: Path) -> None:
         for r in json.loads((ref / "summary.json").read_text())["iterations"]
     ]
     assert ros_rows == ref_rows
+
+
+def test_a_damaged_bag_of_an_earlier_iteration_runs_again_over_ros(tmp_path: Path) -> None:
+    """Issue 23, item 2, over ROS: a bag of iteration 0 cut in half after the run; --resume
+    over ROS moves it aside, runs its trial again on the nodes (the learner_node log says
+    so), and the run goes on to the uninterrupted in-process run's returns."""
+    run = tmp_path / "r"
+    overrides: dict[str, Any] = {"trials": 2, "duration": 0.3}
+    learn_over_ros(
+        task_name="cartpole", method="riwpgpe", iterations=2, seed=23, run_dir=run,
+        overrides=overrides, progress=None, domain_id=new_domain(),
+    )  # fmt: skip
+    bag = experience_store.episode_path(run, 0, 1)
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    summary = resume_over_ros(run, iterations=3, progress=None, domain_id=new_domain())
+    assert len(summary["iterations"]) == 3
+    log = (run / "logs" / "learner_node.log").read_text()
+    assert "resume: iteration 0: trial(s) [1] ran again: the returns summary.json recorded" in log
+    assert (run / "quarantine" / bag.name).is_dir() and next(bag.glob("*.mcap")).exists()
+    assert_as_uninterrupted(tmp_path, run, 23, 3, overrides)
+    # a recorded return the trial run again does not give: refused over ROS too, the reason
+    # in one line (not a node's exit code and a traceback in its log), the summary kept
+    doc = json.loads((run / "summary.json").read_text())
+    doc["iterations"][0]["returns"][1] += 1.0
+    (run / "summary.json").write_text(json.dumps(doc))
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    from rpgpe_learner.runtime.resume import ResumeError
+
+    with pytest.raises(ResumeError, match="does not reproduce the run") as refused:
+        resume_over_ros(run, iterations=4, progress=None, domain_id=new_domain())
+    assert "\n" not in str(refused.value) and "Traceback" not in str(refused.value)
+    assert json.loads((run / "summary.json").read_text()) == doc

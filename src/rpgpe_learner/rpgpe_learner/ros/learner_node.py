@@ -34,12 +34,14 @@ from rpgpe_learner.ros.link import (
     EXIT_HUNG,
     EXIT_INCOMPLETE,
     EXIT_RECORDING,
+    EXIT_RESUME,
     PULSE_FILE,
     ForeignPublishers,
     NodeHung,
     PulsingExecutor,
 )
 from rpgpe_learner.runtime import loop
+from rpgpe_learner.runtime.resume import ResumeError
 
 PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("task", "cartpole"),
@@ -204,6 +206,9 @@ def _run(node: LearnerNode, executor: Any) -> int:
     except RecordingError as exc:  # a bag could not be written, or the disk is nearly full
         node.get_logger().error(f"recording: {exc}")
         return EXIT_RECORDING
+    except ResumeError as exc:  # the run directory cannot be resumed as it is
+        node.get_logger().error(f"resume: {exc}")
+        return EXIT_RESUME
     last = summary["iterations"][-1] if summary["iterations"] else {}
     node.get_logger().info(
         f"learner_node done: {last.get('trials_so_far', 0)} trials -> "

@@ -50,6 +50,9 @@ EXIT_HUNG = 6
 #: learner_node's exit code when a trial stayed invalid after its retries
 #: (``runtime.loop.IterationIncomplete``)
 EXIT_INCOMPLETE = 7
+#: learner_node's exit code when ``--resume`` refused the run directory
+#: (``runtime.resume.ResumeError``: what was expected and what was found)
+EXIT_RESUME = 8
 #: s: liveliness lease of the nodes' ``~/heartbeat`` (sim_node, bridge_node, tracker_node
 #: publish every quarter of it from their own executor; docs/ros_protocol.md)
 HEARTBEAT_LEASE = 1.0

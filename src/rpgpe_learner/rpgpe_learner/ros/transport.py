@@ -253,11 +253,16 @@ def learn_over_ros(
                 EXIT_HUNG,
                 EXIT_INCOMPLETE,
                 EXIT_RECORDING,
+                EXIT_RESUME,
             )
 
             if exc.name == "learner_node" and exc.returncode == EXIT_INCOMPLETE:
                 raise RosTransportError(_logged(exc, "incomplete iteration: ")) from None
 
+            if exc.name == "learner_node" and exc.returncode == EXIT_RESUME:
+                from rpgpe_learner.runtime.resume import ResumeError
+
+                raise ResumeError(_logged(exc, "resume: ")) from None
             if exc.name == "learner_node" and exc.returncode == EXIT_RECORDING:
                 raise RosTransportError(
                     f"recording stopped the run: {_logged(exc, 'recording: ')}"

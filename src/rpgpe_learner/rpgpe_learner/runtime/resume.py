@@ -4,7 +4,10 @@ The trial records in the episode bags hold, per trial, the sampling rho, the sam
 the return. Sampling is seeded per iteration (``default_rng([seed, k])``) and ``tell`` is
 deterministic, so replaying the recorded iterations in order reproduces rho and the database
 bit for bit (``RIWPGPE.replay`` checks that every recorded w is what ``ask`` draws). Trials of
-an iteration that was cut short are kept; only the missing trials run again.
+an iteration that was cut short are kept; only the missing trials run again. A trial of an
+earlier iteration whose bag was damaged (moved aside to ``quarantine/``) runs again before
+the replay goes on, with the parameters it had, and must give the return ``summary.json``
+recorded for it (:func:`_rerun_lost`).
 
 A run made over ROS (``"transport": "ros"`` in its summary) continues over ROS
 (``ros.transport.resume_over_ros``: the nodes are started again and learner_node resumes
@@ -22,6 +25,7 @@ import numpy as np
 
 from rpgpe_learner.experience.reader import scan_run
 from rpgpe_learner.experience.store import episode_path
+from rpgpe_learner.experience.trial_record import TrialRecord
 from rpgpe_learner.learning import learners, tasks
 from rpgpe_learner.runtime import backends, loop
 from rpgpe_learner.runtime import workers as runtime_workers
@@ -123,9 +127,6 @@ def resume_run(
     by_iter: dict[int, dict[int, Any]] = {}
     for r in scan.records:
         by_iter.setdefault(r.iteration, {})[r.trial] = r
-    n = task.trials
-    k = 0
-    partial: dict[int, tuple[float, bool, bool]] = {}
     # whether each recorded iteration's mean policy succeeded (the tell then held the mean
     # within hold_kl): from the summary; lost rows are evaluated again below
     held = {
@@ -139,8 +140,43 @@ def resume_run(
     if lost and isinstance(learner, learners.PGPELearner) and learner.opt.hold_kl < float("inf"):
         every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
         held.update(_evaluate_lost(run, task, method, seed, by_iter, lost, held, every))
+    own = backend is None
+    if backend is None:
+        backend = runtime_workers.make_backend(task, log=record, workers=workers)
+    try:
+        return _resume(
+            run, summary, task, learner, backend, by_iter, held, iterations, record, progress
+        )
+    finally:
+        if own:
+            runtime_workers.close_backend(backend)
+
+
+def _resume(
+    run: Path,
+    summary: dict[str, Any],
+    task: Any,
+    learner: Any,
+    backend: backends.TrialBackend,
+    by_iter: dict[int, dict[int, Any]],
+    held: dict[int, bool | None],
+    iterations: int | None,
+    record: bool,
+    progress: Callable[[str], None] | None,
+) -> dict[str, Any]:
+    task_name, seed = summary["task"], int(summary["seed"])
+    n = task.trials
+    k = 0
+    partial: dict[int, tuple[float, bool, bool]] = {}
     while k in by_iter:
         trials = by_iter[k]
+        if len(trials) < n and any(i > k for i in by_iter):
+            # an iteration before the last lost trials (a damaged bag, moved aside): every
+            # trial is reproducible from the seed, so they run again here and must give
+            # the returns the summary recorded
+            trials = by_iter[k] = _rerun_lost(
+                run, summary, learner, backend, k, trials, record, progress
+            )
         if len(trials) < n:
             partial = {
                 i: (float(r.ret), bool(r.valid), bool(r.extras.get("success", [0.0])[0] > 0.5))
@@ -205,24 +241,99 @@ def resume_run(
             + (f", {len(partial)} trials of iteration {k} kept" if partial else "")
             + f"; continuing to {total} iterations"
         )
-    own = backend is None
-    if backend is None:
-        backend = runtime_workers.make_backend(task, log=record, workers=workers)
-    try:
-        return loop.run_loop(
-            learner,
-            backend,
-            task_name,
-            summary,
-            run,
-            total,
-            record=record,
-            progress=progress,
-            done_trials=partial or None,
+    return loop.run_loop(
+        learner,
+        backend,
+        task_name,
+        summary,
+        run,
+        total,
+        record=record,
+        progress=progress,
+        done_trials=partial or None,
+    )
+
+
+def _rerun_lost(
+    run: Path,
+    summary: dict[str, Any],
+    learner: Any,
+    backend: backends.TrialBackend,
+    k: int,
+    kept: dict[int, TrialRecord],
+    record: bool,
+    progress: Callable[[str], None] | None,
+) -> dict[int, TrialRecord]:
+    """Run again the trials of iteration ``k`` whose bags were lost, with the parameters
+    the learner draws there, record them as they were, and check each return against the
+    one ``summary.json`` recorded (a run this machine or code does not reproduce is refused,
+    not continued with other data). Returns the iteration's records, kept and new."""
+    from rpgpe_learner.experience.store import EpisodeClock
+    from rpgpe_learner.runtime.bag_writer import BagWriter
+
+    params, explorer = learner.ask()
+    if explorer is not None:  # (REINFORCE: not resumable, refused before)
+        raise ResumeError(f"{run}: iteration {k}: its lost trials cannot run again")
+    n = params.shape[0]
+    for i, r in kept.items():
+        if not np.array_equal(params[i], r.w):
+            raise ResumeError(
+                f"{run}: trial {i} of iteration {k} does not match what the learner samples "
+                f"with seed {summary['seed']}; the recorded run differs from its summary"
+            )
+    todo = np.array([i for i in range(n) if i not in kept], dtype=int)
+    row = next((r for r in summary["iterations"] if r.get("iteration") == k), None)
+    recorded = None if row is None else row.get("returns")
+    if progress is not None:
+        progress(
+            f"resume: iteration {k}: trial(s) {todo.tolist()} lost their bags; running them "
+            "again with the parameters they had"
         )
-    finally:
-        if own:
-            runtime_workers.close_backend(backend)
+    mean, std = learner.rho()
+    clock = EpisodeClock.from_dict(summary.get("episode_clock"))
+    if hasattr(backend, "episode_clock"):  # a backend that writes its own bags (ROS)
+        backend.episode_clock = clock  # type: ignore[attr-defined]
+    begin = getattr(backend, "begin_iteration", None)
+    if begin is not None:
+        begin(k, mean, std, todo)
+    done = {
+        i: (float(r.ret), bool(r.valid), bool(r.extras.get("success", [0.0])[0] > 0.5))
+        for i, r in kept.items()
+    }
+    batch = loop._run_subset(backend, k, params, None, todo, done)
+    for i in todo.tolist():
+        got = float(batch.returns[i])
+        if not batch.valid[i]:
+            raise ResumeError(
+                f"{run}: trial {i} of iteration {k}, run again, was invalid; fix the cause "
+                f"and resume again"
+            )
+        want = None if recorded is None or i >= len(recorded) else recorded[i]
+        if want is not None and got != float(want):
+            raise ResumeError(
+                f"{run}: trial {i} of iteration {k}, run again, returned {got!r} where "
+                f"summary.json recorded {float(want)!r}: this machine or code does not "
+                "reproduce the run, so it is not continued"
+            )
+    if record and not getattr(backend, "records_episodes", False):
+        with BagWriter() as bags:
+            bags.submit(run, k, summary["task"], backend, params, mean, std, batch, todo, clock)
+    out = dict(kept)
+    for i in todo.tolist():
+        out[i] = TrialRecord(
+            iteration=k,
+            trial=i,
+            valid=True,
+            ret=float(batch.returns[i]),
+            mean=mean,
+            std=std,
+            w=params[i],
+            extras={"success": np.array([float(batch.success[i])])},
+        )
+    if progress is not None:
+        checked = "the returns summary.json recorded" if recorded is not None else "unchecked"
+        progress(f"resume: iteration {k}: trial(s) {todo.tolist()} ran again: {checked}")
+    return out
 
 
 def _replay_model(
