@@ -618,3 +618,38 @@ def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     assert err.count("\n") == 1 and "does not reproduce the run" in err, err
     assert json.loads((run / "summary.json").read_text()) == doc
     assert sorted(p.name for p in (run / "episodes").iterdir()) == [n for n in kept if n != name]
+
+
+def test_a_cut_summary_is_rebuilt_from_run_json_and_the_bags(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 23, item 2: summary.json cut to 100 bytes; --resume moves it aside, rebuilds it
+    from run.json (written when the run began) and the bags (the held tells evaluated
+    again), and the run ends as the uninterrupted one, return for return. Without run.json
+    it stays one line naming the file."""
+    args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
+    whole = tmp_path / "whole"
+    assert cli.main(["learn", "--iterations", "4", "--run-dir", str(whole), *args]) == 0
+    run = tmp_path / "r"
+    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *args]) == 0
+    head = json.loads((run / "run.json").read_text())
+    assert head["seed"] == 0 and "iterations" not in head
+    path = run / "summary.json"
+    path.write_bytes(path.read_bytes()[:100])
+    capsys.readouterr()
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "summary.json not JSON" in out and "moved to quarantine/summary.json" in out, out
+    after = json.loads(path.read_text())
+    want = json.loads((whole / "summary.json").read_text())
+    assert [r["returns"] for r in after["iterations"]] == [r["returns"] for r in want["iterations"]]
+    assert after["final_mean_policy"]["return"] == want["final_mean_policy"]["return"]
+    assert len((run / "quarantine" / "summary.json").read_bytes()) == 100
+    (run / "run.json").unlink()  # a run older than run.json gets one when resumed
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "4", "--quiet"]) == 0
+    assert json.loads((run / "run.json").read_text()) == head
+    (run / "run.json").unlink()
+    path.write_bytes(path.read_bytes()[:100])
+    assert cli.main(["learn", "--resume", str(run), "--iterations", "5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "summary.json" in err and "run.json" in err, err

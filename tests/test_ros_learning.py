@@ -780,6 +780,11 @@ def test_a_damaged_bag_of_an_earlier_iteration_runs_again_over_ros(tmp_path: Pat
     assert "resume: iteration 0: trial(s) [1] ran again: the returns summary.json recorded" in log
     assert (run / "quarantine" / bag.name).is_dir() and next(bag.glob("*.mcap")).exists()
     assert_as_uninterrupted(tmp_path, run, 23, 3, overrides)
+    # summary.json cut: rebuilt from run.json and the bags, over ROS as it was made
+    want = [r["returns"] for r in summary["iterations"]]
+    (run / "summary.json").write_bytes((run / "summary.json").read_bytes()[:100])
+    rebuilt = resume_over_ros(run, iterations=3, progress=None, domain_id=new_domain())
+    assert rebuilt["transport"] == "ros" and [r["returns"] for r in rebuilt["iterations"]] == want
     # a recorded return the trial run again does not give: refused over ROS too, the reason
     # in one line (not a node's exit code and a traceback in its log), the summary kept
     doc = json.loads((run / "summary.json").read_text())

@@ -85,7 +85,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
     overrides = dict(args.set)
     if args.resume is not None:
-        from rpgpe_learner.runtime.resume import resumable_summary, resume_run
+        from rpgpe_learner.runtime.resume import repair_summary, resumable_summary, resume_run
 
         given = [
             f"--{name.replace('_', '-')}"
@@ -98,6 +98,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
                 f"run continues with its own task, method, seed and parameters), got "
                 f"{', '.join(given)}"
             )
+        repair_summary(args.resume, None if args.quiet else print)
         done = _iterations_done(args.resume)
         if args.iterations is not None and args.iterations < done:
             raise ValueError(

@@ -324,8 +324,11 @@ def resume_over_ros(
     **kwargs: Any,
 ) -> dict[str, Any]:
     """Continue a ROS run from its episode bags, over ROS (learner_node ``resume:=true``)."""
+    from rpgpe_learner.runtime.resume import repair_summary, resumable_summary
+
     run = Path(run_dir)
-    summary = json.loads((run / "summary.json").read_text())
+    repair_summary(run, progress)
+    summary = resumable_summary(run)
     total = iterations or int(summary.get("requested_iterations", len(summary["iterations"])))
     return learn_over_ros(
         task_name=summary["task"],

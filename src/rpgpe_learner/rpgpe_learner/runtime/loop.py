@@ -111,6 +111,7 @@ def learn(
     }
     # the run exists from its first moment: a failure in iteration 0 resumes like any other
     write_json(run / "summary.json", summary)
+    write_run_head(run, summary)
     try:
         return run_loop(
             learner, backend, task_name, summary, run, iterations, record=record, progress=progress
@@ -264,6 +265,18 @@ def run_loop(
             if progress is not None:
                 progress(format_progress(row, iterations))
     return summary
+
+
+#: what a run is (summary.json without its rows), written once when it begins: a
+#: summary.json damaged later is rebuilt from it and the bags (``resume.repair_summary``)
+RUN_FILE = "run.json"
+
+
+def write_run_head(run: Path, summary: dict[str, Any]) -> None:
+    """``run/run.json``: ``summary`` without what changes as the run goes on."""
+    head = {k: v for k, v in summary.items() if k not in ("iterations", "elapsed_s")}
+    head.pop("final_mean_policy", None)
+    write_json(run / RUN_FILE, head)
 
 
 def attach_world(learner: Any, task: CartPoleTask | BasketballTask, record: bool) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 from rpgpe_learner.experience.reader import scan_run
 from rpgpe_learner.experience.store import episode_path
 from rpgpe_learner.experience.trial_record import TrialRecord
+from rpgpe_learner.jsonio import write_json
 from rpgpe_learner.learning import learners, tasks
 from rpgpe_learner.runtime import backends, loop
 from rpgpe_learner.runtime import workers as runtime_workers
@@ -33,6 +34,57 @@ from rpgpe_learner.runtime import workers as runtime_workers
 
 class ResumeError(ValueError):
     """The run directory cannot be resumed (what was expected and what was found)."""
+
+
+def repair_summary(run_dir: str | Path, progress: Callable[[str], None] | None = print) -> None:
+    """Rebuild a run's ``summary.json`` that cannot be read (cut, overwritten, not JSON)
+    from ``run.json`` (what the run is, written once when it began: ``loop.RUN_FILE``);
+    :func:`resume_run` then rebuilds its rows from the episode bags, as for rows lost when
+    a run was killed. The damaged file is moved to ``quarantine/``, not deleted. A readable
+    summary of a run older than ``run.json`` gets one, so that it can be rebuilt later.
+    Does nothing where there is nothing to rebuild from (:func:`resumable_summary` then
+    says what is wrong)."""
+    run = Path(run_dir)
+    path, head_path = run / "summary.json", run / loop.RUN_FILE
+    if not run.is_dir():
+        return
+    why = "missing"
+    try:
+        doc = json.loads(path.read_text())
+        if isinstance(doc, dict) and all(k in doc for k in (*_HEAD_KEYS, "iterations")):
+            if not head_path.exists():
+                loop.write_run_head(run, doc)
+            return
+        why = "not a run's summary"
+    except FileNotFoundError:
+        pass
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        why = f"not JSON: {exc}"
+    try:
+        head = json.loads(head_path.read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(head, dict) or not all(k in head for k in _HEAD_KEYS):
+        return
+    moved = ""
+    if path.exists():
+        quarantine = run / "quarantine"
+        quarantine.mkdir(exist_ok=True)
+        target, k = quarantine / path.name, 1
+        while target.exists():
+            target, k = quarantine / f"{path.name}.{k}", k + 1
+        path.rename(target)
+        moved = f", moved to {target.relative_to(run)}"
+    write_json(path, {**head, "iterations": []})
+    if progress is not None:
+        progress(
+            f"resume: {path} {why}{moved}; rebuilt from {loop.RUN_FILE}, its rows from the "
+            "episode bags"
+        )
+
+
+#: what a run's summary must say to be resumed
+_HEAD_KEYS = ("task", "method", "seed")
 
 
 def resumable_summary(run_dir: str | Path) -> dict[str, Any]:
@@ -53,11 +105,12 @@ def resumable_summary(run_dir: str | Path) -> dict[str, Any]:
         ) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ResumeError(
-            f"{summary_path}: expected the JSON of a run's summary, got {exc}"
+            f"{summary_path}: expected the JSON of a run's summary, got {exc} (and no "
+            f"readable {loop.RUN_FILE} beside it to rebuild it from)"
         ) from None
     if not isinstance(summary, dict):
         raise ResumeError(f"{summary_path}: expected a JSON object, got {type(summary).__name__}")
-    missing = [k for k in ("task", "method", "seed") if k not in summary]
+    missing = [k for k in _HEAD_KEYS if k not in summary]
     if missing:
         raise ResumeError(f"{summary_path}: expected the keys {missing} of a run's summary")
     method = summary["method"]
@@ -91,6 +144,7 @@ def resume_run(
     a run is refused here.
     """
     run = Path(run_dir)
+    repair_summary(run, progress)
     summary = resumable_summary(run)
     method, task_name, seed = summary["method"], summary["task"], int(summary["seed"])
     if backend is None and summary.get("transport") == "ros":
@@ -228,7 +282,17 @@ def _resume(
                 "elapsed_s": float("nan"),
                 "robot_time_s": 0.0,
                 "diagnostics": {"rebuilt_from_episodes": True},
+                "returns": [
+                    float(by_iter[i][j].ret) if j in by_iter[i] and by_iter[i][j].valid else None
+                    for j in range(n)
+                ],
+                "successes": [
+                    bool(j in by_iter[i] and by_iter[i][j].extras.get("success", [0.0])[0] > 0.5)
+                    for j in range(n)
+                ],
             }
+            if held.get(i) is not None:  # evaluated again for a held tell
+                rows[i]["mean_policy_success"] = held[i]
     summary["iterations"] = [rows[i] for i in range(k)]
     total = (
         iterations
@@ -241,6 +305,7 @@ def _resume(
             + (f", {len(partial)} trials of iteration {k} kept" if partial else "")
             + f"; continuing to {total} iterations"
         )
+    write_json(run / "summary.json", summary)  # its rebuilt rows, even with nothing to run
     return loop.run_loop(
         learner,
         backend,
