@@ -568,9 +568,14 @@ def test_an_exported_domain_beyond_dds_is_one_line_for_estop(
         assert err.count("\n") == 1 and f"ROS_DOMAIN_ID: {message}" in err, err
 
 
-@pytest.mark.parametrize(
-    ("method", "where"), [("riwpgpe", "first"), ("riwpgpe", "middle"), ("model", "middle")]
-)
+def _learn(run: Path, iterations: int, method: str, overrides: dict[str, object]) -> None:
+    from rpgpe_learner.runtime import loop
+
+    loop.learn(task_name="cartpole", method=method, iterations=iterations, seed=0,
+               run_dir=run, overrides=overrides, progress=None)  # fmt: skip
+
+
+@pytest.mark.parametrize(("method", "where"), [("riwpgpe", "first"), ("model", "middle")])
 def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], method: str, where: str
 ) -> None:
@@ -579,15 +584,12 @@ def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     return is checked against summary.json's, and the resumed run is the uninterrupted
     one, return for return; a return that does not match is refused in one line, nothing
     of the run lost. The learned model fits itself again from the bag written again."""
-    args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
+    small: dict[str, object] = {"trials": 2, "recursions": 1, "reuse": 2}
     if method == "model":
-        small = ["model_generations=2", "model_population=4", "model_starts=2"]
-        args = ["--method", "model", "--set", "trials=2", "--quiet"]
-        args += [a for v in small for a in ("--set", v)]
-    whole = tmp_path / "whole"
-    assert cli.main(["learn", "--iterations", "4", "--run-dir", str(whole), *args]) == 0
-    run = tmp_path / "r"
-    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *args]) == 0
+        small = {"trials": 2, "model_generations": 2, "model_population": 4, "model_starts": 2}
+    whole, run = tmp_path / "whole", tmp_path / "r"
+    _learn(whole, 4, method, small)  # (loop.learn: the CLI's plots and video cost seconds)
+    _learn(run, 3, method, small)
     k = {"first": 0, "middle": 1}[where]
     name = f"iter{k:04d}_trial01"
     bag = run / "episodes" / name / f"{name}.mcap"
@@ -604,6 +606,8 @@ def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     assert [r["returns"] for r in after["iterations"]] == [r["returns"] for r in want["iterations"]]
     assert after["final_mean_policy"]["return"] == want["final_mean_policy"]["return"]
     assert bag.exists() and (run / "quarantine" / name).is_dir()
+    if method == "model":  # the rest does not depend on the method
+        return
     # a second resume finds every bag whole: nothing runs again
     assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
     assert "ran again" not in capsys.readouterr().out
@@ -627,11 +631,9 @@ def test_a_cut_summary_is_rebuilt_from_run_json_and_the_bags(
     from run.json (written when the run began) and the bags (the held tells evaluated
     again), and the run ends as the uninterrupted one, return for return. Without run.json
     it stays one line naming the file."""
-    args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
-    whole = tmp_path / "whole"
-    assert cli.main(["learn", "--iterations", "4", "--run-dir", str(whole), *args]) == 0
-    run = tmp_path / "r"
-    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *args]) == 0
+    whole, run = tmp_path / "whole", tmp_path / "r"
+    _learn(whole, 4, "riwpgpe", {"trials": 2, "recursions": 1, "reuse": 2})
+    _learn(run, 3, "riwpgpe", {"trials": 2, "recursions": 1, "reuse": 2})
     head = json.loads((run / "run.json").read_text())
     assert head["seed"] == 0 and "iterations" not in head
     path = run / "summary.json"

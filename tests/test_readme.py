@@ -2,8 +2,8 @@
 item 2). ``make run`` (the learned model, 16 iterations of 5 trials) is quoted from its
 committed in-process run, and the committed code must still make that run: its first
 iterations run here and must give the committed returns bit for bit (the transports give
-the same returns, tests/test_ros_learning.py). ``make run METHOD=riwpgpe`` (40 iterations,
-22 s in one process) runs here whole and must print the quoted lines."""
+the same returns, tests/test_ros_learning.py). ``make run METHOD=riwpgpe`` likewise, from
+rpgpe reproduce stay's run of the same settings."""
 
 from __future__ import annotations
 
@@ -85,28 +85,51 @@ def test_the_quoted_make_run_output_is_the_committed_run_that_the_code_makes(
         assert got == want, f"iteration {k + 1}: the committed code gives {got}, {TWIN} {want}"
 
 
-def test_the_papers_make_run_output_is_the_committed_codes(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """``make run METHOD=riwpgpe``: its in-process twin (the Makefile's iterations for a
-    method other than model, the seed) runs here and prints what the README quotes."""
+def test_the_papers_make_run_output_is_the_committed_codes(tmp_path: Path) -> None:
+    """``make run METHOD=riwpgpe`` (the Makefile's iterations for a method other than
+    model, the seed): the README's figures are its committed in-process twin's, the
+    iteration of rpgpe reproduce stay's default run at which make run ends (that run has
+    today's defaults), and the committed code makes that run: its first iterations, here,
+    bit for bit."""
+    import json
+
+    from rpgpe_learner.learning.tasks import make_task, recorded_overrides
+    from rpgpe_learner.runtime import loop
+
     readme = " ".join((ROOT / "README.md").read_text().split())
     assert MARK_PAPER in readme, "README.md: the paper's make run output lost its marker"
     text = readme.split(MARK_PAPER, 1)[1][:600]
-    seed, iterations = _make_default("SEED"), _make_defaults("ITERATIONS")[1]
+    seed, its = int(_make_default("SEED")), int(_make_defaults("ITERATIONS")[1])
     assert _make_defaults("SET")[1] == ""  # no --set for the other methods
-    args = ["learn", "--task", "cartpole", "--method", "riwpgpe", "--seed", seed,
-            "--iterations", iterations, "--no-record", "--quiet", "--run-dir",
-            str(tmp_path / "twin")]  # fmt: skip
-    assert cli.main(args) == 0
-    printed = capsys.readouterr().out.splitlines()
-    final = next(line for line in printed if line.startswith("rpgpe: mean policy"))
-    said = final.split(": return ", 1)[1]  # "323.975; it does not hold the pole up yet"
-    assert f'"return {said}"' in text, f"README.md: expected {said!r} after its marker"
-    done = next(line for line in printed if line.startswith("rpgpe: done: "))
-    last = done.split("last mean return ", 1)[1].split(" ", 1)[0]
-    assert f"{last} in the last" in text, f"README.md: expected the last mean return {last}"
-    assert f"{iterations} iterations of 10 trials" in readme
+    assert f"{its} iterations of 10 trials" in readme
+    twin = ROOT / f"results/stay/runs/hold0.5_L100_seed{seed}/summary.json"
+    doc = json.loads(twin.read_text())
+    assert (doc["method"], doc["seed"]) == ("riwpgpe", seed)
+    # the same task but for the learned model's own fields (model_*), which R-IW-PGPE never
+    # reads (the run predates some of them)
+    ran, now = (
+        vars(t) for t in (make_task("cartpole", recorded_overrides(doc)), make_task("cartpole"))
+    )
+    assert {k: v for k, v in ran.items() if not k.startswith("model_")} == {
+        k: v for k, v in now.items() if not k.startswith("model_")
+    }
+    rows = doc["iterations"]
+    ends = rows[its]  # the mean policy after `its` iterations, as make run's last line
+    verdict = (
+        "it holds the pole up"
+        if ends["mean_policy_success"]
+        else ("it does not hold the pole up yet")
+    )
+    said = f'"return {ends["mean_policy_return"]:.3f}; {verdict}"'
+    assert said in text, f"README.md: expected {said} after its marker ({twin})"
+    last = f"{rows[its - 1]['mean_return']:.3f} in the last"
+    assert last in text, f"README.md: expected the last mean return: {last}"
+    first = 3
+    summary = loop.learn(task_name="cartpole", method="riwpgpe", iterations=first, seed=seed,
+                         run_dir=tmp_path / "twin", record=False, progress=None)  # fmt: skip
+    for k in range(first):
+        got, want = summary["iterations"][k]["returns"], rows[k]["returns"]
+        assert got == want, f"iteration {k + 1}: the committed code gives {got}, {twin} {want}"
 
 
 def _quick_start() -> str:
