@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -655,3 +656,26 @@ def test_a_cut_summary_is_rebuilt_from_run_json_and_the_bags(
     assert cli.main(["learn", "--resume", str(run), "--iterations", "5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "summary.json" in err and "run.json" in err, err
+
+
+@pytest.mark.parametrize("hold_kl", [0.5, math.inf])
+def test_a_row_lost_with_the_kill_is_rebuilt_whole(tmp_path: Path, hold_kl: float) -> None:
+    """Issue 23, item 5: a run killed after an iteration's bags and before its summary row
+    (its mean-policy evaluation, say): --resume rebuilds the row with its returns, its
+    successes and its mean policy's evaluation, as the uninterrupted run has them, whether
+    or not the learner holds its mean after a success."""
+    from rpgpe_learner.runtime.resume import resume_run
+
+    small: dict[str, object] = {"trials": 2, "recursions": 1, "reuse": 2, "hold_kl": hold_kl}
+    whole = tmp_path / "whole"
+    _learn(whole, 3, "riwpgpe", small)
+    want = json.loads((whole / "summary.json").read_text())["iterations"]
+    run = tmp_path / "r"
+    _learn(run, 3, "riwpgpe", small)
+    doc = json.loads((run / "summary.json").read_text())
+    doc["iterations"] = doc["iterations"][:1]  # rows 1 and 2 lost
+    (run / "summary.json").write_text(json.dumps(doc))
+    got = resume_run(run, progress=None)["iterations"]
+    keys = ("returns", "successes", "mean_policy_return", "mean_policy_success", "valid")
+    for k in (1, 2):
+        assert {key: got[k].get(key) for key in keys} == {key: want[k][key] for key in keys}, k

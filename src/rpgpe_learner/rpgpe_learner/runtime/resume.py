@@ -191,16 +191,19 @@ def resume_run(
     # (an iteration recorded only in part is the one to finish: the loop evaluates its mean
     # policy again when it runs the rest)
     lost = [i for i in sorted(by_iter) if i not in held and len(by_iter[i]) >= task.trials]
-    if lost and isinstance(learner, learners.PGPELearner) and learner.opt.hold_kl < float("inf"):
+    evaluated: dict[int, tuple[float | None, bool | None]] = {}
+    if lost and isinstance(learner, learners.PGPELearner):  # (the model's: not evaluated)
         every = int(summary.get("task_parameters", {}).get("evaluate_every", 0) or 0)
-        held.update(_evaluate_lost(run, task, method, seed, by_iter, lost, held, every))
+        evaluated = _evaluate_lost(run, task, method, seed, by_iter, lost, held, every)
+        held.update({i: succ for i, (_, succ) in evaluated.items()})
     own = backend is None
     if backend is None:
         backend = runtime_workers.make_backend(task, log=record, workers=workers)
     try:
         return _resume(
-            run, summary, task, learner, backend, by_iter, held, iterations, record, progress
-        )
+            run, summary, task, learner, backend, by_iter, held, evaluated, iterations, record,
+            progress,
+        )  # fmt: skip
     finally:
         if own:
             runtime_workers.close_backend(backend)
@@ -214,6 +217,7 @@ def _resume(
     backend: backends.TrialBackend,
     by_iter: dict[int, dict[int, Any]],
     held: dict[int, bool | None],
+    evaluated: dict[int, tuple[float | None, bool | None]],
     iterations: int | None,
     record: bool,
     progress: Callable[[str], None] | None,
@@ -291,8 +295,8 @@ def _resume(
                     for j in range(n)
                 ],
             }
-            if held.get(i) is not None:  # evaluated again for a held tell
-                rows[i]["mean_policy_success"] = held[i]
+            if i in evaluated:  # its mean policy, evaluated again
+                rows[i]["mean_policy_return"], rows[i]["mean_policy_success"] = evaluated[i]
     summary["iterations"] = [rows[i] for i in range(k)]
     total = (
         iterations
@@ -438,30 +442,29 @@ def _evaluate_lost(
     lost: list[int],
     held: dict[int, bool | None],
     every: int,
-) -> dict[int, bool | None]:
-    """The mean policy's success before each iteration in ``lost`` (recorded, but its
-    summary row lost when the run was killed), evaluated again on the in-process simulator
-    (deterministic, and the simulator of a simulated ROS run too), replaying a replica of
-    the learner up to it, so that a held tell is replayed as it was told."""
+) -> dict[int, tuple[float | None, bool | None]]:
+    """The mean policy's return and success before each iteration in ``lost`` (recorded,
+    but its summary row lost when the run was killed), evaluated again on the in-process
+    simulator (deterministic, and the simulator of a simulated ROS run too), replaying a
+    replica of the learner up to it, so that a held tell is replayed as it was told. An
+    iteration not due for an evaluation (``evaluate_every``) is absent."""
     replica = learners.make_learner(method, task, seed)
     assert isinstance(replica, learners.PGPELearner)
     backend = runtime_workers.make_backend(task)
-    found: dict[int, bool | None] = {}
+    found: dict[int, tuple[float | None, bool | None]] = {}
     try:
         for k in range(max(lost) + 1):
             if k not in by_iter or len(by_iter[k]) < task.trials:
                 raise ResumeError(f"{run}: cannot evaluate iteration {k} again: it is incomplete")
-            if k in lost:
-                due = every > 0 and k % every == 0
-                found[k] = (
-                    loop.evaluate_mean_policy(backend, k, replica.rho()[0])[1] if due else None
-                )
+            if k in lost and every > 0 and k % every == 0:
+                ret, succ, _ = loop.evaluate_mean_policy(backend, k, replica.rho()[0])
+                found[k] = (ret, succ)
             rows = [by_iter[k][i] for i in range(task.trials)]
             replica.opt.replay(
                 np.array([r.w for r in rows]),
                 np.array([r.ret if r.valid else np.nan for r in rows]),
                 valid=np.array([r.valid for r in rows]),
-                hold=replica.holds(found[k] if k in lost else held.get(k)),
+                hold=replica.holds(found[k][1] if k in found else held.get(k)),
             )
     finally:
         runtime_workers.close_backend(backend)
