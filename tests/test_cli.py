@@ -7,6 +7,7 @@ import math
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -679,3 +680,44 @@ def test_a_row_lost_with_the_kill_is_rebuilt_whole(tmp_path: Path, hold_kl: floa
     keys = ("returns", "successes", "mean_policy_return", "mean_policy_success", "valid")
     for k in (1, 2):
         assert {key: got[k].get(key) for key in keys} == {key: want[k][key] for key in keys}, k
+
+
+def test_an_evaluation_that_stays_invalid_stops_the_run_and_it_resumes(tmp_path: Path) -> None:
+    """Issue 23, item 5: a mean-policy evaluation with no valid trial (after the backend's
+    retries) stops the run before the iteration is told or recorded, as an invalid trial
+    does, instead of going on with a null evaluation and exit 0; --resume then completes
+    the run as the uninterrupted one."""
+    from rpgpe_learner.learning.tasks import make_task
+    from rpgpe_learner.runtime import loop, workers
+    from rpgpe_learner.runtime.resume import resume_run
+
+    small: dict[str, object] = {"trials": 2, "recursions": 1, "reuse": 2}
+    real = workers.make_backend(make_task("cartpole", small), log=True)
+
+    class EvaluationFails:  # the real backend, its evaluation of iteration 1 invalid
+        def __getattr__(self, name: str) -> object:
+            if name == "extra_rows":  # evaluations run on their own
+                raise AttributeError(name)
+            return getattr(real, name)
+
+        def run(self, iteration: int, params: Any, explorer: object = None) -> Any:
+            batch = real.run(iteration, params, explorer)
+            if iteration == 1 and params.shape[0] == 1:
+                batch.valid[:] = False
+            return batch
+
+    run = tmp_path / "r"
+    try:
+        with pytest.raises(loop.IterationIncomplete, match="the mean policy's evaluation"):
+            loop.learn(task_name="cartpole", method="riwpgpe", iterations=3, seed=0,
+                       run_dir=run, overrides=small, backend=EvaluationFails(),
+                       progress=None)  # type: ignore[arg-type]  # fmt: skip
+    finally:
+        workers.close_backend(real)
+    assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 1
+    whole = tmp_path / "whole"
+    _learn(whole, 3, "riwpgpe", small)
+    got = resume_run(run, progress=None)["iterations"]
+    want = json.loads((whole / "summary.json").read_text())["iterations"]
+    assert [r["returns"] for r in got] == [r["returns"] for r in want]
+    assert [r["mean_policy_return"] for r in got] == [r["mean_policy_return"] for r in want]

@@ -109,7 +109,12 @@ class _OverRos:
 
     def _retry_note(self, iteration: int, row: int, why: str | None, attempt: int) -> None:
         self.retried += 1
-        if self.log is not None:
+        if self.log is not None and self.evaluating:  # not a trial: the mean policy's run
+            self.log(
+                f"the mean policy's evaluation of iteration {iteration} invalid: {why}; "
+                f"running it again (try {attempt + 1} of {self.attempts})"
+            )
+        elif self.log is not None:
             self.log(
                 f"trial {self._trial_id(row)} of iteration {iteration} invalid: {why}; "
                 f"running it again with the same parameters (try {attempt + 1} of "

@@ -203,6 +203,15 @@ def run_loop(
                     + f"); the run stopped after its last completed trial; fix the cause and "
                     f"continue with rpgpe learn --resume {run}"
                 )
+            if evaluation is not None and evaluation[1] is None:  # no valid evaluation
+                # a held tell depends on it: stop as for an invalid trial, before telling or
+                # recording, rather than go on with a null evaluation (issue 23, item 5)
+                raise IterationIncomplete(
+                    f"iteration {it}: the mean policy's evaluation stayed invalid after its "
+                    f"retries (the learner's log says why); the run stopped after its last "
+                    f"completed iteration; fix the cause and continue with rpgpe learn "
+                    f"--resume {run}"
+                )
             if record and todo.size and not getattr(backend, "records_episodes", False):
                 bags.submit(run, it, task_name, backend, params, mean, std, batch, todo, clock)
             done_trials = None
