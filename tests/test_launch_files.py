@@ -112,6 +112,7 @@ def test_the_learner_ends_the_launch_when_it_exits() -> None:
 
 def test_defaults_passed_by_the_files_are_the_nodes_own() -> None:
     """A launch file that sets a parameter to a default must not change the node's."""
+    from ball_tracker.tracker_node import ROS_PARAMETERS as TRACKER
     from psmove_bridge.bridge_node import ROS_PARAMETERS as BRIDGE
     from robot_sim_bridge.sim_node import ROS_PARAMETERS as SIM
     from rpgpe_learner.ros.learner_node import PARAMETERS as LEARNER
@@ -122,7 +123,7 @@ def test_defaults_passed_by_the_files_are_the_nodes_own() -> None:
     own = {
         "sim_node": {f"ros.{k}": v for k, v, *_ in SIM},
         "bridge_node": {f"ros.{k}": v for k, v, _ in BRIDGE},
-        "tracker_node": {},
+        "tracker_node": {f"ros.{k}": v for k, v, _ in TRACKER},
         "learner_node": {**dict(LEARNER), **learner_yaml},
     }
     # every file on its own (a node's file alone, or a system), with its defaults
@@ -152,7 +153,8 @@ def test_the_hardware_arguments_give_the_hardware_profile() -> None:
 
     hw = hardware_profile()
     args = dict(sim=False, mode="realtime", reset_sim=False, step_timeout=0.5, use_sim_time=False)
-    for task, extra in (("cartpole", {"bridge_qos_depth": 10}), ("basketball", {})):
+    best = {"sensor_reliability": "best_effort"}
+    for task, extra in (("cartpole", {"bridge_qos_depth": 10, **best}), ("basketball", best)):
         params = _params(task, **args, **extra)
         assert "sim_node" not in params
         for node, values in params.items():

@@ -23,7 +23,7 @@ import math
 import time
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rpgpe_common.node import run_node
 from sensor_msgs.msg import Imu, JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -47,7 +47,10 @@ class StandinDriver(Node):
         self.plan: list[tuple[list[int], list[float], list[float]]] = []
         qos = QoSProfile(depth=10)
         self.pub_js = self.create_publisher(JointState, "/joint_states", qos)
-        self.pub_imu = self.create_publisher(Imu, "/psmove/imu", qos)
+        # best effort, as most IMU drivers publish (sensor-data QoS): bridge_node's
+        # hardware profile subscribes best effort (ros.imu_reliability), which matches it
+        sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.pub_imu = self.create_publisher(Imu, "/psmove/imu", sensor)
         self.create_subscription(JointTrajectory, "/joint_commands", self.on_command, qos)
         self.js = JointState(name=list(JOINTS))
         self.imu = Imu()

@@ -34,6 +34,7 @@ from rpgpe_common.node import (
     declare_read_only,
     latched_qos,
     run_node,
+    sensor_qos,
     start_heartbeat,
 )
 from sensor_msgs.msg import CameraInfo, Image
@@ -79,7 +80,13 @@ CORE_BOUNDS: dict[str, Bounds] = {
 #: tracker_node's node-level parameters ``ros.<key>``: (key, default, description)
 #: (docs/ros_protocol.md)
 ROS_PARAMETERS: tuple[tuple[str, Any, str], ...] = (
-    ("image_qos_depth", 200, "depth of the image topics (reliable)"),
+    ("image_qos_depth", 200, "depth of the image topics"),
+    (
+        "image_reliability",
+        "reliable",
+        "the stereo images' and camera_info's subscriptions: reliable (lockstep simulation) "
+        "or best_effort (a camera driver's sensor-data QoS; matches reliable publishers too)",
+    ),
     ("max_pending", 50, "unmatched left/right frames kept"),
 )
 
@@ -101,15 +108,20 @@ class TrackerNode(Node):
         self.P: list[np.ndarray | None] = [None, None]
         self.size: tuple[int, int] | None = None
         self.pending: list[dict[int, Image]] = [{}, {}]
+        cam_qos = sensor_qos(
+            img_qos.depth,
+            self.get_parameter("ros.image_reliability").value,
+            "ros.image_reliability",
+        )
         for i, side in enumerate(("left", "right")):
             self.create_subscription(
-                Image, f"stereo/{side}/image_raw", functools.partial(self.on_image, i), img_qos
+                Image, f"stereo/{side}/image_raw", functools.partial(self.on_image, i), cam_qos
             )
             self.create_subscription(
                 CameraInfo,
                 f"stereo/{side}/camera_info",
                 functools.partial(self.on_info, i),
-                img_qos,
+                cam_qos,
             )
         self.create_subscription(PoseStamped, "stereo/left/pose", self.on_pose, latched)
         self.create_subscription(Header, "sim/trial_done", self.on_trial_done, latched)

@@ -32,6 +32,7 @@ from rpgpe_common.node import (
     declare_read_only,
     latched_qos,
     run_node,
+    sensor_qos,
     start_heartbeat,
 )
 from sensor_msgs.msg import Imu, JointState
@@ -63,7 +64,13 @@ CORE_BOUNDS: dict[str, Bounds] = {
 #: bridge_node's node-level parameters ``ros.<key>``: (key, default, description)
 #: (docs/ros_protocol.md; launch/bridge_node.launch.xml passes some of them)
 ROS_PARAMETERS: tuple[tuple[str, Any, str], ...] = (
-    ("qos_depth", 1000, "depth of psmove/imu and cartpole/joint_states (reliable)"),
+    ("qos_depth", 1000, "depth of psmove/imu and cartpole/joint_states"),
+    (
+        "imu_reliability",
+        "reliable",
+        "psmove/imu's subscription: reliable (lockstep simulation: no message may be lost) "
+        "or best_effort (a PS Move driver's sensor-data QoS; matches reliable publishers too)",
+    ),
     ("max_gap", 0.05, "s: a longer gap between Imu stamps is counted and bounded"),
     ("max_angular_velocity", 35.0, "rad/s, the PS Move gyro range (2000 deg/s)"),
     (
@@ -92,7 +99,10 @@ class BridgeNode(Node):
         latched = latched_qos()
         self.pub = self.create_publisher(JointState, "cartpole/joint_states", qos)
         self.drop = DropCounter(self, "cartpole/dropped")
-        self.create_subscription(Imu, "psmove/imu", self.on_imu, qos)
+        imu_qos = sensor_qos(
+            qos.depth, self.get_parameter("ros.imu_reliability").value, "ros.imu_reliability"
+        )
+        self.create_subscription(Imu, "psmove/imu", self.on_imu, imu_qos)
         # the robot's e-stop (its latched state): while engaged the virtual cart-pole holds
         # its state (no Imu is integrated; not counted as drops: nothing is wrong with them)
         self.estopped = False

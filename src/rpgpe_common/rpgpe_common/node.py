@@ -33,7 +33,7 @@ from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Empty, UInt32
 
 #: inclusive (low, high) of a numeric parameter
@@ -119,6 +119,28 @@ def declare_read_only(node: Node, rows: Iterable[Row], *, prefix: str = "") -> d
 def latched_qos() -> QoSProfile:
     """Reliable, transient local, depth 1: a late subscriber still gets the last message."""
     return QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+#: what a sensor input's ``ros.<topic>_reliability`` parameter may be
+RELIABILITIES = ("reliable", "best_effort")
+
+
+def sensor_qos(depth: int, reliability: object, parameter: str) -> QoSProfile:
+    """A sensor input's subscription QoS: ``reliable`` (the default, the simulation's:
+    in lockstep no message may be lost) or ``best_effort`` (what most sensor drivers
+    publish, rclpy's sensor-data QoS; a best-effort subscription matches reliable and
+    best-effort publishers alike, a reliable one only reliable publishers).
+
+    Raises:
+        ValueError: ``reliability`` is not one of :data:`RELIABILITIES` (``parameter``
+        names it).
+    """
+    if reliability not in RELIABILITIES:
+        raise ValueError(f"{parameter}: expected one of {list(RELIABILITIES)}, got {reliability!r}")
+    policy = (
+        ReliabilityPolicy.RELIABLE if reliability == "reliable" else (ReliabilityPolicy.BEST_EFFORT)
+    )
+    return QoSProfile(depth=depth, reliability=policy)
 
 
 class DropCounter:

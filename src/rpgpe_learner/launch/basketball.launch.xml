@@ -3,7 +3,7 @@
      On a ROS 2 install:
        ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run
      With the hardware drivers instead of the simulator (config/hardware.yaml):
-       ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5
+       ros2 launch rpgpe_learner basketball.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5 sensor_reliability:=best_effort
      rpgpe learn over ROS (transport "ros") reads this file itself (rpgpe_learner/launch_xml.py) and
      starts the same nodes with the same parameters under its supervisor. -->
 <launch>
@@ -19,6 +19,7 @@
   <arg name="reset_sim" default="true" description="the learner calls sim/reset before each trial"/>
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
   <arg name="use_sim_time" default="true" description="every node on sim_node's /clock (lockstep); false with mode:=realtime (the drivers' wall clock)"/>
+  <arg name="sensor_reliability" default="reliable" description="how tracker_node and the learner subscribe to the stereo images: reliable (simulation) | best_effort (a camera driver's QoS; hardware.yaml)"/>
   <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
     <arg name="scene" value="basketball"/>
     <arg name="mode" value="$(var mode)"/>
@@ -26,6 +27,7 @@
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
   <include file="$(find-pkg-share ball_tracker)/launch/tracker_node.launch.xml">
+    <arg name="image_reliability" value="$(var sensor_reliability)"/>
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
   <include file="$(find-pkg-share rpgpe_learner)/launch/learner_node.launch.xml">
@@ -40,6 +42,7 @@
     <arg name="mode" value="$(var mode)"/>
     <arg name="reset_sim" value="$(var reset_sim)"/>
     <arg name="step_timeout" value="$(var step_timeout)"/>
+    <arg name="sensor_reliability" value="$(var sensor_reliability)"/>
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
 </launch>

@@ -3,12 +3,12 @@
      On a ROS 2 install:
        ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run
      With the hardware drivers instead of the simulator (config/hardware.yaml):
-       ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5 bridge_qos_depth:=10
+       ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5 bridge_qos_depth:=10 sensor_reliability:=best_effort
      rpgpe learn over ROS (transport "ros") reads this file itself (rpgpe_learner/launch_xml.py) and
      starts the same nodes with the same parameters under its supervisor. -->
 <launch>
   <arg name="run_dir" description="output directory (summary.json, episodes/)"/>
-  <arg name="method" default="riwpgpe" description="reinforce | pgpe | iwpgpe | riwpgpe | cmaes"/>
+  <arg name="method" default="riwpgpe" description="reinforce | pgpe | iwpgpe | riwpgpe | cmaes | model"/>
   <arg name="iterations" default="100" description="iterations of N trials"/>
   <arg name="seed" default="0" description="seed of the run"/>
   <arg name="record" default="true" description="write one rosbag2/MCAP bag per trial"/>
@@ -20,6 +20,7 @@
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
   <arg name="use_sim_time" default="true" description="every node on sim_node's /clock (lockstep); false with mode:=realtime (the drivers' wall clock)"/>
   <arg name="bridge_qos_depth" default="1000" description="bridge_node's queue depth (hardware.yaml: 10)"/>
+  <arg name="sensor_reliability" default="reliable" description="how bridge_node and the learner subscribe to psmove/imu: reliable (simulation) | best_effort (a sensor driver's QoS; hardware.yaml)"/>
   <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
     <arg name="scene" value="cartpole"/>
     <arg name="mode" value="$(var mode)"/>
@@ -28,6 +29,7 @@
   </include>
   <include file="$(find-pkg-share psmove_bridge)/launch/bridge_node.launch.xml">
     <arg name="qos_depth" value="$(var bridge_qos_depth)"/>
+    <arg name="imu_reliability" value="$(var sensor_reliability)"/>
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
   <include file="$(find-pkg-share rpgpe_learner)/launch/learner_node.launch.xml">
@@ -42,6 +44,7 @@
     <arg name="mode" value="$(var mode)"/>
     <arg name="reset_sim" value="$(var reset_sim)"/>
     <arg name="step_timeout" value="$(var step_timeout)"/>
+    <arg name="sensor_reliability" value="$(var sensor_reliability)"/>
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
 </launch>

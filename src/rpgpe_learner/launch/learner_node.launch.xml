@@ -4,7 +4,7 @@
 <launch>
   <arg name="task" default="cartpole" description="cartpole | basketball"/>
   <arg name="run_dir" description="output directory (summary.json, episodes/)"/>
-  <arg name="method" default="riwpgpe" description="reinforce | pgpe | iwpgpe | riwpgpe | cmaes"/>
+  <arg name="method" default="riwpgpe" description="reinforce | pgpe | iwpgpe | riwpgpe | cmaes | model"/>
   <arg name="iterations" default="100" description="iterations of N trials (learner_node.yaml)"/>
   <arg name="seed" default="0" description="seed of the run"/>
   <arg name="record" default="true" description="write one rosbag2/MCAP bag per trial"/>
@@ -13,6 +13,7 @@
   <arg name="mode" default="lockstep" description="lockstep (simulation) | realtime (hardware drivers)"/>
   <arg name="reset_sim" default="true" description="call sim/reset before each trial (false: no simulator)"/>
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
+  <arg name="sensor_reliability" default="reliable" description="how the sensor streams (psmove/imu, the stereo images) are subscribed to for recording: reliable | best_effort"/>
   <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
   <node pkg="rpgpe_learner" exec="learner_node" name="learner_node" output="screen" on_exit="shutdown">
     <param name="task" value="$(var task)"/>
@@ -26,6 +27,7 @@
     <param name="ros.mode" value="$(var mode)"/>
     <param name="ros.reset_sim" value="$(var reset_sim)"/>
     <param name="ros.step_timeout" value="$(var step_timeout)"/>
+    <param name="ros.sensor_reliability" value="$(var sensor_reliability)"/>
     <param name="use_sim_time" value="$(var use_sim_time)"/>
   </node>
 </launch>

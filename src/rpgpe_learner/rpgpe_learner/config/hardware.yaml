@@ -23,12 +23,17 @@ hardware:
     ros.mode: realtime          # lockstep | realtime
     ros.reset_sim: false        # no sim/reset service: only cartpole/reset, ball/reset
     ros.step_timeout: 0.5       # s without an awaited message -> trial invalid
+    ros.sensor_reliability: best_effort  # record psmove/imu and the stereo images from a
+                                # sensor-data (best-effort) driver too
     use_sim_time: false
   bridge_node:
     use_sim_time: false
     ros.qos_depth: 10           # the PS Move driver is not lockstepped: keep a few
+    ros.imu_reliability: best_effort  # matches a sensor-data (best-effort) driver and a
+                                # reliable one alike
   tracker_node:
     use_sim_time: false
+    ros.image_reliability: best_effort  # likewise for the stereo driver
   drivers:
     robot_driver:               # the CB-i's joint-level controller (PD at 500 Hz)
       publishes:
@@ -55,10 +60,12 @@ hardware:
     psmove_driver:              # PS Move controller in the robot's left hand
       publishes:
         /psmove/imu: sensor_msgs/msg/Imu            # gyro in angular_velocity (rad/s, frame
-                                                    # psmove), >= 500 Hz, increasing stamps
+                                                    # psmove), >= 500 Hz, increasing stamps;
+                                                    # QoS reliable or best effort (sensor data)
     stereo_driver:              # basketball only: the rectified stereo pair
       publishes:
-        /stereo/left/image_raw: sensor_msgs/msg/Image        # rgb8
+        /stereo/left/image_raw: sensor_msgs/msg/Image        # rgb8; images and camera_info
+                                                             # reliable or best effort
         /stereo/right/image_raw: sensor_msgs/msg/Image
         /stereo/left/camera_info: sensor_msgs/msg/CameraInfo
         /stereo/right/camera_info: sensor_msgs/msg/CameraInfo

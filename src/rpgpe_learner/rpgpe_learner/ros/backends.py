@@ -210,6 +210,7 @@ class CartPoleOverRos(_OverRos):
         mode: str = "lockstep",
         reset_sim: bool = True,
         step_timeout: float = 5.0,
+        sensor_reliability: str = "reliable",
         log: Any = None,
     ) -> None:
         from sensor_msgs.msg import JointState
@@ -227,6 +228,7 @@ class CartPoleOverRos(_OverRos):
             decode={"/joint_states": JointState, "/cartpole/joint_states": JointState},
             step_timeout=step_timeout,
             heartbeats=(["sim_node"] if reset_sim else []) + ["bridge_node"],
+            sensor_reliability=sensor_reliability,
         )
         super().__init__(link, run_dir, record=record, mode=mode, log=log)
         self.task = task
@@ -421,6 +423,7 @@ class BasketballOverRos(_OverRos):
         mode: str = "lockstep",
         reset_sim: bool = True,
         step_timeout: float = 10.0,
+        sensor_reliability: str = "reliable",
         log: Any = None,
     ) -> None:
         from geometry_msgs.msg import PointStamped
@@ -446,6 +449,7 @@ class BasketballOverRos(_OverRos):
             qos_depth=2000,
             step_timeout=step_timeout,
             heartbeats=(["sim_node"] if reset_sim else []) + ["tracker_node"],
+            sensor_reliability=sensor_reliability,
         )
         super().__init__(link, run_dir, record=record, mode=mode, log=log)
         self.task = task

@@ -23,7 +23,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rpgpe_common.node import declare_read_only, run_node
+from rpgpe_common.node import declare_read_only, run_node, sensor_qos
 
 from rpgpe_learner.experience.store import RecordingError
 from rpgpe_learner.learning import learners, tasks
@@ -55,6 +55,7 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("ros.mode", "lockstep"),
     ("ros.reset_sim", True),
     ("ros.step_timeout", 5.0),
+    ("ros.sensor_reliability", "reliable"),
 )
 #: declared ranges (inclusive) of the learner's scalar keys: ros2 param describe shows them
 #: and a value outside is refused at start-up (one line, exit 2); the task's own keys are
@@ -67,7 +68,7 @@ BOUNDS: dict[str, tuple[float, float]] = {
 #: descriptions of the parameters (ros2 param describe); all are read once at start-up
 DESCRIPTIONS = {
     "task": "cartpole | basketball",
-    "method": "reinforce | pgpe | iwpgpe | riwpgpe",
+    "method": "reinforce | pgpe | iwpgpe | riwpgpe | cmaes | model",
     "iterations": "total iterations of N trials",
     "seed": "seed of the run (iteration k samples with default_rng([seed, k]))",
     "run_dir": "output directory (summary.json, episodes/)",
@@ -77,6 +78,9 @@ DESCRIPTIONS = {
     "ros.mode": "lockstep (simulation) | realtime (hardware drivers)",
     "ros.reset_sim": "call sim/reset before each trial (false: no simulator)",
     "ros.step_timeout": "s without an awaited message before a trial is retried (watchdog)",
+    "ros.sensor_reliability": "how the sensor streams (psmove/imu, the stereo images and "
+    "camera_info) are subscribed to for recording: reliable (simulation: no message may be "
+    "lost) | best_effort (a sensor driver's sensor-data QoS; matches reliable ones too)",
 }
 
 
@@ -111,6 +115,7 @@ class LearnerNode(Node):
         p = {key: self.get_parameter(key).value for key, _ in PARAMETERS}
         if not p["run_dir"]:
             raise ValueError("run_dir: expected a directory, got an empty string")
+        sensor_qos(1, p["ros.sensor_reliability"], "ros.sensor_reliability")  # checked now
         try:
             overrides = json.loads(p["overrides"] or "{}")
         except json.JSONDecodeError as exc:
@@ -146,6 +151,7 @@ class LearnerNode(Node):
             mode=str(self.params["ros.mode"]),
             reset_sim=bool(self.params["ros.reset_sim"]),
             step_timeout=float(self.params["ros.step_timeout"]),
+            sensor_reliability=str(self.params["ros.sensor_reliability"]),
             log=self.get_logger().warning,
         )
         backend: CartPoleOverRos | BasketballOverRos

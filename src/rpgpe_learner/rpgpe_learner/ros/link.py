@@ -154,12 +154,27 @@ def check_message(topic: str, msg: Any) -> str | None:
     return None
 
 
+#: the sensor streams a hardware driver may publish best effort (``ros.sensor_reliability``)
+SENSOR_TOPICS = frozenset(
+    {
+        "/psmove/imu",
+        "/stereo/left/image_raw",
+        "/stereo/right/image_raw",
+        "/stereo/left/camera_info",
+        "/stereo/right/camera_info",
+    }
+)
+
+
 class RosLink:
     """The learner's endpoints on one node, and waiting on them with an executor.
 
     ``record`` lists the topics recorded into the episode bags (raw subscriptions);
     ``decode`` maps a topic to the message class whose decoded messages a backend needs,
     kept by stamp in :attr:`inbox`. ``handlers`` get the decoded message as it arrives.
+    ``sensor_reliability`` ``best_effort``: the sensor streams (:data:`SENSOR_TOPICS`) are
+    subscribed to best effort, which matches a sensor driver's best-effort publisher (a
+    reliable subscription does not) and a reliable one alike.
     """
 
     def __init__(
@@ -173,9 +188,11 @@ class RosLink:
         step_timeout: float = 5.0,
         service_timeout: float = 10.0,
         heartbeats: Sequence[str] = (),
+        sensor_reliability: str = "reliable",
     ) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
+        from rpgpe_common.node import sensor_qos
         from std_msgs.msg import Bool, Float64MultiArray, UInt32
         from std_srvs.srv import Trigger
 
@@ -197,6 +214,7 @@ class RosLink:
         self.rejected: list[tuple[str, str]] = []
         self.rejected_total = 0
         qos = QoSProfile(depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE)
+        sensor = sensor_qos(qos_depth, sensor_reliability, "ros.sensor_reliability")
         self.subscriptions: dict[str, Any] = {}
         self.matched = False
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -220,7 +238,11 @@ class RosLink:
                 continue
             cls = decode.get(topic) or message_class(record[topic])
             self.subscriptions[topic] = node.create_subscription(
-                cls, topic, self._on_raw(topic, cls if topic in decode else None), qos, raw=True
+                cls,
+                topic,
+                self._on_raw(topic, cls if topic in decode else None),
+                sensor if topic in SENSOR_TOPICS else qos,
+                raw=True,
             )
         self.checked += self.subscriptions.values()
         for topic in DROP_TOPICS:
