@@ -328,3 +328,25 @@ def test_a_stopped_node_is_reported_and_everything_stops(tmp_path: Path, install
                 waited = time.monotonic() - t0
     assert 0.5 <= waited < 3.0
     assert p.returncode == 0 and other.returncode == 0  # both ended on SIGINT
+
+
+def test_a_node_that_dies_says_why_in_the_first_line(tmp_path: Path, install: Path) -> None:
+    """Issue 23, item 5: `rpgpe` prints NodeDied's first line; for a node that ends in a
+    traceback (exit 1) it names the exception, where before it said only the exit code."""
+    body = (
+        "import sys\nprint('[INFO] [0.0] [x]: fake ready: up', flush=True)\n"
+        "raise ValueError('expected contiguous iterations, iteration 1 is missing')\n"
+    )
+    make_exe(install, "pkg_d", "tb", body)
+    with pytest.raises(NodeDied) as info, Bringup(tmp_path, install_dir=install) as b:
+        b.start("pkg_d", "tb")
+        b.wait(timeout=10)
+    first = str(info.value).splitlines()[0]
+    assert "exit code 1" in first, first
+    assert "(ValueError: expected contiguous iterations, iteration 1 is missing)" in first, first
+    from rpgpe_learner.ros.bringup import died_why
+
+    assert died_why(["[ERROR] [1.0] [learner_node]: recording: disk full", "x"]) == (
+        "recording: disk full"
+    )
+    assert died_why(["[INFO] [1.0] [n]: fine", "bye"]) == ""

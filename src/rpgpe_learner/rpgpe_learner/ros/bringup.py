@@ -66,8 +66,30 @@ class NodeDied(BringupError):
     def __init__(self, name: str, returncode: int, log_path: Path, tail: list[str]) -> None:
         self.name, self.returncode, self.log_path, self.tail = name, returncode, log_path, tail
         how = _describe_returncode(returncode)
+        self.reason = died_why(tail)
+        why = f" ({self.reason})" if self.reason else ""
         lines = "\n".join(f"    {ln}" for ln in tail) or "    (empty log)"
-        super().__init__(f"node {name!r} exited with {how}; last lines of {log_path}:\n{lines}")
+        # the first line is what `rpgpe` prints: it says why where the log does
+        super().__init__(
+            f"node {name!r} exited with {how}{why}; last lines of {log_path}:\n{lines}"
+        )
+
+
+#: the last line of a Python traceback: ``ValueError: ...``, ``module.Error: ...``
+_EXCEPTION_LINE = re.compile(r"^([A-Za-z_][\w.]*(?:Error|Exception|Exit|Interrupt)):\s*(.*)$")
+
+
+def died_why(tail: list[str]) -> str:
+    """Why a node died, from the last lines of its log: the exception a traceback ends
+    with, else the last ERROR log line's message; '' where the log says neither."""
+    for line in reversed(tail):
+        m = _EXCEPTION_LINE.match(line.strip())
+        if m:
+            return f"{m.group(1)}: {m.group(2)}".rstrip(": ")[:300]
+    for line in reversed(tail):
+        if "[ERROR]" in line:
+            return line.split("]: ", 1)[-1].strip()[:300]
+    return ""
 
 
 class NodeStopped(BringupError):
