@@ -109,6 +109,18 @@ def run_grid(grid: Grid, options: Options, task: str) -> dict[str, Any]:
 ROBUSTNESS_TASKS = ("cartpole",)
 
 
+def keep_robustness(metrics: dict[str, Any], out: Path) -> None:
+    """``--report``: the final robustness as measured when the runs ran (``out``'s
+    metrics.json), into ``metrics``."""
+    saved = json.loads((out / "metrics.json").read_text())
+    for label, doc in metrics["groups"].items():
+        kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
+        for p in doc["seeds"]:
+            p["final_robustness"] = kept[p["seed"]].get("final_robustness")
+        doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
+    metrics["robustness"] = saved["robustness"]
+
+
 def add_robustness(metrics: dict[str, Any], out: Path, specs: list[RunSpec]) -> None:
     """Final robustness (``protocol.ROBUSTNESS_*``) of every run that did not diverge, into
     its per-seed metrics (``final_robustness``: successful trials of

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from rpgpe_learner.experiments.engine import require_complete, run_all
-from rpgpe_learner.experiments.grid import add_robustness
+from rpgpe_learner.experiments.grid import add_robustness, keep_robustness
 from rpgpe_learner.experiments.metrics import collect, summarise
 from rpgpe_learner.experiments.protocol import Options, RunSpec, fixed_experiment
 from rpgpe_learner.experiments.tables import criteria_table
@@ -151,13 +151,7 @@ def _experiment(
     if run:
         add_robustness(metrics, out, every)
     else:
-        saved = json.loads((out / "metrics.json").read_text())
-        for label, doc in metrics["groups"].items():
-            kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
-            for p in doc["seeds"]:
-                p["final_robustness"] = kept[p["seed"]].get("final_robustness")
-            doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
-        metrics["robustness"] = saved["robustness"]
+        keep_robustness(metrics, out)
     metrics["compute"] = compute(out, every)
     reference = _reference(Path(options.results))
     metrics["reference"] = {REFERENCE[0]: reference}

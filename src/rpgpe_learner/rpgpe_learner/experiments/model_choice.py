@@ -39,7 +39,6 @@ is chosen.
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from collections.abc import Callable
@@ -48,7 +47,7 @@ from typing import Any
 
 from rpgpe_learner.experiments import learned_model
 from rpgpe_learner.experiments.engine import require_complete, run_all
-from rpgpe_learner.experiments.grid import add_robustness
+from rpgpe_learner.experiments.grid import add_robustness, keep_robustness
 from rpgpe_learner.experiments.metrics import collect, summarise
 from rpgpe_learner.experiments.protocol import Options, RunSpec, fixed_experiment
 from rpgpe_learner.experiments.tables import criteria_table
@@ -101,16 +100,38 @@ def choose_arm(
     return min(labels, key=key)
 
 
-def keep_robustness(metrics: dict[str, Any], out: Path) -> None:
-    """``--report``: the final robustness as measured when the runs ran (``out``'s
-    metrics.json), into ``metrics``."""
-    saved = json.loads((out / "metrics.json").read_text())
-    for label, doc in metrics["groups"].items():
-        kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
-        for p in doc["seeds"]:
-            p["final_robustness"] = kept[p["seed"]].get("final_robustness")
-        doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
-    metrics["robustness"] = saved["robustness"]
+def gather(
+    name: str,
+    runs: list[RunSpec],
+    old: list[RunSpec],
+    source: str,
+    options: Options,
+    run: bool,
+    t0: float,
+) -> tuple[list[RunSpec], dict[str, Any]]:
+    """The runs of a --method model experiment and its metrics: ``old`` copied in from
+    ``RESULTS/source`` (their summary and rho, not run again), ``runs`` run (always
+    recorded: the model learns from the bags), the final robustness measured; with
+    ``run`` false (``--report``) both read back as they were measured."""
+    out = Path(options.out)
+    if run:
+        for s in old:
+            dest = out / "runs" / s.name
+            if not dest.exists():
+                dest.mkdir(parents=True)
+                for f in ("summary.json", "rho.npz"):
+                    shutil.copy2(Path(options.results) / source / "runs" / s.name / f, dest / f)
+        run_all(runs, out, options.workers, t0, engine=options.engine, address=options.address,
+                record=True)  # fmt: skip
+    else:
+        require_complete(runs + old, out, name)
+    every = old + runs
+    metrics = summarise(name, TASK, every, collect(out, every), out)
+    if run:
+        add_robustness(metrics, out, every)
+    else:
+        keep_robustness(metrics, out)
+    return every, metrics
 
 
 def _experiment(
@@ -119,25 +140,8 @@ def _experiment(
     out = Path(options.out)
     t0 = time.perf_counter()
     runs, old = specs(), borrowed()
-    if run:  # rpgpe reproduce model's runs are copied in (their summary and rho), not run again
-        source = Path(options.results) / "model" / "runs"
-        for s in old:
-            dest = out / "runs" / s.name
-            if not dest.exists():
-                dest.mkdir(parents=True)
-                for f in ("summary.json", "rho.npz"):
-                    shutil.copy2(source / s.name / f, dest / f)
-        # the model learns from the bags: always recorded
-        run_all(runs, out, options.workers, t0, engine=options.engine, address=options.address,
-                record=True)  # fmt: skip
-    else:
-        require_complete(runs + old, out, "model_choice")
-    every = old + runs
-    metrics = summarise("model_choice", TASK, every, collect(out, every), out)
-    if run:
-        add_robustness(metrics, out, every)
-    else:
-        keep_robustness(metrics, out)
+    # rpgpe reproduce model's runs are copied in (their summary and rho), not run again
+    every, metrics = gather("model_choice", runs, old, "model", options, run, t0)
     metrics["compute"] = learned_model.compute(out, runs)
     chosen = choose_arm(metrics["groups"])
     metrics["chosen"] = chosen

@@ -34,16 +34,12 @@ starts' arm is chosen; the learner's seconds per iteration stay below 30.
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rpgpe_learner.experiments import learned_model, model_choice
-from rpgpe_learner.experiments.engine import require_complete, run_all
-from rpgpe_learner.experiments.grid import add_robustness
-from rpgpe_learner.experiments.metrics import collect, summarise
 from rpgpe_learner.experiments.protocol import Options, RunSpec, fixed_experiment
 from rpgpe_learner.experiments.tables import criteria_table
 
@@ -86,25 +82,10 @@ def _experiment(
     out = Path(options.out)
     t0 = time.perf_counter()
     runs, old = specs(), borrowed()
-    if run:  # model_choice's runs are copied in (their summary and rho), not run again
-        source = Path(options.results) / "model_choice" / "runs"
-        for s in old:
-            dest = out / "runs" / s.name
-            if not dest.exists():
-                dest.mkdir(parents=True)
-                for f in ("summary.json", "rho.npz"):
-                    shutil.copy2(source / s.name / f, dest / f)
-        # the model learns from the bags: always recorded
-        run_all(runs, out, options.workers, t0, engine=options.engine, address=options.address,
-                record=True)  # fmt: skip
-    else:
-        require_complete(runs + old, out, "model_starts")
-    every = old + runs
-    metrics = summarise("model_starts", TASK, every, collect(out, every), out)
-    if run:
-        add_robustness(metrics, out, every)
-    else:
-        model_choice.keep_robustness(metrics, out)
+    # model_choice's runs are copied in (their summary and rho), not run again
+    every, metrics = model_choice.gather(
+        "model_starts", runs, old, "model_choice", options, run, t0
+    )
     metrics["compute"] = learned_model.compute(out, every)
     chosen = model_choice.choose_arm(metrics["groups"], (DEFAULT, STARTS_LABEL))
     metrics["chosen"] = chosen

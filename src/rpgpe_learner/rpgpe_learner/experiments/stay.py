@@ -49,7 +49,7 @@ import numpy as np
 
 from rpgpe_learner.experiments import ablation
 from rpgpe_learner.experiments.engine import engine_options, require_complete, run_all
-from rpgpe_learner.experiments.grid import add_robustness
+from rpgpe_learner.experiments.grid import add_robustness, keep_robustness
 from rpgpe_learner.experiments.metrics import (
     HIGHER_IS_BETTER,
     STAY_CRITERIA,
@@ -178,13 +178,7 @@ def _experiment(
     if run:
         add_robustness(metrics, out, specs)
     else:  # what the run measured, from its metrics
-        saved = json.loads((out / "metrics.json").read_text())
-        for label, doc in metrics["groups"].items():
-            kept = {p["seed"]: p for p in saved["groups"][label]["seeds"]}
-            for p in doc["seeds"]:
-                p["final_robustness"] = kept[p["seed"]].get("final_robustness")
-            doc["seeds_robust"] = saved["groups"][label].get("seeds_robust", 0)
-        metrics["robustness"] = saved["robustness"]
+        keep_robustness(metrics, out)
     metrics["how_final_policies_end"] = how_final_policies_end(out, arms, run)
     at = {
         label: [_success_at(out, s, MAKE_RUN_ITERATIONS) for s in runs]
