@@ -5,13 +5,15 @@ its messages into the trials, and one on a command topic could move the robot.""
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from rpgpe_learner.experience.episodes import CARTPOLE_TOPICS  # noqa: E402
 from rpgpe_learner.experience.trial_record import TRIAL_TOPIC  # noqa: E402
-from rpgpe_learner.ros.link import ForeignPublishers, RosLink  # noqa: E402
+from rpgpe_learner.ros.link import ForeignPublishers, RosLink, TrialStalled  # noqa: E402
 
 
 def _until(cond, timeout: float = 10.0) -> bool:  # type: ignore[no-untyped-def]
@@ -117,3 +119,148 @@ def test_a_publisher_discovered_before_its_node_name_is_reported_by_name(monkeyp
         link_on(graph).check_publishers()
     assert time.monotonic() - started < 2.0
     assert "2 publishers (/bridge_node, a node not yet named by discovery)" in str(err.value)
+
+
+def _stamped(cls: Any, t_ns: int) -> Any:
+    """A finite message of ``cls`` stamped ``t_ns`` (what a forger of the topic sends)."""
+    msg = cls()
+    sec, nanosec = divmod(t_ns, 1_000_000_000)
+    stamp = msg.clock if hasattr(msg, "clock") else msg.header.stamp
+    stamp.sec, stamp.nanosec = sec, nanosec
+    if hasattr(msg, "name"):
+        msg.name = ["cart", "pole"]
+        msg.position, msg.velocity = [0.1, 3.0], [0.0, 0.0]
+    return msg
+
+
+def _input_topics() -> list[tuple[str, Any]]:
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Imu, JointState
+
+    return [
+        ("/joint_states", JointState),
+        ("/cartpole/joint_states", JointState),
+        ("/psmove/imu", Imu),
+        ("/clock", Clock),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("topic", "executor"),
+    [(t, "events") for t in ("/joint_states", "/cartpole/joint_states", "/psmove/imu", "/clock")]
+    + [("/cartpole/joint_states", "single_threaded")],
+)
+def test_a_publisher_that_lives_milliseconds_is_refused_by_sequence_number(  # type: ignore[no-untyped-def]
+    context, topic: str, executor: str
+) -> None:
+    """Issue 23, item 1: a publisher that lives ~20 ms and sends 5 finite messages during a
+    trial is gone before the graph shows it, and its messages were taken as the robot's
+    (the returns changed, exit 0, no line). Each is now refused, counted and named by its
+    publication sequence number (a second publisher numbers from 1 again), whatever its
+    stamp; the run's own publisher goes on being accepted; a second message with a stamp
+    already seen in the trial is refused too."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor  # what learner_node runs on
+
+    cls = dict(_input_topics())[topic]
+    from rpgpe_learner.ros.player import message_class
+
+    assert message_class(CARTPOLE_TOPICS[topic]) is cls
+    learner = rclpy.create_node("learner_node", context=context)
+    ex = (EventsExecutor if executor == "events" else SingleThreadedExecutor)(context=context)
+    ex.add_node(learner)
+    decode = {topic: cls} if topic.endswith("joint_states") else {}
+    record = {} if decode else {topic: CARTPOLE_TOPICS[topic]}
+    link = RosLink(learner, ex, record=record, decode=decode, qos_depth=100)
+    link.start_recording()
+    device = rclpy.create_node("device_node", context=context)
+    pub = device.create_publisher(cls, topic, 100)
+    assert _until(lambda: pub.get_subscription_count() == 1)
+    ms = 1_000_000
+    for k in range(1, 21):  # the run's own stream: 20 steps of 2 ms
+        pub.publish(_stamped(cls, 2 * k * ms))
+    assert link.spin_until(lambda: link.received == 20, timeout=10.0)
+    assert link.rejected == []
+
+    stray = rclpy.create_node("stray", context=context)
+    forger = stray.create_publisher(cls, topic, 100)
+    assert _until(lambda: forger.get_subscription_count() == 1)
+    for k in range(5):  # new stamps (41, 43, ... ms): no stamp check could tell
+        forger.publish(_stamped(cls, (41 + 2 * k) * ms))
+    stray.destroy_node()
+    for k in range(21, 26):  # and the run's stream goes on
+        pub.publish(_stamped(cls, 2 * k * ms))
+    assert _until(lambda: (ex.spin_once(timeout_sec=0.05), link.received)[1] == 30)
+    assert link.rejected_total == 5, link.rejected
+    for where, why in link.rejected:
+        assert where == topic
+        assert "from a second publisher: its publication sequence number" in why
+        assert "not after 20" in why or "not after 25" in why
+    if decode:
+        assert sorted(link.inbox[topic]) == [2 * k * ms for k in range(1, 26)]
+    else:
+        assert sorted(t for _, t, _ in link.buffer or []) == [2 * k * ms for k in range(1, 26)]
+    # the trial ends invalid (and runs again): the refusal is named
+    with pytest.raises(TrialStalled, match=f"{topic}: input rejected: from a second publisher"):
+        link.spin_until(lambda: False, timeout=0.5)
+
+    # a copy of a stamp the trial has already seen, from the run's own publisher; a second
+    # state stamped 0 is a reset during the trial (issue 23, item 4: a foreign sim/reset
+    # mid-trial stalled the trial 5 s and was never named)
+    link.reset([])
+    pub.publish(_stamped(cls, 0))
+    pub.publish(_stamped(cls, 0))
+    assert _until(lambda: (ex.spin_once(timeout_sec=0.05), link.received)[1] == 32)
+    if topic.endswith("joint_states"):
+        assert link.rejected == [
+            (
+                topic,
+                "a second reset state (stamped 0) in this trial: the robot or the cart-pole "
+                "was reset during the trial, not by this learner (a sim/reset or cartpole/reset "
+                "call from outside the run)",
+            )
+        ]
+    else:
+        assert [w for _, w in link.rejected] == [
+            "a second message stamped 0.000000 s in this trial (expected one per stamp: a "
+            "copy from another publisher, or a replayed message)"
+        ]
+    link.reset([])
+    pub.publish(_stamped(cls, 2 * 30 * ms))
+    pub.publish(_stamped(cls, 2 * 30 * ms))
+    assert _until(lambda: (ex.spin_once(timeout_sec=0.05), link.received)[1] == 34)
+    assert link.rejected == [
+        (
+            topic,
+            "a second message stamped 0.060000 s in this trial (expected one per stamp: "
+            "a copy from another publisher, or a replayed message)",
+        )
+    ]
+    ex.shutdown()
+    for n in (device, learner):
+        n.destroy_node()
+
+
+def test_a_sequence_number_not_above_the_last_is_another_publishers() -> None:
+    """The rule itself: 1, 2, 3 accepted; a repeated number or a lower one refused (and
+    naming the graph's publishers); the last accepted number stays the reference; without
+    numbers (a middleware that gives none) nothing is refused here."""
+    from types import SimpleNamespace
+
+    link = RosLink.__new__(RosLink)
+    link.sequence = {}
+    link.node = SimpleNamespace(
+        get_publishers_info_by_topic=lambda _t: [
+            SimpleNamespace(node_name="bridge_node", node_namespace="/")
+        ]
+    )
+
+    def check(seq: int | None) -> str | None:
+        return link._check_sender("/t", {"publication_sequence_number": seq})
+
+    assert [check(s) for s in (1, 2, 3)] == [None, None, None]
+    why = check(3)
+    assert why is not None and "its publication sequence number 3 is not after 3" in why
+    assert "publishers now: /bridge_node" in why
+    assert check(1) is not None and link.sequence["/t"] == 3
+    assert check(4) is None and check(None) is None and link.sequence["/t"] == 4

@@ -188,7 +188,7 @@ def test_sim_node_never_lets_a_bad_command_into_the_simulator(sim: Any, command:
     if not now:
         msg.header.stamp.sec = 7
     dropped = sim.drop.count
-    sim.on_command(msg)
+    sim.on_command(msg, None)
     q_des, qd_des = sim.sim.targets()
     assert np.all(np.isfinite(q_des)) and np.all(np.isfinite(qd_des))
     assert np.all(np.isfinite(sim.sim.qpos())) and np.all(np.isfinite(sim.sim.qvel()))
@@ -284,7 +284,7 @@ def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> N
             msg = JointTrajectory(joint_names=["r_elbow"])
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(sim.k * 2_000_000, 10**9)
             msg.points.append(JointTrajectoryPoint(positions=[1.0 + value], velocities=[0.0]))
-            sim.on_command(msg)
+            sim.on_command(msg, None)
             if stopped:
                 assert sim.drop.count == dropped + 1
                 for a, b in zip(sim.sim.targets(), held, strict=True):
@@ -542,7 +542,9 @@ def test_the_learner_uses_only_sound_messages_and_counts_the_others(
     link.rejected, link.rejected_total = [], 0
     for box in link.inbox.values():
         box.clear()
-    link._on_raw(topic, cls)(data)  # what the raw subscription calls
+    for stamps in link.stamps.values():  # each example is a trial of its own
+        stamps.clear()
+    link._on_raw(topic, cls)(data, {})  # what the raw subscription calls (no sequence number)
     got = list(link.inbox[topic].values())
     if sound:
         assert len(got) == 1 and not link.rejected, link.rejected

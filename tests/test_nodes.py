@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -432,9 +433,57 @@ def test_a_second_commander_is_refused_until_it_leaves(
     L.spin_until(lambda: False, 0.3)  # the commanders' cache ages out
     L.command(0, target)
     assert L.spin_until(lambda: DT_NS in L.js)  # accepted again
+    for k in range(1, 10):  # a trial under way: the commander has numbered 11 commands
+        L.command(k, target)
+        assert L.spin_until(lambda k=k: (k + 1) * DT_NS in L.js)
+
+    # issue 23, item 1: a commander that lives milliseconds is gone before the graph shows
+    # it; its commands, stamped right, moved the robot. Its publication sequence numbers
+    # start again at 1, below the trial's commander's: refused, counted and logged
+    stray = Node("stray", context=L.ctx)
+    forged = stray.create_publisher(JointTrajectory, "/joint_commands", 10)
+    assert L.spin_until(lambda: forged.get_subscription_count() == 1)
+    for _ in range(3):
+        msg = JointTrajectory(joint_names=ARM)
+        msg.header.stamp.nanosec = 10 * DT_NS  # the step sim_node waits for
+        msg.points = [JointTrajectoryPoint(positions=target, velocities=[0.0] * len(ARM))]
+        forged.publish(msg)
+    # (sim_node's depth 1 may keep only the last of the three: at least one is refused)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped", 0) > 1), L.dropped
+    stray.destroy_node()
+    L.spin_until(lambda: False, 0.3)  # the rest of the three, if they came
+    before = L.dropped["/sim/dropped"]
+    L.command(10, target)  # the trial is spoiled: refused too, until the next reset
+    assert L.spin_until(lambda: L.dropped["/sim/dropped"] == before + 1)
+    L.spin_until(lambda: False, 0.3)
+    assert sorted(L.js) == [k * DT_NS for k in range(11)]  # nothing moved
+    assert L.call("/sim/reset").success
+    L.js.clear()
+    L.command(0, target)
+    assert L.spin_until(lambda: DT_NS in L.js)  # the trial's commander goes on
+
+    # a learner started again (its count restarts) is the commander after the next reset
+    L.node.destroy_publisher(L.cmd)
+    L.cmd = L.node.create_publisher(JointTrajectory, "/joint_commands", 10)
+    assert L.spin_until(lambda: L.cmd.get_subscription_count() == 1)
+    for _ in range(50):  # until the graph has forgotten the old publisher
+        if (res := L.call("/sim/reset")).success:
+            break
+        L.spin_until(lambda: False, 0.1)
+    assert res.success, res.message
+    L.spin_until(lambda: False, 0.3)  # the commanders' cache ages out
+    L.js.clear()
+    L.command(0, target)
+    assert L.spin_until(lambda: DT_NS in L.js)
     log = (tmp_path / "logs" / "sim_node.log").read_text()
     assert "2 publishers on /joint_commands (/lab/teleop, /test_learner): holding" in log
     assert "one publisher on /joint_commands again" in log
+    assert (
+        "/joint_commands: a command from a second publisher (its publication sequence number "
+        in log
+    )
+    assert re.search(r"number [123] is not after 11, the trial's commander's last", log)
+    assert "a new commander after the reset" in log
     b.check_alive()
 
 

@@ -695,7 +695,10 @@ def test_a_foreign_publisher_stops_the_run_and_it_resumes_once_gone(
     if flood:
         assert sent["n"] > 1000, sent
         text = sim_log[0]  # the interrupted run's (the resume writes a new one)
-        assert "2 publishers" in text and "holding posture" in text, text[-2000:]
+        # refused by the graph check (two publishers) or, first, by the flood's sequence
+        # numbers (issue 23, item 1: they restart at 1, below the learner's)
+        refused = "2 publishers" in text or "a command from a second publisher" in text
+        assert refused and "holding posture" in text, text[-2000:]
     else:
         assert "running it again" not in log
 

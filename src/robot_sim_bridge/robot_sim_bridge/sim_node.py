@@ -36,6 +36,7 @@ from rpgpe_common.node import (
     latched_qos,
     run_node,
     start_heartbeat,
+    subscribe_with_info,
 )
 from sensor_msgs.msg import CameraInfo, Image, Imu, JointState
 from std_msgs.msg import Bool, Header, String
@@ -153,14 +154,24 @@ class SimNode(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", qos)
         self.drop = DropCounter(self, "sim/dropped")
         self.pub_done = self.create_publisher(Header, "sim/trial_done", latched)
-        self.sub_cmd = self.create_subscription(
-            JointTrajectory, "joint_commands", self.on_command, qos
+        self.sub_cmd = subscribe_with_info(
+            self, JointTrajectory, "joint_commands", self.on_command, qos
         )
         # one commander only: rclpy tells a subscriber nothing about a message's sender, so
         # while a second node publishes on joint_commands every command is refused (the
         # posture held) and a reset fails, naming them
         self._commanders: list[str] = []
         self._commanders_checked = -math.inf
+        # ... and a commander that lives 60 ms is over before the graph shows it: one
+        # publisher numbers its messages 1, 2, 3, ... (publication_sequence_number), so within
+        # a trial a command numbered not above the last accepted is another publisher's: it
+        # is refused, and so is every command after it until the next reset (the trial is
+        # spoiled; a later command of the intruder could be numbered above the commander's).
+        # The first command after a reset may restart the count (a learner run again against
+        # this node), which is logged (issue 23, item 1)
+        self.cmd_seq: int | None = None
+        self.cmd_since_reset = False
+        self.cmd_spoiled = ""
         self.create_service(Trigger, "sim/reset", self.on_reset)
         # emergency stop: /estop true (from anyone: stopping is the safe direction) holds
         # the posture and refuses every command until /estop false; the state is latched
@@ -285,6 +296,43 @@ class SimNode(Node):
         self._commanders = found
         return found
 
+    def check_sequence(self, info: dict[str, Any] | None) -> str | None:
+        """None if a command comes from the commander of the trial (see ``cmd_seq``), else
+        why not; a command whose middleware does not number it passes (the graph check
+        alone protects it then)."""
+        if self.cmd_spoiled:
+            return (
+                f"a second publisher commanded in this trial ({self.cmd_spoiled}); every "
+                "command is refused until the next reset"
+            )
+        seq = None if info is None else info.get("publication_sequence_number")
+        if seq is None:
+            return None
+        last, first = self.cmd_seq, not self.cmd_since_reset
+        if last is not None and seq <= last:
+            publishers = self.get_publishers_info_by_topic(self.sub_cmd.topic_name)
+            names = ", ".join(sorted(_node_label(i) for i in publishers)) or "none"
+            if not first:
+                self.cmd_spoiled = f"sequence number {seq} after {last}"
+                self.hold_posture()
+                self.get_logger().error(
+                    f"{self.sub_cmd.topic_name}: a command from a second publisher (its "
+                    f"publication sequence number {seq} is not after {last}, the trial's "
+                    f"commander's last; publishers now: {names}): holding the posture and "
+                    "refusing every command until the next reset"
+                )
+                return (
+                    f"from a second publisher (its publication sequence number {seq} is not "
+                    f"after {last}, the trial's commander's last; publishers now: {names})"
+                )
+            self.get_logger().warning(
+                f"{self.sub_cmd.topic_name}: a new commander after the reset (its publication "
+                f"sequence number {seq} is not after {last}: another publisher, or the "
+                f"learner started again; publishers now: {names}): accepted"
+            )
+        self.cmd_seq, self.cmd_since_reset = int(seq), True
+        return None
+
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         commanders = self.foreign_commanders(max_age=0.0)
         if commanders:
@@ -295,6 +343,7 @@ class SimNode(Node):
             )
             return response
         self._reset_state()
+        self.cmd_since_reset, self.cmd_spoiled = False, ""
         self.publish_state()
         response.success = True
         response.message = f"reset: t = 0, home posture, {self.drop.count} dropped so far"
@@ -335,9 +384,13 @@ class SimNode(Node):
         )
         return response
 
-    def on_command(self, msg: JointTrajectory) -> None:
+    def on_command(self, msg: JointTrajectory, info: dict[str, Any] | None) -> None:
         if self.estopped:
             self.drop("joint_commands: e-stop engaged; holding posture")
+            return
+        why = self.check_sequence(info)
+        if why is not None:
+            self.drop(f"joint_commands: {why}; holding posture")
             return
         commanders = self.foreign_commanders()
         if commanders:

@@ -167,6 +167,31 @@ class DropCounter:
         self._logger.warning(f"{self.what} #{self.count}: {why}", throttle_duration_sec=1.0)
 
 
+def subscribe_with_info(
+    node: Node,
+    msg_type: Any,
+    topic: str,
+    callback: Callable[[Any, dict[str, Any]], None],
+    qos: QoSProfile,
+    **kwargs: Any,
+) -> Any:
+    """A subscription whose ``callback(msg, info)`` also gets the message info (rmw's
+    ``publication_sequence_number``, ``source_timestamp``, ...), on the EventsExecutor the
+    nodes run on as on rclpy's other executors. rclpy's own way (a callback of two
+    parameters) fails on Jazzy's EventsExecutor, which calls it with the one tuple
+    ``(msg, info)`` (a ``SystemError`` ends the node); the others call it with two
+    arguments. So the callback is declared with message info and takes either."""
+    from rclpy.subscription import Subscription
+
+    def taken(*args: Any) -> None:
+        msg, info = args if len(args) == 2 else args[0]
+        callback(msg, info)
+
+    sub = node.create_subscription(msg_type, topic, taken, qos, **kwargs)
+    sub._callback_type = Subscription.CallbackType.WithMessageInfo
+    return sub
+
+
 def start_heartbeat(node: Node) -> Publisher:
     """Liveliness (docs/ros_protocol.md): an empty message on ``~/heartbeat`` every
     ``HEARTBEAT_LEASE / 4`` s of steady time from the node's own executor, MANUAL_BY_TOPIC

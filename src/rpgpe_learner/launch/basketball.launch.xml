@@ -20,6 +20,7 @@
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
   <arg name="use_sim_time" default="true" description="every node on sim_node's /clock (lockstep); false with mode:=realtime (the drivers' wall clock)"/>
   <arg name="sensor_reliability" default="reliable" description="how tracker_node and the learner subscribe to the stereo images: reliable (simulation) | best_effort (a camera driver's QoS; hardware.yaml)"/>
+  <arg name="heartbeat_lease" default="1.0" description="s without a node's heartbeat before it is reported hung and the run stops (>= 1; hardware.yaml)"/>
   <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
     <arg name="scene" value="basketball"/>
     <arg name="mode" value="$(var mode)"/>
@@ -43,6 +44,7 @@
     <arg name="reset_sim" value="$(var reset_sim)"/>
     <arg name="step_timeout" value="$(var step_timeout)"/>
     <arg name="sensor_reliability" value="$(var sensor_reliability)"/>
+    <arg name="heartbeat_lease" value="$(var heartbeat_lease)"/>
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
 </launch>

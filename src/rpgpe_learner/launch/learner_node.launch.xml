@@ -14,6 +14,7 @@
   <arg name="reset_sim" default="true" description="call sim/reset before each trial (false: no simulator)"/>
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
   <arg name="sensor_reliability" default="reliable" description="how the sensor streams (psmove/imu, the stereo images) are subscribed to for recording: reliable | best_effort"/>
+  <arg name="heartbeat_lease" default="1.0" description="s without a node's heartbeat before it is reported hung and the run stops (>= 1)"/>
   <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
   <node pkg="rpgpe_learner" exec="learner_node" name="learner_node" output="screen" on_exit="shutdown">
     <param name="task" value="$(var task)"/>
@@ -28,6 +29,7 @@
     <param name="ros.reset_sim" value="$(var reset_sim)"/>
     <param name="ros.step_timeout" value="$(var step_timeout)"/>
     <param name="ros.sensor_reliability" value="$(var sensor_reliability)"/>
+    <param name="ros.heartbeat_lease" value="$(var heartbeat_lease)"/>
     <param name="use_sim_time" value="$(var use_sim_time)"/>
   </node>
 </launch>

@@ -25,6 +25,9 @@ hardware:
     ros.step_timeout: 0.5       # s without an awaited message -> trial invalid
     ros.sensor_reliability: best_effort  # record psmove/imu and the stereo images from a
                                 # sensor-data (best-effort) driver too
+    ros.heartbeat_lease: 1.0    # s without a device node's heartbeat -> reported hung, run
+                                # stopped (>= 1: the nodes offer 1 s); raise it for a node
+                                # that pauses longer (a 1.5 s pause ends the run at 1.0)
     use_sim_time: false
   bridge_node:
     use_sim_time: false

@@ -54,7 +54,7 @@ from rpgpe_learner.learning.tasks import (
     plan_basketball,
 )
 from rpgpe_learner.learning.trials import Explorer, TrialBatch
-from rpgpe_learner.ros.link import MODES, NS, RosLink, TrialStalled
+from rpgpe_learner.ros.link import HEARTBEAT_LEASE, MODES, NS, RosLink, TrialStalled
 
 FloatArray = NDArray[np.float64]
 
@@ -211,6 +211,7 @@ class CartPoleOverRos(_OverRos):
         reset_sim: bool = True,
         step_timeout: float = 5.0,
         sensor_reliability: str = "reliable",
+        heartbeat_lease: float = HEARTBEAT_LEASE,
         log: Any = None,
     ) -> None:
         from sensor_msgs.msg import JointState
@@ -229,6 +230,7 @@ class CartPoleOverRos(_OverRos):
             step_timeout=step_timeout,
             heartbeats=(["sim_node"] if reset_sim else []) + ["bridge_node"],
             sensor_reliability=sensor_reliability,
+            heartbeat_lease=heartbeat_lease,
         )
         super().__init__(link, run_dir, record=record, mode=mode, log=log)
         self.task = task
@@ -424,6 +426,7 @@ class BasketballOverRos(_OverRos):
         reset_sim: bool = True,
         step_timeout: float = 10.0,
         sensor_reliability: str = "reliable",
+        heartbeat_lease: float = HEARTBEAT_LEASE,
         log: Any = None,
     ) -> None:
         from geometry_msgs.msg import PointStamped
@@ -450,6 +453,7 @@ class BasketballOverRos(_OverRos):
             step_timeout=step_timeout,
             heartbeats=(["sim_node"] if reset_sim else []) + ["tracker_node"],
             sensor_reliability=sensor_reliability,
+            heartbeat_lease=heartbeat_lease,
         )
         super().__init__(link, run_dir, record=record, mode=mode, log=log)
         self.task = task

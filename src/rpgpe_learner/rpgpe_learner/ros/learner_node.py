@@ -10,6 +10,7 @@ The node exits with code 0 when the requested iterations are done. Parameters (o
     ros.mode             lockstep (simulation) | realtime (hardware drivers)
     ros.reset_sim        call sim/reset before each trial (false: no simulator)
     ros.step_timeout     s without an awaited message before a trial is invalid (watchdog)
+    ros.heartbeat_lease  s without a node's heartbeat before it is reported hung (>= 1)
 
 Progress lines are logged as ``progress: <line>`` (``ros.transport`` shows them).
 """
@@ -56,6 +57,7 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("ros.reset_sim", True),
     ("ros.step_timeout", 5.0),
     ("ros.sensor_reliability", "reliable"),
+    ("ros.heartbeat_lease", 1.0),
 )
 #: declared ranges (inclusive) of the learner's scalar keys: ros2 param describe shows them
 #: and a value outside is refused at start-up (one line, exit 2); the task's own keys are
@@ -64,6 +66,9 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "iterations": (1, 1_000_000),
     "seed": (0, 2**63 - 1),  # numpy's default_rng takes any non-negative integer
     "ros.step_timeout": (0.01, 3600.0),
+    # at least the nodes' offered lease (rpgpe_common.node.HEARTBEAT_LEASE): a shorter one
+    # would match no heartbeat, and then no hung node would be seen
+    "ros.heartbeat_lease": (1.0, 3600.0),
 }
 #: descriptions of the parameters (ros2 param describe); all are read once at start-up
 DESCRIPTIONS = {
@@ -78,6 +83,9 @@ DESCRIPTIONS = {
     "ros.mode": "lockstep (simulation) | realtime (hardware drivers)",
     "ros.reset_sim": "call sim/reset before each trial (false: no simulator)",
     "ros.step_timeout": "s without an awaited message before a trial is retried (watchdog)",
+    "ros.heartbeat_lease": "s without a heartbeat of sim_node, bridge_node or tracker_node "
+    "before the node is reported hung and the run stops (their liveliness lease; >= the 1 s "
+    "they offer)",
     "ros.sensor_reliability": "how the sensor streams (psmove/imu, the stereo images and "
     "camera_info) are subscribed to for recording: reliable (simulation: no message may be "
     "lost) | best_effort (a sensor driver's sensor-data QoS; matches reliable ones too)",
@@ -152,6 +160,7 @@ class LearnerNode(Node):
             reset_sim=bool(self.params["ros.reset_sim"]),
             step_timeout=float(self.params["ros.step_timeout"]),
             sensor_reliability=str(self.params["ros.sensor_reliability"]),
+            heartbeat_lease=float(self.params["ros.heartbeat_lease"]),
             log=self.get_logger().warning,
         )
         backend: CartPoleOverRos | BasketballOverRos

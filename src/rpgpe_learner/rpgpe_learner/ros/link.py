@@ -54,7 +54,10 @@ EXIT_INCOMPLETE = 7
 #: (``runtime.resume.ResumeError``: what was expected and what was found)
 EXIT_RESUME = 8
 #: s: liveliness lease of the nodes' ``~/heartbeat`` (sim_node, bridge_node, tracker_node
-#: publish every quarter of it from their own executor; docs/ros_protocol.md)
+#: offer it and publish every quarter of it from their own executor; docs/ros_protocol.md):
+#: the learner's default. Fast DDS reports a node not alive after the lease the learner
+#: *requests* (learner_node's ``ros.heartbeat_lease``, at least the offered one, or the
+#: two do not match and nothing is watched), measured: offered 1 s, requested 3 s -> 2.9 s
 HEARTBEAT_LEASE = 1.0
 #: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
 ESTOP_STATE_TOPIC = "/sim/estopped"
@@ -154,6 +157,8 @@ def check_message(topic: str, msg: Any) -> str | None:
     return None
 
 
+#: the states a reset publishes stamped 0 (a second one in a trial: a reset from outside)
+RESET_STATE_TOPICS = frozenset({"/joint_states", "/cartpole/joint_states"})
 #: the sensor streams a hardware driver may publish best effort (``ros.sensor_reliability``)
 SENSOR_TOPICS = frozenset(
     {
@@ -189,10 +194,11 @@ class RosLink:
         service_timeout: float = 10.0,
         heartbeats: Sequence[str] = (),
         sensor_reliability: str = "reliable",
+        heartbeat_lease: float = HEARTBEAT_LEASE,
     ) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
-        from rpgpe_common.node import sensor_qos
+        from rpgpe_common.node import sensor_qos, subscribe_with_info
         from std_msgs.msg import Bool, Float64MultiArray, UInt32
         from std_srvs.srv import Trigger
 
@@ -213,6 +219,13 @@ class RosLink:
         #: messages refused by :func:`check_message` in this trial (topic, why), and in all
         self.rejected: list[tuple[str, str]] = []
         self.rejected_total = 0
+        #: per topic, the stamps accepted in this trial (a second message with one is refused)
+        self.stamps: dict[str, set[int]] = {}
+        #: per topic, the publication sequence number of the last message accepted: one
+        #: publisher numbers its messages 1, 2, 3, ... for as long as it lives, so a number
+        #: not above the last is another publisher's (issue 23, item 1: a foreign publisher
+        #: that lives 20 ms is over before the graph shows it)
+        self.sequence: dict[str, int] = {}
         qos = QoSProfile(depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE)
         sensor = sensor_qos(qos_depth, sensor_reliability, "ros.sensor_reliability")
         self.subscriptions: dict[str, Any] = {}
@@ -237,7 +250,8 @@ class RosLink:
             if topic == TRIAL_TOPIC or topic in STATIC_TOPICS:
                 continue
             cls = decode.get(topic) or message_class(record[topic])
-            self.subscriptions[topic] = node.create_subscription(
+            self.subscriptions[topic] = subscribe_with_info(
+                node,
                 cls,
                 topic,
                 self._on_raw(topic, cls if topic in decode else None),
@@ -271,8 +285,11 @@ class RosLink:
         hb_qos = QoSProfile(
             depth=1,
             liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
-            liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE),
+            liveliness_lease_duration=Duration(seconds=heartbeat_lease),
         )
+        #: s: a watched node is reported hung once it has not asserted its liveliness for
+        #: this long (``ros.heartbeat_lease``)
+        self.heartbeat_lease = float(heartbeat_lease)
         #: nodes whose heartbeat lease expired (and has not come back), name -> when
         self.hung: dict[str, float] = {}
         for name in heartbeats:
@@ -308,9 +325,9 @@ class RosLink:
         if self.hung:
             names = ", ".join(sorted(self.hung))
             raise NodeHung(
-                f"{names}: no heartbeat within its {HEARTBEAT_LEASE:g} s liveliness lease "
-                "(its callbacks hang, or it is stopped); the run stops after its last "
-                "completed trial"
+                f"{names}: no heartbeat within its {self.heartbeat_lease:g} s liveliness lease "
+                "(its callbacks hang, or it is stopped; learner_node's ros.heartbeat_lease "
+                "sets it); the run stops after its last completed trial"
             )
 
     def check_estop(self) -> None:
@@ -356,9 +373,16 @@ class RosLink:
         for topic in dict.fromkeys(topics):
             infos = self.node.get_publishers_info_by_topic(topic)
             if len(infos) > 1:
+                count = len(infos)
                 infos = self._named(topic, infos)
-                names = ", ".join(sorted(_node_label(i) for i in infos))
-                found.append(f"{topic} has {len(infos)} publishers ({names})")
+                names = ", ".join(sorted(_node_label(i) for i in infos)) or "none"
+                if len(infos) < count:  # one left while its name was awaited
+                    found.append(
+                        f"{topic} had {count} publishers, of which {count - len(infos)} left "
+                        f"before discovery named it (now: {names})"
+                    )
+                else:
+                    found.append(f"{topic} has {len(infos)} publishers ({names})")
         if found:
             raise ForeignPublishers(
                 "expected one publisher per topic of the run (its own nodes), got "
@@ -379,22 +403,66 @@ class RosLink:
             infos = self.node.get_publishers_info_by_topic(topic)
         return infos
 
-    def _on_raw(self, topic: str, cls: Any) -> Callable[[bytes], None]:
+    def _check_sender(self, topic: str, info: dict[str, Any]) -> str | None:
+        """None if the message comes from the publisher whose messages this topic has
+        carried so far, else why not (:attr:`sequence`). Where the middleware does not
+        number messages (``publication_sequence_number`` None), only the graph check
+        (:meth:`check_publishers`) protects the topic."""
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        if seq is None:
+            return None
+        last = self.sequence.get(topic)
+        if last is not None and seq <= last:
+            return (
+                f"from a second publisher: its publication sequence number {seq} is not "
+                f"after {last}, the last of the publisher this topic has carried; publishers "
+                f"now: {self._publisher_names(topic)}"
+            )
+        self.sequence[topic] = int(seq)
+        return None
+
+    def _publisher_names(self, topic: str) -> str:
+        """The publishers of ``topic`` in the graph now, for a refusal's message."""
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
+        except Exception:  # the graph is only for the message: never fail on it
+            return "unknown"
+        names = sorted(_node_label(i) for i in infos)
+        return ", ".join(names) if names else "none"
+
+    def _on_raw(self, topic: str, cls: Any) -> Callable[[bytes, dict[str, Any]], None]:
         recorded = topic in self.topics
         box = self.inbox.get(topic)
         handler_key = topic
+
+        seen = self.stamps.setdefault(topic, set())
 
         def reject(why: str) -> None:
             self.rejected.append((topic, why))
             self.rejected_total += 1
 
-        def on_message(data: bytes) -> None:
+        def on_message(data: bytes, info: dict[str, Any]) -> None:
             self.received += 1
+            why = self._check_sender(topic, info)
+            if why is not None:
+                return reject(why)
             if len(data) < MIN_STAMPED_CDR:
                 return reject(f"expected a CDR message with a stamp, got {len(data)} bytes")
             t_ns = cdr_stamp_ns(data)
             if not self.accept_stale and t_ns != 0:
                 return  # a straggler of the previous trial
+            if t_ns in seen:
+                if t_ns == 0 and topic in RESET_STATE_TOPICS:
+                    return reject(
+                        "a second reset state (stamped 0) in this trial: the robot or the "
+                        "cart-pole was reset during the trial, not by this learner (a sim/reset "
+                        "or cartpole/reset call from outside the run)"
+                    )
+                return reject(
+                    f"a second message stamped {t_ns / NS:.6f} s in this trial (expected one "
+                    "per stamp: a copy from another publisher, or a replayed message)"
+                )
+            seen.add(t_ns)
             msg = None
             if cls is not None:
                 try:
@@ -503,6 +571,8 @@ class RosLink:
     def reset(self, services: list[str]) -> None:
         """Call the reset services in order; stragglers of the last trial are ignored."""
         self.rejected = []  # a new trial: what was refused in the last one stays counted
+        for stamps in self.stamps.values():
+            stamps.clear()
         self.accept_stale = False
         try:
             for s in services:
