@@ -27,6 +27,7 @@ from rpgpe_learner.experiments import (
     fig5,
     learned_model,
     model_choice,
+    model_more_starts,
     model_starts,
     more_seeds,
     stay,
@@ -57,6 +58,7 @@ REGISTRY: dict[str, Experiment] = {
         learned_model.EXPERIMENT,
         model_choice.EXPERIMENT,
         model_starts.EXPERIMENT,
+        model_more_starts.EXPERIMENT,
     )
 }
 EXPERIMENTS = tuple(REGISTRY)
