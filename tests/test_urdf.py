@@ -29,9 +29,12 @@ def _rpy(r: float, p: float, y: float) -> np.ndarray:
 
 
 def _fk(root: ET.Element, q: dict[str, float]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """World pose (position, rotation) of every link."""
-    pose = {"base_link": (np.zeros(3), np.eye(3))}
+    """World pose (position, rotation) of every link (the root, ``world``, at the origin)."""
     joints = root.findall("joint")
+    children = {j.find("child").get("link") for j in joints}
+    roots = [lk.get("name") for lk in root.findall("link") if lk.get("name") not in children]
+    assert roots == ["world"], roots
+    pose = {"world": (np.zeros(3), np.eye(3))}
     while len(pose) < len(root.findall("link")):
         for j in joints:
             parent, child = j.find("parent").get("link"), j.find("child").get("link")
@@ -82,6 +85,42 @@ def test_urdf_forward_kinematics_matches_mujoco(scene: str) -> None:
             anchor = model.jnt_pos[model.body_jntadr[body] + model.body_jntnum[body] - 1]
             assert np.allclose(p - R @ anchor, data.xpos[body], atol=1e-9), (seed, name)
             assert np.allclose(R, data.xmat[body].reshape(3, 3), atol=1e-9), (seed, name)
+
+
+@pytest.mark.parametrize("scene", ["cartpole", "basketball"])
+def test_the_frames_of_the_messages_are_links_where_mujoco_puts_them(scene: str) -> None:
+    """Issue 22, item 5: messages are stamped in world, psmove and stereo_left_optical,
+    none of which was in the URDF, so robot_state_publisher gave TF none of them and RViz
+    or Foxglove could not place the camera, the PS Move or the ball. They are links now:
+    psmove at the gyro's site (the frame MuJoCo measures the angular velocity in), the
+    optical frame at the camera in ROS's convention (the tracker's own calibration)."""
+    from robot_sim_bridge.cameras import from_mujoco
+    from robot_sim_bridge.robot_model import GYRO_SENSOR
+
+    model = sim.load_model(sim.model_path(scene))
+    root = ET.fromstring(urdf_from_model(model))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(9200)
+    q = {}
+    for name in sim.JOINT_NAMES:
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        q[name] = float(rng.uniform(*model.jnt_range[jid]))
+        data.qpos[model.jnt_qposadr[jid]] = q[name]
+    mujoco.mj_forward(model, data)
+    pose = _fk(root, q)
+    assert np.allclose(pose["base_link"][0], 0.0) and np.allclose(pose["base_link"][1], np.eye(3))
+    site = model.sensor_objid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, GYRO_SENSOR)]
+    p, R = pose["psmove"]
+    assert np.allclose(p, data.site_xpos[site], atol=1e-9)
+    assert np.allclose(R, data.site_xmat[site].reshape(3, 3), atol=1e-9)
+    cams = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in range(model.ncam)]
+    assert ("stereo_left" in cams) == (scene == "basketball")
+    for cam in cams:
+        want = from_mujoco(model, data, cam, 64, 48)
+        p, R = pose[f"{cam}_optical"]
+        # (to the URDF's 9 significant digits: its rpy of a right angle is off by 3e-9)
+        assert np.allclose(p, want.p_world_cam, atol=1e-8), cam
+        assert np.allclose(R, want.R_world_cam, atol=1e-8), cam
 
 
 def test_rpy_of_random_rotations_reproduces_them() -> None:

@@ -14,7 +14,12 @@ What is converted (``tests/test_sim.py`` checks the forward kinematics against M
   (``ros.max_velocity``, default ``robot_model.MAX_VELOCITY``); the root
   link ``base_link`` is MuJoCo's world frame;
 * geoms become ``visual`` elements (sphere, box, cylinder; a capsule as a cylinder with a
-  sphere at each end) in their MJCF colours; planes (the floor) are left out.
+  sphere at each end) in their MJCF colours; planes (the floor) are left out;
+* the frames the messages are stamped in are links too, so that robot_state_publisher
+  gives TF every one of them: ``world`` (the root; ``base_link`` on it, both MuJoCo's world
+  frame), ``psmove`` (the PS Move gyro's site on the left hand: ``psmove/imu``) and
+  ``<camera>_optical`` for each camera (``stereo_left_optical``: the images and
+  camera_info; the ROS optical convention, z forward, y down).
 """
 
 from __future__ import annotations
@@ -99,7 +104,14 @@ def urdf_from_model(
 
     vmax = MAX_VELOCITY if velocity_limit is None else float(velocity_limit)
     robot = ET.Element("robot", name=name)
+    # the root: the frame the world-frame messages are stamped in (the camera's pose, the
+    # ball), MuJoCo's world frame, which base_link is too
+    ET.SubElement(robot, "link", name="world")
     ET.SubElement(robot, "link", name="base_link")
+    root = ET.SubElement(robot, "joint", name="world_to_base_link", type="fixed")
+    _origin(root, np.zeros(3))
+    ET.SubElement(root, "parent", link="world")
+    ET.SubElement(root, "child", link="base_link")
     link_of = {0: "base_link"}  # MuJoCo body -> the URDF link carrying its frame
     anchor_of = {0: np.zeros(3)}  # the link frame's origin in the body frame
     torque = {}
@@ -150,8 +162,53 @@ def urdf_from_model(
         link = robot.find(f"link[@name='{bname}']")
         assert link is not None
         _visuals(model, link, body, prev_anchor)
+    _sensor_frames(model, robot, link_of, anchor_of)
     ET.indent(robot)
     return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
+
+
+#: MuJoCo quaternion (w x y z) of Rx(pi) = diag(1, -1, -1): a MuJoCo camera frame (looking
+#: along -z, y up) to the ROS optical frame (z forward, x right, y down)
+_MJ_TO_OPTICAL_QUAT = np.array([0.0, 1.0, 0.0, 0.0])
+
+
+def _fixed_link(
+    robot: ET.Element, name: str, parent: str, xyz: np.ndarray, quat: np.ndarray
+) -> None:
+    ET.SubElement(robot, "link", name=name)
+    joint = ET.SubElement(robot, "joint", name=f"{name}_fixed", type="fixed")
+    _origin(joint, xyz, quat)
+    ET.SubElement(joint, "parent", link=parent)
+    ET.SubElement(joint, "child", link=name)
+
+
+def _sensor_frames(
+    model: mujoco.MjModel,
+    robot: ET.Element,
+    link_of: dict[int, str],
+    anchor_of: dict[int, np.ndarray],
+) -> None:
+    """The frames the sensor messages are stamped in, as fixed links (issue 22, item 5), so
+    that robot_state_publisher gives them to TF: ``psmove`` (the PS Move gyro's site, the
+    ``psmove/imu`` frame) on the hand and ``<camera>_optical`` (``stereo_left_optical``:
+    the images, camera_info) on whatever body carries each camera."""
+    from robot_sim_bridge.robot_model import GYRO_SENSOR
+
+    gyro = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, GYRO_SENSOR)
+    if gyro >= 0 and model.sensor_objtype[gyro] == mujoco.mjtObj.mjOBJ_SITE:
+        site = int(model.sensor_objid[gyro])
+        body = int(model.site_bodyid[site])
+        if body in link_of:
+            pos = model.site_pos[site] - anchor_of[body]
+            _fixed_link(robot, "psmove", link_of[body], pos, model.site_quat[site])
+    for cam in range(model.ncam):
+        body = int(model.cam_bodyid[cam])
+        if body not in link_of:
+            continue
+        quat = np.zeros(4)
+        mujoco.mju_mulQuat(quat, model.cam_quat[cam], _MJ_TO_OPTICAL_QUAT)
+        name = f"{_name(model, mujoco.mjtObj.mjOBJ_CAMERA, cam)}_optical"
+        _fixed_link(robot, name, link_of[body], model.cam_pos[cam] - anchor_of[body], quat)
 
 
 def _rotate(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
