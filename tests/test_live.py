@@ -84,7 +84,7 @@ def test_a_foxglove_client_sees_progress_curve_robot_and_the_best_episode(
     run = _run(tmp_path)
     summary = json.loads((run / "summary.json").read_text())
     rows = summary["iterations"]
-    view = live.LiveView(run, port=0, rate=1.0, republish_s=0.2)
+    view = live.LiveView(run, port=0, rate=1.0, republish_s=0.2, loop=False)
     stop = threading.Event()
     server = threading.Thread(target=view.serve, kwargs={"should_stop": stop.is_set})
     url = f"ws://127.0.0.1:{view.port}"
@@ -133,6 +133,48 @@ def test_a_foxglove_client_sees_progress_curve_robot_and_the_best_episode(
     assert len(seen) >= 0.8 * len(recorded)  # all but those before the client subscribed
     assert seen == recorded[len(recorded) - len(seen) :]
     assert "/joint_states" in client.got and "/psmove/imu" in client.got
+
+
+@pytest.mark.parametrize("loop", [True, False])
+def test_a_viewer_who_connects_late_still_sees_the_robot_move(tmp_path: Path, loop: bool) -> None:
+    """Issue 22, item 8: a client connecting 10 s after the start got no robot message at
+    all (each iteration's best episode was replayed once). With the loop (the default) the
+    latest episode is replayed again until the next iteration's, so a late client gets the
+    robot's messages, the recorded ones in their order; without it (--no-loop) nothing."""
+    run = _run(tmp_path)
+    rows = json.loads((run / "summary.json").read_text())["iterations"]
+    best = int(np.argmax(rows[-1]["returns"]))
+    with open(next(store.episode_path(run, 1, best).glob("*.mcap")), "rb") as f:
+        recorded = [
+            bytes(m.data)
+            for _, ch, m in make_reader(f).iter_messages(log_time_order=True)
+            if ch.topic == "/cartpole/joint_states"
+        ]
+    view = live.LiveView(run, port=0, rate=4.0, republish_s=0.2, loop=loop, loop_gap_s=0.2)
+    stop = threading.Event()
+    server = threading.Thread(target=view.serve, kwargs={"should_stop": stop.is_set})
+    server.start()
+    try:
+        deadline = time.monotonic() + 10
+        while view.replays < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.8)  # the episode (0.5 s at 4x) is over before the viewer comes
+        ws = connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.sdk.v1"]).__enter__()
+        client = _Client(ws)
+        client.pump(3.0)
+        ws.close()
+    finally:
+        stop.set()
+        server.join(timeout=10)
+        view.close()
+    seen = client.got.get("/cartpole/joint_states", [])
+    assert json.loads(client.got[live.CURVE_TOPIC][-1])["iteration"] == [0, 1]  # the history
+    if not loop:
+        assert seen == [] and view.replays == 1
+        return
+    assert view.replays >= 2 and len(seen) > 0.5 * len(recorded)  # a loaded machine: slower
+    start = recorded.index(seen[0])  # where the client came in, then the loop's order
+    assert seen == [recorded[(start + i) % len(recorded)] for i in range(len(seen))]
 
 
 def test_layouts_are_the_generated_ones_and_name_only_topics_the_system_has() -> None:

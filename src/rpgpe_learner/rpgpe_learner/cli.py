@@ -362,6 +362,12 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument(
         "--until-done", action="store_true", help="stop once the run has all its iterations"
     )
+    live.add_argument(
+        "--no-loop",
+        action="store_true",
+        help="replay each iteration's best episode once (default: the latest one again and "
+        "again until the next, so a late viewer sees the robot move)",
+    )
 
     plot = sub.add_parser("plot", help="plot the learning curve of a run directory")
     plot.add_argument("run_dir", type=Path)

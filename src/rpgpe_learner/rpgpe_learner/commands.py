@@ -43,7 +43,13 @@ def _run_task(run_dir: Path) -> str:
 def cmd_live(args: argparse.Namespace) -> int:
     from rpgpe_learner.views.live import LAYOUT_DIR, LiveView
 
-    view = LiveView(args.run_dir, host=args.host, port=args.port, episodes=not args.no_episodes)
+    view = LiveView(
+        args.run_dir,
+        host=args.host,
+        port=args.port,
+        episodes=not args.no_episodes,
+        loop=not args.no_loop,
+    )
     print(
         f"rpgpe live: {args.run_dir} on ws://{args.host}:{view.port} (Foxglove: open a "
         f"connection to it, import the layout {LAYOUT_DIR}/foxglove_<task>.json); Ctrl-C stops"

@@ -15,6 +15,10 @@ transport writes it (in-process or over ROS), from another process or from ``rpg
   ``/cartpole/joint_states``, ``/psmove/imu``, the stereo images, ...): the robot moves in
   the 3D panel as it moved in that trial. When the learner runs faster than real time,
   iterations whose episode could not be shown in time are skipped (their progress is not).
+  Until the next iteration's is due, the latest episode is replayed again in a loop
+  (``loop``; every ``loop_gap_s``), so a viewer who connects late, or to a finished run,
+  still sees the robot move (issue 22, item 8: one connecting 10 s late saw nothing); the
+  progress so far is in ``/rpgpe/learning_curve``.
 
 :func:`layout` builds the matching Foxglove layout (``foxglove.layouts``); the files
 ``config/foxglove_<task>.json`` are written by :func:`write_layouts` and imported in
@@ -114,6 +118,8 @@ class LiveView:
         episodes: bool = True,
         rate: float = 1.0,
         republish_s: float = 1.0,
+        loop: bool = True,
+        loop_gap_s: float = 1.0,
     ) -> None:
         import foxglove
 
@@ -123,6 +129,11 @@ class LiveView:
             raise LiveViewError(f"port: expected 0-65535 (0: any free port), got {port}")
         self.run = Path(run_dir)
         self.episodes, self.rate, self.republish_s = episodes, rate, republish_s
+        self.loop, self.loop_gap_s = loop, loop_gap_s
+        self._latest: Path | None = None  # the episode replayed last, and when it ended
+        self._latest_end = -math.inf
+        #: episodes replayed so far (a loop's replays included)
+        self.replays = 0
         self._fg = foxglove
         self._ctx = foxglove.Context()
         self._progress = foxglove.Channel(
@@ -186,18 +197,26 @@ class LiveView:
         if new:
             self._last_republish = -math.inf  # the curve changed: send it now
         self._republish(time.monotonic())
-        if self.episodes and rows:
-            self._replay_latest(rows)
+        if self.episodes and rows and not self._replay_latest(rows):
+            self._replay_again()
         return len(new)
 
-    def _replay_latest(self, rows: list[dict[str, Any]]) -> None:
-        """Replay the best trial of the latest iteration whose bag is complete."""
+    def _replay_again(self) -> None:
+        """The loop: the latest episode again, once ``loop_gap_s`` has passed since it ended."""
+        if not self.loop or self._latest is None:
+            return
+        if time.monotonic() - self._latest_end >= self.loop_gap_s:
+            self._play(self._latest)
+
+    def _replay_latest(self, rows: list[dict[str, Any]]) -> bool:
+        """Replay the best trial of the latest iteration whose bag is complete, if it was not
+        shown yet; whether one was."""
         from rpgpe_learner.experience import store
 
         for row in reversed(rows[-3:]):  # the newest few: older ones are history
             it = int(row["iteration"])
             if it in self._shown:
-                return
+                return False
             returns = row.get("returns") or []
             scored = [(r, j) for j, r in enumerate(returns) if r is not None]
             if not scored:
@@ -207,8 +226,14 @@ class LiveView:
             files = sorted(bag.glob("*.mcap")) if bag.is_dir() else []
             if files:
                 self._shown.add(it)
-                self.replay(files[0])
-                return
+                self._play(files[0])
+                return True
+        return False
+
+    def _play(self, mcap_file: Path) -> None:
+        self.replay(mcap_file)
+        self._latest, self._latest_end = mcap_file, time.monotonic()
+        self.replays += 1
 
     def replay(self, mcap_file: Path) -> int:
         """Publish every message of one episode file on its own topic (CDR as recorded),
