@@ -774,6 +774,87 @@ def _trajectory_timing(b: Bringup, L: Learner) -> None:
     b.check_alive()
 
 
+def test_a_future_start_is_waited_for_holding_and_one_point_keeps_its_time(
+    tmp_path: Path,
+) -> None:
+    """Issue 22, item 4, as joint_trajectory_controller does, in lockstep: a trajectory
+    whose header stamp is in the future starts then, the arm held at rest meanwhile (the
+    first segment's velocity was commanded while it waited, and the arm drifted); a
+    one-point trajectory with a time_from_start > 0 is reached at that time (lockstep took
+    it for a set-point, and dropped it for its stamp)."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"ros.qos_depth": 2000})
+        b.wait_ready(timeout=40)
+        L = Learner(dom)
+        try:
+            js: dict[int, JointState] = {}
+            L.node.create_subscription(
+                JointState,
+                "/joint_states",
+                lambda m: js.update({ns(m.header.stamp): m}),
+                QoSProfile(depth=2000),
+            )
+            for _ in range(10):  # matched before the burst: reset until it sees t = 0
+                assert L.call("/sim/reset").success
+                if L.spin_until(lambda: 0 in js, 1.0):
+                    break
+
+            def q_at(t_s: float) -> np.ndarray:
+                m = js[round(t_s / 0.002) * DT_NS]
+                return np.array([m.position[m.name.index(n)] for n in ARM])
+
+            home = q_at(0.0)
+            a = home.copy()
+            a[1] += 0.2  # l_shoulder_pitch
+            msg = JointTrajectory(joint_names=ARM)
+            msg.header.stamp.nanosec = 100_000_000  # starts at t = 0.1 s (now: 0)
+            pt = JointTrajectoryPoint(positions=a.tolist())
+            pt.time_from_start.nanosec = 200_000_000  # one point, reached 0.2 s later
+            msg.points.append(pt)
+            L.cmd.publish(msg)
+            end = 151 * DT_NS  # the 0.3 s of the plan, then one step holding its point
+            assert L.spin_until(lambda: end in js, 20.0), L.dropped
+            assert np.allclose(q_at(0.1), home, atol=0.005)  # held while it waited
+            assert abs(q_at(0.2)[1] - (home[1] + a[1]) / 2) < 0.03  # half way at half time
+            assert np.allclose(q_at(0.3), a, atol=0.03)
+            assert L.dropped.get("/sim/dropped", 0) == 0
+            b.check_alive()
+        finally:
+            L.close()
+
+
+def test_in_real_time_a_trajectory_stamped_in_the_future_waits_for_its_stamp(
+    tmp_path: Path,
+) -> None:
+    """Issue 22, item 4: in real time a header stamp in the future was ignored (the arm moved
+    at once). It is the start, against sim_node's clock (the wall clock here), the arm held
+    at rest until then."""
+    with realtime_sim(tmp_path) as (b, L, js):
+
+        def q(k: int) -> np.ndarray:
+            m = js[min(js, key=lambda t: abs(t - k))]
+            return np.array([m.position[m.name.index(n)] for n in ARM])
+
+        home = q(max(js))
+        a = home.copy()
+        a[1] += 0.2
+        msg = JointTrajectory(joint_names=ARM)
+        start = time.time_ns() + 1_000_000_000  # due in 1 s (the node clock: wall time)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(start, 1_000_000_000)
+        pt = JointTrajectoryPoint(positions=a.tolist())
+        pt.time_from_start.nanosec = 300_000_000
+        msg.points.append(pt)
+        k0 = max(js)
+        L.cmd.publish(msg)
+        # 0.3 s of sim time after sending: the old behaviour had the arm at its point by
+        # then; now it is still home (sim time lags the wall clock under load, never leads)
+        assert L.spin_until(lambda: max(js) >= k0 + 150 * DT_NS, 20.0)
+        assert np.allclose(q(k0 + 150 * DT_NS), home, atol=0.005)
+        assert L.spin_until(lambda: np.allclose(q(max(js)), a, atol=0.03), 20.0)
+        b.check_alive()
+
+
 def test_in_real_time_a_trajectory_keeps_its_times_and_a_new_one_replaces_it(
     tmp_path: Path,
 ) -> None:

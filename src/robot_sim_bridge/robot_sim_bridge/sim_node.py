@@ -403,10 +403,11 @@ class SimNode(Node):
         if error is not None:
             self.drop(f"joint_commands: {error}; holding posture")
             return
-        # real time (joint_trajectory_controller): a new command replaces the rest of a
-        # trajectory being executed, from the posture at its reception; one point due
-        # later than now is reached at its time_from_start, like a trajectory
-        later = self.mode == "realtime" and to_ns(msg.points[0].time_from_start) > 0
+        # joint_trajectory_controller: a new command replaces the rest of a trajectory being
+        # executed, from the posture at its reception; one point due later than now
+        # (time_from_start > 0) is reached at its time_from_start, like a trajectory, in
+        # both modes (lockstep ignored it: issue 22, item 4); one due now is a set-point
+        later = to_ns(msg.points[0].time_from_start) > 0
         if len(msg.points) == 1 and not later:
             self.plan = None
             pt = msg.points[0]
@@ -425,12 +426,19 @@ class SimNode(Node):
             self.plan = msg
             self.plan_start = self.k
             self.plan_tfs = [to_ns(pt.time_from_start) for pt in msg.points]
-            # lockstep: the trajectory starts at its header stamp (sim time, now or later);
-            # real time: at reception (the sim's clock is its own step count)
-            start = to_ns(msg.header.stamp) if self.mode == "lockstep" else 0
-            self.plan_offset = max(0, start - self.k * DT_NS)
+            # it starts at its header stamp if that is later than now, as in
+            # joint_trajectory_controller (0 or a past stamp: now); lockstep: against the
+            # sim time; real time: against this node's clock (the wall clock, or /clock
+            # with use_sim_time), which a future stamp was ignored by (issue 22, item 4)
+            stamp = to_ns(msg.header.stamp)
+            if self.mode == "lockstep":
+                self.plan_offset = max(0, stamp - self.k * DT_NS)
+            else:
+                now = self.get_clock().now().nanoseconds
+                self.plan_offset = max(0, stamp - now) if stamp > 0 else 0
             idx = [self.index[n] for n in msg.joint_names]
             self.plan_q0 = self.sim.qpos()[idx]
+            self.plan_hold = self.sim.targets()[0][idx]  # the set-point until its start
             self.plan_past_end = False
             self.flight_start = 0
             if self.mode == "lockstep":
@@ -527,8 +535,12 @@ class SimNode(Node):
         pts = self.plan.points
         tau = (self.k - self.plan_start) * DT_NS - self.plan_offset
         past_end = tau > self.plan_tfs[-1]
-        if not past_end:
-            q, qd = self.sample_plan(max(0, tau))
+        if tau < 0:  # its start is still due: the set-point at reception, at rest (the first
+            # segment's velocity was commanded meanwhile, and the arm drifted; the measured
+            # posture as the set-point would sag it by the PD's steady error again)
+            self.sim.command(self.plan_hold, np.zeros(len(self.plan_hold)), self.plan.joint_names)
+        elif not past_end:
+            q, qd = self.sample_plan(tau)
             self.sim.command(q, qd, self.plan.joint_names)
         elif not self.plan_past_end:  # hold the final posture (during the flight)
             self.sim.command(pts[-1].positions, None, self.plan.joint_names)
