@@ -37,6 +37,7 @@ def test_bad_task_parameters_are_one_line_and_exit_2(
     code = cli.main(
         [
             "learn",
+            "--no-media",
             "--set",
             setting,
             "--iterations",
@@ -74,7 +75,7 @@ def test_resume_refuses_conflicting_options_and_fewer_iterations(
 ) -> None:
     run = tmp_path / "r"
     args = ["--set", "trials=2", "--set", "recursions=1", "--no-record", "--quiet"]
-    assert cli.main(["learn", "--iterations", "2", "--run-dir", str(run), *args]) == 0
+    assert cli.main(["learn", "--no-media", "--iterations", "2", "--run-dir", str(run), *args]) == 0
     capsys.readouterr()
     before = (run / "summary.json").read_text()
     for extra, what in (
@@ -82,14 +83,17 @@ def test_resume_refuses_conflicting_options_and_fewer_iterations(
         (["--task", "basketball"], "--task"),
         (["--seed", "4"], "--seed"),
     ):
-        assert cli.main(["learn", "--resume", str(run), *extra]) == 2
+        assert cli.main(["learn", "--no-media", "--resume", str(run), *extra]) == 2
         err = capsys.readouterr().err
         assert err.startswith("rpgpe: error: --resume: expected only") and what in err
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "1"]) == 2
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "1"]) == 2
     err = capsys.readouterr().err
     assert "expected at least the 2 iterations" in err and "got 1" in err
     assert (run / "summary.json").read_text() == before  # nothing completed was discarded
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "3", "--no-record"]) == 0
+    assert (
+        cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "3", "--no-record"])
+        == 0
+    )
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3
 
 
@@ -119,9 +123,9 @@ def test_a_run_that_fails_in_iteration_0_resumes(
         )
     doc = json.loads((run / "summary.json").read_text())
     assert doc["iterations"] == [] and doc["requested_iterations"] == 2
-    assert cli.main(["learn", "--run-dir", str(run), "--no-record", "--quiet"]) == 2
+    assert cli.main(["learn", "--no-media", "--run-dir", str(run), "--no-record", "--quiet"]) == 2
     assert "use --resume" in capsys.readouterr().err
-    assert cli.main(["learn", "--resume", str(run), "--no-record", "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--no-record", "--quiet"]) == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 2
 
 
@@ -131,7 +135,7 @@ def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
 ) -> None:
     run = tmp_path / "r"
     args = ["--set", "trials=2", "--set", "recursions=1", "--set", "reuse=2", "--quiet"]
-    assert cli.main(["learn", "--iterations", "2", "--run-dir", str(run), *args]) == 0
+    assert cli.main(["learn", "--no-media", "--iterations", "2", "--run-dir", str(run), *args]) == 0
     before = json.loads((run / "summary.json").read_text())["iterations"]
     episodes = run / "episodes"
     (episodes / ".iter0002_trial00.partial-1-ab" / "iter0002_trial00").mkdir(parents=True)
@@ -146,7 +150,7 @@ def test_resume_moves_broken_and_partial_bags_aside_and_reruns_their_trials(
     else:
         (bag.parent / "metadata.yaml").unlink()
     capsys.readouterr()
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "3"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "3"]) == 0
     out = capsys.readouterr().out
     assert "moved iter0001_trial01 to quarantine/iter0001_trial01" in out
     assert "quarantine/.iter0002_trial00.partial-1-ab" in out
@@ -233,7 +237,7 @@ def test_a_failed_bag_write_stops_the_run_and_resume_completes_it(
         )
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) <= 3
     monkeypatch.setattr(episodes, "record_batch", real)
-    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
     got = json.loads((run / "summary.json").read_text())["iterations"]
     assert [r["returns"] for r in got] == [r["returns"] for r in ref["iterations"]]
 
@@ -262,7 +266,7 @@ def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
     monkeypatch.setattr(store.shutil, "disk_usage", filling)
     run = tmp_path / "r"
     args = ["--set", "trials=2", "--set", "recursions=1", "--set", "duration=0.2", "--quiet"]
-    code = cli.main(["learn", "--iterations", "4", "--run-dir", str(run), *args])
+    code = cli.main(["learn", "--no-media", "--iterations", "4", "--run-dir", str(run), *args])
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1, err
     assert "MiB free, expected at least" in err and "--resume" in err
@@ -271,7 +275,7 @@ def test_a_nearly_full_disk_stops_before_writing_and_resume_completes(
     assert len(store.list_episodes(run)) == 4
     assert not [p for p in (run / "episodes").iterdir() if p.name.startswith(".")]
     monkeypatch.setattr(store.shutil, "disk_usage", real)
-    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
     ref = loop.learn(
         task_name="cartpole",
         method="riwpgpe",
@@ -307,7 +311,7 @@ def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_complete
         resource.setrlimit(resource.RLIMIT_FSIZE, (128 * 1024, 128 * 1024))
 
     p = subprocess.run(
-        [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--iterations", "2",
+        [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--no-media", "--iterations", "2",
          "--run-dir", str(run), "--quiet", *sets],
         preexec_fn=limit, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
@@ -315,7 +319,7 @@ def test_a_real_file_size_limit_stops_the_run_in_iteration_0_and_resume_complete
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "bag: [Errno 27] File too large" in lines[0], lines
     assert store.list_episodes(run) == []  # no torn bag left as an episode
-    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
     ref = tmp_path / "ref"
     loop.learn(
         task_name="cartpole", method="riwpgpe", iterations=2, seed=0, run_dir=ref,
@@ -352,7 +356,9 @@ def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
         monkeypatch.setattr(store, "check_free_space", lambda *a, **k: 0)
         run = mnt / "r"
         sets = ["--set", "trials=2", "--set", "duration=0.5", "--set", "recursions=1"]
-        code = cli.main(["learn", "--iterations", "4", "--run-dir", str(run), "--quiet", *sets])
+        code = cli.main(
+            ["learn", "--no-media", "--iterations", "4", "--run-dir", str(run), "--quiet", *sets]
+        )
         err = capsys.readouterr().err
         assert code == 1 and err.count("\n") == 1, err
         assert "No space left on device" in err, err
@@ -363,7 +369,7 @@ def test_a_full_filesystem_at_write_time_stops_the_run_and_resume_completes(
         assert len(done) < 4
         remount = ["mount", "-o", "remount,size=64m", str(mnt)]
         subprocess.run(remount, check=True, capture_output=True)
-        assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+        assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
         got = json.loads((run / "summary.json").read_text())["iterations"]
         assert len(store.list_episodes(run)) == 8
     finally:
@@ -399,11 +405,11 @@ def test_a_full_disk_while_the_summary_is_written_is_one_line_and_resumes(
     monkeypatch.setattr(loop, "write_json", full)
     run = tmp_path / "r"
     sets = ["--set", "trials=2", "--set", "duration=0.2", "--set", "recursions=1", "--quiet"]
-    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
+    assert cli.main(["learn", "--no-media", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "No space left on device" in err and "--resume" in err
     monkeypatch.setattr(loop, "write_json", real)
-    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
     assert len(json.loads((run / "summary.json").read_text())["iterations"]) == 3
 
 
@@ -415,7 +421,7 @@ def test_progress_reaches_a_pipe_line_by_line(tmp_path: Path) -> None:
     import time
 
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
-    cmd = [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--iterations", "8",
+    cmd = [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--no-media", "--iterations", "8",
            "--run-dir", str(tmp_path / "r"), "--no-record", "--set", "trials=4",
            "--set", "recursions=2"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
@@ -453,7 +459,9 @@ def test_a_rejected_set_starts_nothing_and_writes_nothing(
     (issue 24, item 4)."""
     run = tmp_path / "r"
     for bad in ("foo=1", "recursions=abc"):
-        code = cli.main(["learn", "--transport", transport, "--run-dir", str(run), "--set", bad])
+        code = cli.main(
+            ["learn", "--no-media", "--transport", transport, "--run-dir", str(run), "--set", bad]
+        )
         out, err = capsys.readouterr()
         assert code == 2 and err.count("\n") == 1 and "cartpole task parameters" in err, err
         assert out == ""
@@ -481,7 +489,7 @@ def test_out_of_range_numbers_are_refused_before_anything_starts(
     2**64 used to reach learner_node, which died after seconds (issue 23, item 6)."""
     run = tmp_path / "r"
     with pytest.raises(SystemExit) as done:
-        cli.main(["learn", "--transport", transport, "--run-dir", str(run), *args])
+        cli.main(["learn", "--no-media", "--transport", transport, "--run-dir", str(run), *args])
     assert done.value.code == 2
     out, err = capsys.readouterr()
     assert message in err.splitlines()[-1], err
@@ -492,8 +500,9 @@ def test_the_largest_seed_is_a_run(tmp_path: Path) -> None:
     """2**63 - 1, the bound, runs (in-process, one iteration of a short trial)."""
     run = tmp_path / "r"
     code = cli.main(
-        ["learn", "--seed", str(2**63 - 1), "--iterations", "1", "--run-dir", str(run),
-         "--no-record", "--quiet", "--set", "duration=0.1", "--set", "success_window=0.05"]
+        ["learn", "--no-media", "--seed", str(2**63 - 1), "--iterations", "1", "--run-dir",
+         str(run), "--no-record", "--quiet", "--set", "duration=0.1", "--set",
+         "success_window=0.05"]
     )  # fmt: skip
     assert code == 0
     assert json.loads((run / "summary.json").read_text())["seed"] == 2**63 - 1
@@ -510,7 +519,7 @@ def test_run_directories_that_are_files_or_missing_are_one_line(
         (["--run-dir", str(afile)], f"--run-dir: expected a directory, got the file '{afile}'"),
     ]:
         with pytest.raises(SystemExit) as done:
-            cli.main(["learn", *args])
+            cli.main(["learn", "--no-media", *args])
         assert done.value.code == 2
         err = capsys.readouterr().err
         assert message in err.splitlines()[-1], err
@@ -533,7 +542,7 @@ def test_a_cut_or_foreign_summary_is_one_line_naming_the_file(
     run = tmp_path / "r"
     run.mkdir()
     (run / "summary.json").write_text(summary)
-    code = cli.main(["learn", "--resume", str(run)])
+    code = cli.main(["learn", "--no-media", "--resume", str(run)])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1, err
     assert err.startswith(f"rpgpe: error: {run / 'summary.json'}: ") and message in err
@@ -597,7 +606,7 @@ def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     bag = run / "episodes" / name / f"{name}.mcap"
     bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
     capsys.readouterr()
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "4"]) == 0
     out = capsys.readouterr().out
     assert f"moved {name} to quarantine/{name}" in out, out
     assert (
@@ -611,7 +620,7 @@ def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     if method == "model":  # the rest does not depend on the method
         return
     # a second resume finds every bag whole: nothing runs again
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "4"]) == 0
     assert "ran again" not in capsys.readouterr().out
     # a run whose recorded return the re-run does not give: refused, nothing lost
     doc = json.loads((run / "summary.json").read_text())
@@ -619,7 +628,7 @@ def test_a_damaged_bag_before_the_last_iteration_runs_again_and_the_run_goes_on(
     (run / "summary.json").write_text(json.dumps(doc))
     bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
     kept = sorted(p.name for p in (run / "episodes").iterdir())
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "5"]) == 2
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "does not reproduce the run" in err, err
     assert json.loads((run / "summary.json").read_text()) == doc
@@ -641,7 +650,7 @@ def test_a_cut_summary_is_rebuilt_from_run_json_and_the_bags(
     path = run / "summary.json"
     path.write_bytes(path.read_bytes()[:100])
     capsys.readouterr()
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "4"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "4"]) == 0
     out = capsys.readouterr().out
     assert "summary.json not JSON" in out and "moved to quarantine/summary.json" in out, out
     after = json.loads(path.read_text())
@@ -650,11 +659,13 @@ def test_a_cut_summary_is_rebuilt_from_run_json_and_the_bags(
     assert after["final_mean_policy"]["return"] == want["final_mean_policy"]["return"]
     assert len((run / "quarantine" / "summary.json").read_bytes()) == 100
     (run / "run.json").unlink()  # a run older than run.json gets one when resumed
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "4", "--quiet"]) == 0
+    assert (
+        cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "4", "--quiet"]) == 0
+    )
     assert json.loads((run / "run.json").read_text()) == head
     (run / "run.json").unlink()
     path.write_bytes(path.read_bytes()[:100])
-    assert cli.main(["learn", "--resume", str(run), "--iterations", "5"]) == 2
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--iterations", "5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "summary.json" in err and "run.json" in err, err
 

@@ -252,14 +252,15 @@ def test_sim_node_takes_only_acks_of_published_frames(
 )
 def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> None:
     """Any sequence of ``/estop`` messages, ``sim/estop`` calls and valid commands: the
-    node is stopped exactly when the last e-stop said so; ``sim/estopped`` announces each
+    node is stopped exactly when the last e-stop said so (an ``/estop`` false releases
+    nothing: only a ``sim/estop`` false call does); ``sim/estopped`` announces each
     change once, with its value; while stopped every command is dropped and counted and
     the targets stay the held posture; once released a command is used again."""
     from std_msgs.msg import Bool
     from std_srvs.srv import SetBool, Trigger
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    sim.on_estop(Bool(data=False))
+    sim.on_estop_service(SetBool.Request(data=False), SetBool.Response())
     sim.on_reset(Trigger.Request(), Trigger.Response())
     announced = _Capture()
     real = sim.pub_estopped
@@ -274,6 +275,8 @@ def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> N
                 response = sim.on_estop_service(SetBool.Request(data=value), SetBool.Response())
                 assert response.success
             if kind != "command":
+                # /estop false releases nothing (issue 23, item 4): only a sim/estop call does
+                value = value or (stopped and kind == "topic")
                 if value != stopped:
                     expected_announcements.append(value)
                 stopped = value
@@ -294,7 +297,7 @@ def test_sim_node_follows_every_estop_sequence(sim: Any, events: list[Any]) -> N
         assert [m.data for m in announced.sent] == expected_announcements
     finally:
         sim.pub_estopped = real
-        sim.on_estop(Bool(data=False))
+        sim.on_estop_service(SetBool.Request(data=False), SetBool.Response())
 
 
 # ------------------------------------------------------------------------- bag reader

@@ -28,6 +28,12 @@ from rpgpe_learner import cli
 CONFIG = live.LAYOUT_DIR
 
 
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One short recorded run, shared by the tests that only read it."""
+    return _run(tmp_path_factory.mktemp("live"))
+
+
 def _run(tmp_path: Path) -> Path:
     run = tmp_path / "cp"
     loop.learn(
@@ -79,9 +85,9 @@ class _Client:
 
 
 def test_a_foxglove_client_sees_progress_curve_robot_and_the_best_episode(
-    tmp_path: Path,
+    learned: Path,
 ) -> None:
-    run = _run(tmp_path)
+    run = learned
     summary = json.loads((run / "summary.json").read_text())
     rows = summary["iterations"]
     view = live.LiveView(run, port=0, rate=1.0, republish_s=0.2, loop=False)
@@ -136,12 +142,12 @@ def test_a_foxglove_client_sees_progress_curve_robot_and_the_best_episode(
 
 
 @pytest.mark.parametrize("loop", [True, False])
-def test_a_viewer_who_connects_late_still_sees_the_robot_move(tmp_path: Path, loop: bool) -> None:
+def test_a_viewer_who_connects_late_still_sees_the_robot_move(learned: Path, loop: bool) -> None:
     """Issue 22, item 8: a client connecting 10 s after the start got no robot message at
     all (each iteration's best episode was replayed once). With the loop (the default) the
     latest episode is replayed again until the next iteration's, so a late client gets the
     robot's messages, the recorded ones in their order; without it (--no-loop) nothing."""
-    run = _run(tmp_path)
+    run = learned
     rows = json.loads((run / "summary.json").read_text())["iterations"]
     best = int(np.argmax(rows[-1]["returns"]))
     with open(next(store.episode_path(run, 1, best).glob("*.mcap")), "rb") as f:
@@ -231,7 +237,16 @@ def test_rpgpe_learn_live_serves_while_it_learns(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     run = tmp_path / "r"
-    argv = ["learn", "--iterations", "1", "--set", "trials=2", "--no-record", "--quiet"]
+    argv = [
+        "learn",
+        "--no-media",
+        "--iterations",
+        "1",
+        "--set",
+        "trials=2",
+        "--no-record",
+        "--quiet",
+    ]
     assert cli.main([*argv, "--run-dir", str(run), "--live", "0"]) == 0
     out = capsys.readouterr().out
     assert f"rpgpe: live view of {run} on ws://127.0.0.1:" in out

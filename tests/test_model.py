@@ -178,7 +178,7 @@ def test_resume_fits_the_model_again_from_the_bags(tmp_path: Path) -> None:
 def test_model_without_bags_or_on_the_basketball_is_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    base = ["learn", "--method", "model", "--iterations", "1", "--quiet"]
+    base = ["learn", "--no-media", "--method", "model", "--iterations", "1", "--quiet"]
     code = cli.main([*base, "--run-dir", str(tmp_path / "a"), "--no-record"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1

@@ -32,7 +32,7 @@ if not (
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
-from std_msgs.msg import UInt32  # noqa: E402
+from std_msgs.msg import Bool, UInt32  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
@@ -327,11 +327,28 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
         assert L.spin_until(lambda i=i: L.dropped.get("/sim/dropped") == i + 1)
     L.spin_until(lambda: False, 0.3)
     assert sorted(L.js) == [0]  # nothing moved
-    assert set_estop(False, domain_id=b.domain_id) < 10.0
+    # issue 23, item 4: a stray /estop false (a script's default-QoS publisher) released the
+    # e-stop with no warning; it is refused and logged, the robot stays stopped
+    stray = Node("stray_script", context=L.ctx)
+    release = stray.create_publisher(Bool, "/estop", 10)
+    log_path = tmp_path / "logs" / "sim_node.log"
+    for _ in range(50):  # 10 Hz until sim_node says it refused one
+        release.publish(Bool(data=False))
+        L.spin_until(lambda: False, 0.1)
+        if "/estop false refused" in log_path.read_text():
+            break
+    L.command(0, target)
+    assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 4)
+    assert sorted(L.js) == [0]  # still stopped
+    stray.destroy_node()
+    assert set_estop(False, domain_id=b.domain_id) < 10.0  # a sim/estop false call
     L.command(0, target)
     assert L.spin_until(lambda: DT_NS in L.js)  # commands are accepted again
-    log = (tmp_path / "logs" / "sim_node.log").read_text()
-    assert "E-STOP engaged (/estop true)" in log and "e-stop released" in log
+    log = log_path.read_text()
+    assert "/estop false refused: the e-stop stays engaged" in log
+    assert "publishers of /estop: " in log and "/stray_script" in log
+    assert "E-STOP engaged (/estop true)" in log
+    assert "e-stop released (a sim/estop false call)" in log
     assert "joint_commands: e-stop engaged; holding posture" in log
     # the same as a std_srvs/SetBool service; bridge_node honours it too (its cart-pole
     # integrates no Imu while the robot reports the e-stop engaged)
@@ -366,7 +383,6 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     # any publisher stops it (issue 22, item 1): a default-QoS (volatile) one, as a safety
     # monitor's or a person's script, and a best-effort one; the latched one is set_estop's
     from rclpy.qos import ReliabilityPolicy
-    from std_msgs.msg import Bool
 
     state: list[bool] = []
     L.node.create_subscription(
@@ -382,12 +398,13 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     ):
         pub = L.node.create_publisher(Bool, "/estop", qos)
         assert L.spin_until(lambda pub=pub: pub.get_subscription_count() >= 1, 10.0)
-        for on in (True, False):  # as a monitor does, at 10 Hz: a volatile publisher's
-            for _ in range(100):  # first message can precede the match on the far side
-                pub.publish(Bool(data=on))
-                if L.spin_until(lambda on=on: state[-1] is on, 0.1):
-                    break
-            assert state[-1] is on, (qos.reliability, on, state)
+        for _ in range(100):  # as a monitor does, at 10 Hz: a volatile publisher's first
+            pub.publish(Bool(data=True))  # message can precede the match on the far side
+            if L.spin_until(lambda: state[-1] is True, 0.1):
+                break
+        assert state[-1] is True, (qos.reliability, state)
+        assert estop(False).success  # the release: a sim/estop call (issue 23, item 4)
+        assert L.spin_until(lambda: state[-1] is False, 5.0), state
         L.node.destroy_publisher(pub)
     b.check_alive()
 

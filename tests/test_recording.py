@@ -538,7 +538,7 @@ def test_the_mean_policy_evaluation_leaves_the_batchs_log_for_its_bags(tmp_path:
     doc = json.loads((run / "summary.json").read_text())
     doc["iterations"] = []
     (run / "summary.json").write_text(json.dumps(doc))
-    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
 
     def data(d: Path) -> bytes:
         return b"".join(p.read_bytes() for p in sorted(d.glob("*.mcap")))

@@ -478,7 +478,7 @@ def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: P
     run = tmp_path / "run"
     overrides = {"trials": 4, "duration": 0.3}
     sets = [a for k, v in overrides.items() for a in ("--set", f"{k}={v}")]
-    cmd = [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--transport", "ros",
+    cmd = [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--no-media", "--transport", "ros",
            "--iterations", "3", "--seed", "18", "--run-dir", str(run), "--quiet",
            "--domain-id", str(new_domain()), *sets]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -505,7 +505,8 @@ def test_sigkill_of_rpgpe_itself_stops_its_nodes_and_the_run_resumes(tmp_path: P
     before = {(r.iteration, r.trial): r for r in reader.read_run(run)}
     assert (1, 1) in before and len(before) < 12
     out = subprocess.run(
-        [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--resume", str(run), "--quiet"],
+        [sys.executable, "-m", "rpgpe_learner.cli", "learn", "--no-media", "--resume", str(run),
+         "--quiet"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]

@@ -110,7 +110,7 @@ def test_a_trial_that_stays_invalid_stops_the_run_and_resume_completes_it(
     monkeypatch.setattr(loop, "make_backend", flaky)
     run = tmp_path / "r"
     sets = ["--set", "trials=2", "--set", "duration=0.2", "--set", "recursions=1", "--quiet"]
-    assert cli.main(["learn", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
+    assert cli.main(["learn", "--no-media", "--iterations", "3", "--run-dir", str(run), *sets]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1, err
     assert "iteration 1: trial(s) [1] still invalid after their retries" in err
@@ -119,7 +119,7 @@ def test_a_trial_that_stays_invalid_stops_the_run_and_resume_completes_it(
     assert [r["iteration"] for r in doc["iterations"]] == [0]  # iteration 1 never told
     assert len(store.list_episodes(run)) == 2  # nor recorded
     monkeypatch.setattr(loop, "make_backend", real)
-    assert cli.main(["learn", "--resume", str(run), "--quiet"]) == 0
+    assert cli.main(["learn", "--no-media", "--resume", str(run), "--quiet"]) == 0
     ref = loop.learn(
         task_name="cartpole", method="riwpgpe", iterations=3, seed=0, run_dir=tmp_path / "ref",
         overrides={"trials": 2, "duration": 0.2, "recursions": 1}, progress=None, record=False,

@@ -174,8 +174,9 @@ class SimNode(Node):
         self.cmd_spoiled = ""
         self.create_service(Trigger, "sim/reset", self.on_reset)
         # emergency stop: /estop true (from anyone: stopping is the safe direction) holds
-        # the posture and refuses every command until /estop false; the state is latched
-        # on sim/estopped, which the learner watches (docs/ros_protocol.md)
+        # the posture and refuses every command until a sim/estop false call (a message
+        # anyone may publish does not release it); the state is latched on sim/estopped,
+        # which the learner watches (docs/ros_protocol.md)
         self.estopped = False
         self.pub_estopped = self.create_publisher(Bool, "sim/estopped", latched)
         self.pub_estopped.publish(Bool(data=False))
@@ -350,18 +351,33 @@ class SimNode(Node):
         return response
 
     def on_estop(self, msg: Bool) -> None:
-        engage = bool(msg.data)
+        """``/estop``: true engages the e-stop (from anyone: stopping is the safe direction);
+        false does not release it (issue 23, item 4: a stray ``/estop false`` released it
+        with no warning): it is refused and logged with the topic's publishers, and the
+        release is the ``sim/estop`` service's (``rpgpe estop --release``), a deliberate call."""
+        if bool(msg.data):
+            self.set_estop(True, "/estop true")
+        elif self.estopped:
+            infos = self.get_publishers_info_by_topic("/estop")
+            names = ", ".join(sorted({_node_label(i) for i in infos})) or "none now"
+            self.get_logger().warning(
+                f"/estop false refused: the e-stop stays engaged; it is released only by a "
+                f"sim/estop call (rpgpe estop --release); publishers of /estop: {names}",
+                throttle_duration_sec=1.0,
+            )
+
+    def set_estop(self, engage: bool, how: str) -> None:
         if engage == self.estopped:
             return
         self.estopped = engage
         if engage:
             self.hold_posture()  # a trajectory being executed stops where it is
             self.get_logger().error(
-                "E-STOP engaged (/estop true): holding the posture, refusing every command "
-                "until /estop false"
+                f"E-STOP engaged ({how}): holding the posture, refusing every command "
+                "until a sim/estop release"
             )
         else:
-            self.get_logger().warning("e-stop released (/estop false): commands accepted again")
+            self.get_logger().warning(f"e-stop released ({how}): commands accepted again")
         self.pub_estopped.publish(Bool(data=engage))
 
     def hold_posture(self) -> None:
@@ -375,7 +391,7 @@ class SimNode(Node):
     def on_estop_service(
         self, request: SetBool.Request, response: SetBool.Response
     ) -> SetBool.Response:
-        self.on_estop(Bool(data=bool(request.data)))
+        self.set_estop(bool(request.data), f"a sim/estop {str(bool(request.data)).lower()} call")
         response.success = True
         response.message = (
             "e-stop engaged: holding the posture, refusing every command"

@@ -169,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     learn.add_argument("--no-record", action="store_true", help="do not write episode bags")
     learn.add_argument(
+        "--no-media",
+        action="store_true",
+        help="at the end, no learning-curve plot, swing-up picture or video (rpgpe plot and "
+        "rpgpe video make them later)",
+    )
+    learn.add_argument(
         "--set",
         type=_override,
         action="append",

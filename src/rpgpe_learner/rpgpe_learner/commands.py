@@ -10,6 +10,7 @@ import json
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 #: how to judge a return, after it on the last lines of ``rpgpe learn``
 RETURN_SCALE = {
@@ -212,6 +213,18 @@ def cmd_learn(args: argparse.Namespace) -> int:
             print(
                 f"rpgpe: to learn on from here: rpgpe learn --resume {run_dir} --iterations {more}"
             )
+    if getattr(args, "no_media", False):
+        print(f"rpgpe: no plot or video (--no-media): rpgpe plot / rpgpe video {run_dir}")
+    else:
+        _media(run_dir, summary, final)
+    print(f"rpgpe: summary: {run_dir / 'summary.json'}")
+    if not args.no_record:
+        print(f"rpgpe: episode bags: {run_dir / 'episodes'}")
+    return 0
+
+
+def _media(run_dir: Path, summary: dict[str, Any], final: dict[str, Any] | None) -> None:
+    """The end of ``rpgpe learn``: the learning curve, the swing-up picture and the video."""
     try:
         from rpgpe_learner.views.plots import plot_run
 
@@ -230,10 +243,6 @@ def cmd_learn(args: argparse.Namespace) -> int:
             print(f"rpgpe: the mean policy on video: {video_run(run_dir)}")
         except VideoError as exc:  # e.g. no MP4 encoder: the run itself is complete
             print(f"rpgpe: no video ({exc})", file=sys.stderr)
-    print(f"rpgpe: summary: {run_dir / 'summary.json'}")
-    if not args.no_record:
-        print(f"rpgpe: episode bags: {run_dir / 'episodes'}")
-    return 0
 
 
 def _iterations_done(run_dir: Path) -> int:
