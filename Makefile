@@ -82,6 +82,7 @@ reproduce: build
 	$(BIN)/rpgpe reproduce model --out results/model $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce model_choice --out results/model_choice $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce model_starts --out results/model_starts $(REPRO_ARGS)
+	$(BIN)/rpgpe reproduce model_more_starts --out results/model_more_starts $(REPRO_ARGS)
 	for r in results/ablation_basketball/runs/L010_S010_*; do $(BIN)/rpgpe evaluate $$r --trials 50 --torque-noise 0.02; done
 	$(BIN)/rpgpe reproduce fig4 --seeds 5 --iterations 100 --out results/fig4 $(REPRO_ARGS)
 	$(BIN)/rpgpe reproduce fig4 --variant paper --seeds 5 --iterations 100 --out results/fig4_paper $(REPRO_ARGS)

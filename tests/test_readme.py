@@ -17,8 +17,8 @@ from rpgpe_learner import cli
 ROOT = Path(__file__).resolve().parents[1]
 MARK = "<!-- the output of make run: tests/test_readme.py checks it -->"
 MARK_PAPER = "<!-- the output of make run METHOD=riwpgpe: tests/test_readme.py checks it -->"
-#: make run's committed in-process twin (rpgpe reproduce model_starts, seed 0)
-TWIN = ROOT / "results/model_starts/runs/starts_seed0/summary.json"
+#: make run's committed in-process twin (rpgpe reproduce model_more_starts, seed 0)
+TWIN = ROOT / "results/model_more_starts/runs/starts8_seed0/summary.json"
 
 
 def _make_defaults(name: str) -> list[str]:
@@ -193,8 +193,8 @@ def test_video_help_says_that_iterations_and_trials_count_from_0(
 
 def test_the_model_runs_figures_are_the_committed_runs_of_todays_defaults() -> None:
     """The README's figures on ``make run``'s learned model: its twin has today's defaults
-    (so make run gives it), and the over-seeds counts are rpgpe reproduce model_starts'
-    metrics, over every seed it ran."""
+    (so make run gives it), and the over-seeds counts are rpgpe reproduce
+    model_more_starts' metrics of its 8-start arm, over every seed it ran."""
     import json
 
     from rpgpe_learner.learning.tasks import make_task, recorded_overrides
@@ -208,11 +208,11 @@ def test_the_model_runs_figures_are_the_committed_runs_of_todays_defaults() -> N
     # reads (only the PGPE learners' tell does): the run is today's make run otherwise
     ran = make_task("cartpole", {**recorded_overrides(doc), "hold_kl": 1.0})
     assert ran == make_task("cartpole", {"trials": 5, "hold_kl": 1.0})
-    metrics = json.loads((ROOT / "results/model_starts/metrics.json").read_text())
+    metrics = json.loads((ROOT / "results/model_more_starts/metrics.json").read_text())
     seeds = [
         s
         for label, g in metrics["groups"].items()
-        if "perturbed starts" in label
+        if "8 perturbed starts" in label
         for s in g["seeds"]
     ]
     assert sorted(s["seed"] for s in seeds) == list(range(15))

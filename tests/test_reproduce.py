@@ -307,6 +307,7 @@ ROOT = Path(__file__).resolve().parents[1]
         ("model", "model", "model"),
         ("model_choice", "model_choice", "model"),
         ("model_starts", "model_starts", "model"),
+        ("model_more_starts", "model_more_starts", "model"),
     ],
 )
 def test_the_published_tables_are_what_the_committed_files_give(

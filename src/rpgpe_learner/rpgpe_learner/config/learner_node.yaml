@@ -40,9 +40,9 @@ learner_node:
       model_margin: 0.15      # the search's objective: the return, less model_margin_weight
       model_margin_weight: 1000.0  # per rad of the pole's worst angle of the success window
                               # beyond model_margin rad (0: the return alone)
-      model_starts: 4         # virtual trials per candidate from perturbed starts, drawn each
-                              # generation within (0: the nominal start alone; 4 chosen by
-                              # rpgpe reproduce model_starts):
+      model_starts: 8         # virtual trials per candidate from perturbed starts, drawn each
+                              # generation within (0: the nominal start alone; 8 chosen by
+                              # rpgpe reproduce model_more_starts):
       model_start_pole_angle: 0.1     # rad, the pole's angle from hanging at rest
       model_start_pole_velocity: 0.2  # rad/s, its angular velocity
       model_start_arm: 0.02           # rad, each arm joint from home

@@ -260,8 +260,9 @@ class CartPoleTask:
     # the search's virtual trials: each candidate from model_starts perturbed starts, drawn
     # afresh each generation within these half-widths (the robustness check's: the pole's
     # angle, rad, and angular velocity, rad/s, from hanging at rest, each arm joint, rad,
-    # from home); 0: from the nominal start alone; 4 chosen by rpgpe reproduce model_starts
-    model_starts: int = 4
+    # from home); 0: from the nominal start alone; 4 chosen by rpgpe reproduce model_starts,
+    # then 8 by rpgpe reproduce model_more_starts
+    model_starts: int = 8
     model_start_pole_angle: float = 0.1
     model_start_pole_velocity: float = 0.2
     model_start_arm: float = 0.02
