@@ -134,6 +134,35 @@ def gather(
     return every, metrics
 
 
+def compare_arms(
+    name: str,
+    runs: list[RunSpec],
+    old: list[RunSpec],
+    source: str,
+    labels: tuple[str, ...],
+    options: Options,
+    run: bool,
+    say: Callable[[str], None],
+) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:
+    """An experiment of new arms (``runs``) against arms borrowed from ``RESULTS/source``
+    (``old``; ``model_starts``, ``model_more_starts``): :func:`gather`, the compute of
+    every arm, the choice among ``labels`` by the rule, the criteria, compute and
+    prediction-error tables of every arm, and the plot ``<name>.png``."""
+    out = Path(options.out)
+    t0 = time.perf_counter()
+    every, metrics = gather(name, runs, old, source, options, run, t0)
+    metrics["compute"] = learned_model.compute(out, every)
+    chosen = choose_arm(metrics["groups"], labels)
+    metrics["chosen"] = chosen
+    say(f"{name}: chosen on seeds 0-9: {chosen}")
+    metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
+    arms = {g: [s for s in every if s.group == g] for g in metrics["groups"]}
+    lines = [criteria_table(metrics), "", f"Chosen on seeds 0-9: **{chosen}**.", ""]
+    lines += [learned_model.compute_table(metrics, arms), ""]
+    lines.append(learned_model.error_table(metrics, arms))
+    return metrics, lines, lambda: learned_model.plot(out, arms, f"{name}.png")
+
+
 def _experiment(
     options: Options, run: bool, say: Callable[[str], None]
 ) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:

@@ -33,14 +33,12 @@ is chosen; the learner's seconds per iteration stay below 30.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rpgpe_learner.experiments import learned_model, model_choice, model_starts
+from rpgpe_learner.experiments import model_choice, model_starts
 from rpgpe_learner.experiments.protocol import Options, RunSpec, fixed_experiment
-from rpgpe_learner.experiments.tables import criteria_table
 
 TASK = "cartpole"
 EIGHT = {**model_starts.STARTS, "model_starts": 8}
@@ -75,23 +73,17 @@ def borrowed() -> list[RunSpec]:
 def _experiment(
     options: Options, run: bool, say: Callable[[str], None]
 ) -> tuple[dict[str, Any], list[str], Callable[[], Path] | None]:
-    out = Path(options.out)
-    t0 = time.perf_counter()
-    runs, old = specs(), borrowed()
-    # model_starts' runs are copied in (their summary and rho), not run again
-    every, metrics = model_choice.gather(
-        "model_more_starts", runs, old, "model_starts", options, run, t0
+    # model_starts's runs are copied in (their summary and rho), not run again
+    return model_choice.compare_arms(
+        "model_more_starts",
+        specs(),
+        borrowed(),
+        "model_starts",
+        (DEFAULT, EIGHT_LABEL),
+        options,
+        run,
+        say,
     )
-    metrics["compute"] = learned_model.compute(out, every)
-    chosen = model_choice.choose_arm(metrics["groups"], (DEFAULT, EIGHT_LABEL))
-    metrics["chosen"] = chosen
-    say(f"model_more_starts: chosen on seeds 0-9: {chosen}")
-    metrics["wall_seconds_this_invocation"] = round(time.perf_counter() - t0, 1)
-    arms = {g: [s for s in every if s.group == g] for g in metrics["groups"]}
-    lines = [criteria_table(metrics), "", f"Chosen on seeds 0-9: **{chosen}**.", ""]
-    lines += [learned_model.compute_table(metrics, arms), ""]
-    lines.append(learned_model.error_table(metrics, arms))
-    return metrics, lines, lambda: learned_model.plot(out, arms, "model_more_starts.png")
 
 
 EXPERIMENT = fixed_experiment(
