@@ -183,6 +183,24 @@ def test_a_viewer_who_connects_late_still_sees_the_robot_move(learned: Path, loo
     assert seen == [recorded[(start + i) % len(recorded)] for i in range(len(seen))]
 
 
+def test_the_server_speaks_the_sdk_subprotocol_only(learned: Path) -> None:
+    """What the README says of the subprotocols (issue 22, item 8, measured): a client that
+    offers only the older foxglove.websocket.v1 is refused with HTTP 400; one that offers both
+    gets foxglove.sdk.v1."""
+    from websockets.exceptions import InvalidStatus
+
+    view = live.LiveView(learned, port=0, episodes=False)
+    url = f"ws://127.0.0.1:{view.port}"
+    try:
+        with pytest.raises(InvalidStatus) as err:
+            connect(url, subprotocols=["foxglove.websocket.v1"])
+        assert err.value.response.status_code == 400
+        with connect(url, subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"]) as ws:
+            assert ws.subprotocol == "foxglove.sdk.v1"
+    finally:
+        view.close()
+
+
 def test_layouts_are_the_generated_ones_and_name_only_topics_the_system_has() -> None:
     published = set(messages.TOPIC_TYPES) | {
         live.PROGRESS_TOPIC,

@@ -751,19 +751,26 @@ def test_a_trajectory_is_executed_at_its_time_from_start(tmp_path: Path) -> None
             L.close()
 
 
-def _trajectory_timing(b: Bringup, L: Learner) -> None:
-    deep = QoSProfile(depth=2000)
+def _deep_joint_states(L: Learner) -> dict[int, JointState]:
+    """Every /joint_states by stamp, from a deep subscription matched before a lockstep
+    trajectory's burst (reset until it sees t = 0)."""
     js: dict[int, JointState] = {}
     L.node.create_subscription(
-        JointState, "/joint_states", lambda m: js.update({ns(m.header.stamp): m}), deep
+        JointState,
+        "/joint_states",
+        lambda m: js.update({ns(m.header.stamp): m}),
+        QoSProfile(depth=2000),
     )
-    # the deep subscription must be matched before the burst: reset until it sees t = 0
     for _ in range(10):
         assert L.call("/sim/reset").success
         if L.spin_until(lambda: 0 in js, 1.0):
             break
     assert 0 in js
-    L.js = js
+    return js
+
+
+def _trajectory_timing(b: Bringup, L: Learner) -> None:
+    L.js = _deep_joint_states(L)
     home = np.array([L.js[0].position[L.js[0].name.index(n)] for n in ARM])
     a, c = home.copy(), home.copy()
     a[1] += 0.15  # l_shoulder_pitch
@@ -805,17 +812,7 @@ def test_a_future_start_is_waited_for_holding_and_one_point_keeps_its_time(
         b.wait_ready(timeout=40)
         L = Learner(dom)
         try:
-            js: dict[int, JointState] = {}
-            L.node.create_subscription(
-                JointState,
-                "/joint_states",
-                lambda m: js.update({ns(m.header.stamp): m}),
-                QoSProfile(depth=2000),
-            )
-            for _ in range(10):  # matched before the burst: reset until it sees t = 0
-                assert L.call("/sim/reset").success
-                if L.spin_until(lambda: 0 in js, 1.0):
-                    break
+            js = _deep_joint_states(L)
 
             def q_at(t_s: float) -> np.ndarray:
                 m = js[round(t_s / 0.002) * DT_NS]

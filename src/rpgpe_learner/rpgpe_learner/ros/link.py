@@ -57,7 +57,7 @@ EXIT_RESUME = 8
 #: offer it and publish every quarter of it from their own executor; docs/ros_protocol.md):
 #: the learner's default. Fast DDS reports a node not alive after the lease the learner
 #: *requests* (learner_node's ``ros.heartbeat_lease``, at least the offered one, or the
-#: two do not match and nothing is watched), measured: offered 1 s, requested 3 s -> 2.9 s
+#: two do not match and nothing is watched); tools/lease_probe.py: offered 1, requested 3 -> 2.9 s
 HEARTBEAT_LEASE = 1.0
 #: the latched e-stop state of the robot (sim_node; a hardware driver publishes or remaps it)
 ESTOP_STATE_TOPIC = "/sim/estopped"
