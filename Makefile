@@ -14,7 +14,7 @@ RUN_DIR ?= runs/demo_$(shell date +%Y%m%d_%H%M%S)
 SEED ?= 0
 TRANSPORT ?= ros
 # the method, and task parameters for --set: model (the learned model of issue 26, 16
-# iterations of 5 trials; over seeds 0-14 its final mean policy holds the pole in 12 of 15:
+# iterations of 5 trials; over seeds 0-14 its final mean policy holds the pole in 11 of 15:
 # docs/investigations/model.md) or the paper's riwpgpe (40 iterations of 10 trials; over
 # seeds 0-9, 4 of 10, seed 0 not among them: docs/investigations/stay.md), or any --method
 METHOD ?= model

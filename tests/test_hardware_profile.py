@@ -1,8 +1,9 @@
 """The hardware profile: learner_node and bridge_node in real time against stand-in drivers.
 
 ``tools/standin_driver.py`` speaks only the robot and PS Move drivers' topics of
-config/hardware.yaml (joint_states and Imu at 500 Hz by the wall clock, joint_commands in)
-with a trivial model of its own; no sim_node runs.
+config/hardware.yaml (joint_states and Imu at 500 Hz by the wall clock, joint_commands and
+the e-stop in) with a trivial model of its own; no sim_node runs. tests/test_conformance.py
+checks it against the contract.
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ rclpy = pytest.importorskip("rclpy")
 if not (DEFAULT_INSTALL_DIR / "rpgpe_learner" / "lib" / "rpgpe_learner" / "learner_node").exists():
     pytest.skip("the workspace is not built (make build)", allow_module_level=True)
 
+from robot_sim_bridge.robot_model import HOME_POSTURE, JOINT_NAMES  # noqa: E402
 from rpgpe_learner.ros.transport import hardware_profile, learn_over_ros  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
 
 STANDIN = Path(__file__).resolve().parents[1] / "tools" / "standin_driver.py"
 IGNORED = {"/rosout", "/parameter_events"}
@@ -45,10 +48,14 @@ def test_profile_documents_the_drivers_and_real_time_mode() -> None:
     assert learner["ros.mode"] == "realtime" and learner["ros.reset_sim"] is False
     assert learner["use_sim_time"] is False and learner["ros.step_timeout"] > 0
     drivers = hw["drivers"]
-    assert drivers["robot_driver"]["publishes"] == {"/joint_states": "sensor_msgs/msg/JointState"}
+    assert drivers["robot_driver"]["publishes"] == {
+        "/joint_states": "sensor_msgs/msg/JointState", "/sim/estopped": "std_msgs/msg/Bool"
+    }  # fmt: skip
     assert drivers["robot_driver"]["subscribes"] == {
-        "/joint_commands": "trajectory_msgs/msg/JointTrajectory"
-    }
+        "/joint_commands": "trajectory_msgs/msg/JointTrajectory", "/estop": "std_msgs/msg/Bool"
+    }  # fmt: skip
+    assert drivers["robot_driver"]["services"] == {"/sim/estop": "std_srvs/srv/SetBool"}
+    assert learner["ros.home_speed"] > 0  # nothing else brings a real robot home
     assert drivers["psmove_driver"]["publishes"] == {"/psmove/imu": "sensor_msgs/msg/Imu"}
     assert "/stereo/left/image_raw" in drivers["stereo_driver"]["publishes"]
 
@@ -95,23 +102,37 @@ def test_learner_runs_against_standin_drivers(
         drivers = hardware_profile()["drivers"]
         deadline = time.monotonic() + 20
         pubs: dict[str, list[str]] = {}
+        expected_pubs = {
+            **drivers["robot_driver"]["publishes"], **drivers["psmove_driver"]["publishes"]
+        }  # fmt: skip
         while time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.1)
             try:
                 found = node.get_publisher_names_and_types_by_node("standin_driver", "/")
                 subs = node.get_subscriber_names_and_types_by_node("standin_driver", "/")
+                services = node.get_service_names_and_types_by_node("standin_driver", "/")
             except Exception:  # not discovered yet
                 continue
             pubs = {t: types for t, types in found if t not in IGNORED}
-            if len(pubs) == 2 and subs:
+            subs = [(t, v) for t, v in subs if t not in IGNORED]
+            if len(pubs) == len(expected_pubs) and len(subs) == 2 and services:
                 break
-        expected_pubs = {
-            **drivers["robot_driver"]["publishes"], **drivers["psmove_driver"]["publishes"]
-        }  # fmt: skip
         assert {t: v[0] for t, v in pubs.items()} == expected_pubs
         assert {t: v[0] for t, v in subs if t not in IGNORED} == drivers["robot_driver"][
             "subscribes"
         ]
+        own = "/standin_driver/"  # rclpy's per-node services (get_type_description)
+        services = [(t, v) for t, v in services if not t.startswith(own)]
+        assert {t: v[0] for t, v in services} == drivers["robot_driver"]["services"]
+        # the arm away from home (0.4 rad at the elbow), as a trial leaves it: the learner
+        # homes it before each trial (ros.home_speed), so both trials start at home
+        away = node.create_publisher(JointTrajectory, "/joint_commands", 10)
+        assert _spin_until(ex, lambda: away.get_subscription_count() > 0, 10.0)
+        point = JointTrajectoryPoint(positions=[HOME_POSTURE[4] - 0.4])
+        point.time_from_start.nanosec = 300_000_000
+        away.publish(JointTrajectory(joint_names=["l_elbow"], points=[point]))
+        _spin_until(ex, lambda: False, 0.8)
+        node.destroy_publisher(away)  # one commander: the learner refuses to share the topic
         spin = {"stop": False}
 
         import threading
@@ -152,6 +173,30 @@ def test_learner_runs_against_standin_drivers(
     assert ep.trial_record.valid
     stamps = [t for t, _ in ep.messages["/joint_states"]]
     assert stamps[0] > 1_000_000_000 * 1_000_000  # wall-clock stamps (after 2001)
+    for path in paths:  # every trial starts at home (ros.home_tolerance 0.05 rad)
+        first = reader.read_episode(path).messages["/joint_states"][0][1]
+        assert np.max(np.abs(np.array(first.position) - HOME_POSTURE)) < 0.05, path.name
+
+
+def _spin_until(ex: object, cond: object, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():  # type: ignore[operator]
+            return True
+        ex.spin_once(timeout_sec=0.02)  # type: ignore[attr-defined]
+    return bool(cond())  # type: ignore[operator]
+
+
+def test_the_standin_home_is_the_robots() -> None:
+    """The stand-in starts where the learner homes to (robot_model.HOME_POSTURE)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("standin_driver", STANDIN)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.HOME == HOME_POSTURE.tolist()
+    assert module.JOINTS == list(JOINT_NAMES)
 
 
 def test_a_nan_from_the_driver_reruns_the_trial_and_the_run_completes(

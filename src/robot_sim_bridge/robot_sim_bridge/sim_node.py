@@ -15,7 +15,6 @@ Bad commands are dropped with one rate-limited log line; the robot holds its pos
 
 from __future__ import annotations
 
-import bisect
 import math
 import time
 from typing import Any
@@ -47,6 +46,7 @@ from robot_sim_bridge import sim as core
 from robot_sim_bridge.cameras import rotation_to_quaternion
 from robot_sim_bridge.robot_model import MAX_VELOCITY
 from robot_sim_bridge.urdf import urdf_from_model
+from rpgpe_common import trajectory
 
 NS = 1_000_000_000
 DT_NS = round(core.CONTROL_PERIOD * NS)
@@ -522,29 +522,10 @@ class SimNode(Node):
             self.run_plan()
 
     def sample_plan(self, tau_ns: int) -> tuple[Any, Any]:
-        """Targets of the trajectory at ``tau_ns`` after its start, as joint_trajectory_
-        controller samples it (linear here): a point's own positions and velocities at its
-        time_from_start; between points, positions interpolated linearly and velocities
-        linearly if both points give them, else the segment's constant velocity; before the
-        first point, from the positions at reception (at rest)."""
+        """Targets of the trajectory at ``tau_ns`` after its start (``rpgpe_common.
+        trajectory.sample``: linear, as joint_trajectory_controller samples it)."""
         assert self.plan is not None
-        pts, tfs = self.plan.points, self.plan_tfs
-        j = bisect.bisect_right(tfs, tau_ns) - 1
-        if j >= 0 and tfs[j] == tau_ns:
-            return pts[j].positions, pts[j].velocities or None
-        if j < 0:
-            qa, va, ta = self.plan_q0, np.zeros(len(self.plan_q0)), 0
-        else:
-            qa, va, ta = np.asarray(pts[j].positions), pts[j].velocities, tfs[j]
-        b = pts[j + 1]
-        qb, vb, tb = np.asarray(b.positions), b.velocities, tfs[j + 1]
-        s = (tau_ns - ta) / (tb - ta)
-        q = qa + s * (qb - qa)
-        if len(va) and len(vb):
-            qd = np.asarray(va) + s * (np.asarray(vb) - np.asarray(va))
-        else:
-            qd = (qb - qa) / ((tb - ta) / NS)
-        return q, qd
+        return trajectory.sample(self.plan.points, self.plan_tfs, self.plan_q0, tau_ns)
 
     def plan_step(self) -> int | None:
         assert self.plan is not None
@@ -614,59 +595,24 @@ class SimNode(Node):
 
     # ---------------------------------------------------------------- validation
     def validate(self, msg: JointTrajectory) -> str | None:
-        """None if ``msg`` is a usable command, else what is wrong with it."""
-        names = list(msg.joint_names)
-        unknown = [n for n in names if n not in self.index]
-        if not names or unknown or len(set(names)) != len(names):
-            return f"expected distinct names from {list(core.JOINT_NAMES)}, got {names}"
-        if not msg.points:
-            return "expected at least one trajectory point, got none"
-        if self.plan is not None and self.mode == "lockstep":  # real time: it replaces
-            return "a trajectory is being executed; expected no command until sim/trial_done"
-        idx = [self.index[n] for n in names]
-        lo = self.sim.batch.q_min[idx] - self.tol
-        hi = self.sim.batch.q_max[idx] + self.tol
+        """None if ``msg`` is a usable command, else what is wrong with it
+        (``rpgpe_common.trajectory.check_command``, the contract's one implementation)."""
         # a trajectory (what on_command executes as a plan) starts from the posture at its
-        # reception: the segment to its first point counts too (at time_from_start 0 the
-        # first point is a jump, allowed as far as one control period at the limit goes)
-        tfs0 = to_ns(msg.points[0].time_from_start)
-        planned = len(msg.points) > 1 or (self.mode == "realtime" and tfs0 > 0)
-        q_now = self.sim.qpos()[idx] if planned else None
-        for i, pt in enumerate(msg.points):
-            q, qd = np.asarray(pt.positions), np.asarray(pt.velocities)
-            if q.shape != (len(names),) or qd.shape not in ((0,), (len(names),)):
-                return (
-                    f"point {i}: expected {len(names)} positions and 0 or {len(names)} "
-                    f"velocities, got {q.size} and {qd.size}"
-                )
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
-                return f"point {i}: expected finite values, got NaN or inf"
-            if i and to_ns(pt.time_from_start) <= to_ns(msg.points[i - 1].time_from_start):
-                return f"point {i}: expected time_from_start after the previous point's"
-            if np.any(q < lo) or np.any(q > hi):
-                bad = [n for n, v, a, b in zip(names, q, lo, hi, strict=True) if not a <= v <= b]
-                return f"point {i}: expected positions inside the joint range, got {bad} outside"
-            fast = [(n, v) for n, v in zip(names, qd, strict=False) if abs(v) > self.max_velocity]
-            if i or q_now is not None:  # the speed a trajectory implies counts too
-                if i:
-                    t_prev = to_ns(msg.points[i - 1].time_from_start)
-                    q_prev = np.asarray(msg.points[i - 1].positions)
-                    dt = (to_ns(pt.time_from_start) - t_prev) / NS
-                else:  # from the posture: a jump at 0 counts as one control period
-                    assert q_now is not None
-                    q_prev = q_now
-                    dt = max(to_ns(pt.time_from_start), DT_NS) / NS
-                implied = np.abs(q - q_prev) / dt
-                fast += [
-                    (n, v) for n, v in zip(names, implied, strict=True) if v > self.max_velocity
-                ]
-            if fast:
-                n, v = fast[0]
-                return (
-                    f"point {i}: expected joint speeds within ros.max_velocity = "
-                    f"{self.max_velocity:g} rad/s, got {abs(v):.3g} rad/s on {n}"
-                )
-        return None
+        # reception: the segment to its first point counts too
+        points = msg.points
+        planned = len(points) > 1 or (
+            self.mode == "realtime" and bool(points) and to_ns(points[0].time_from_start) > 0
+        )
+        return trajectory.check_command(
+            msg.joint_names,
+            points,
+            index=self.index,
+            lower=self.sim.batch.q_min - self.tol,
+            upper=self.sim.batch.q_max + self.tol,
+            max_velocity=self.max_velocity,
+            q_now=self.sim.qpos() if planned else None,
+            busy=self.plan is not None and self.mode == "lockstep",
+        )
 
 
 def main(args: list[str] | None = None) -> None:

@@ -16,8 +16,12 @@
 # Watchdog: a trial with no awaited message for learner_node's ros.step_timeout seconds
 # (the cart-pole steps at 500 Hz, so 0.5 s is 250 missed steps), or with a change of any
 # drop counter (cartpole/dropped, ball/dropped), is invalid and not used by the learner.
-# Not covered here: bringing the robot back to its home posture between trials (the real
-# robot driver's job; the learner starts every trial from the posture it measures).
+# Homing: before every trial the learner brings the robot to its home posture with one
+# one-point trajectory (every joint, time_from_start = the largest joint distance divided by
+# ros.home_speed), holds it ros.home_settle s and checks it within ros.home_tolerance (else
+# the trial is invalid and run again): the driver executes it as any trajectory, so homing
+# needs nothing of it beyond the contract (docs/hardware.md). With 0.5 rad/s a trial that
+# ended 1 rad from home takes 2 s + 0.5 s to home.
 hardware:
   learner_node:
     ros.mode: realtime          # lockstep | realtime
@@ -25,6 +29,9 @@ hardware:
     ros.step_timeout: 0.5       # s without an awaited message -> trial invalid
     ros.sensor_reliability: best_effort  # record psmove/imu and the stereo images from a
                                 # sensor-data (best-effort) driver too
+    ros.home_speed: 0.5         # rad/s: the homing trajectory's fastest joint (0: no homing)
+    ros.home_settle: 0.5        # s held at home before the trial starts
+    ros.home_tolerance: 0.05    # rad from home still accepted after homing
     ros.heartbeat_lease: 1.0    # s without a device node's heartbeat -> reported hung, run
                                 # stopped (>= 1: the nodes offer 1 s); raise it for a node
                                 # that pauses longer (a 1.5 s pause ends the run at 1.0)
@@ -42,9 +49,14 @@ hardware:
       publishes:
         /joint_states: sensor_msgs/msg/JointState   # 500 Hz; 15 joints (docs/CONVENTIONS.md),
                                                     # position, velocity, effort
+        /sim/estopped: std_msgs/msg/Bool            # latched: the e-stop state
       subscribes:
-        /joint_commands: trajectory_msgs/msg/JointTrajectory  # one point: hold it;
-                                                    # several: execute at time_from_start
+        /joint_commands: trajectory_msgs/msg/JointTrajectory  # one point due now: the
+                                                    # set-point; several, or one due later:
+                                                    # execute at time_from_start
+        /estop: std_msgs/msg/Bool                   # true engages the e-stop (any QoS)
+      services:
+        /sim/estop: std_srvs/srv/SetBool            # true engages, false releases
       # What the driver must enforce where commands enter the robot, as sim_node does in
       # simulation (the values are sim_node's defaults; tests/test_hardware_profile.py
       # keeps them equal): refuse (never clamp silently, log naming the limit) a position
@@ -52,11 +64,14 @@ hardware:
       # above max_velocity; saturate torques at each actuator's limit; hold the present
       # posture with zero velocity when no new command came for command_timeout seconds
       # after the last set-point (joint_trajectory_controller's cmd_timeout); after a
-      # trajectory's end hold its final point as the set-point (not the posture reached). E-stop (recommended; the stand-in driver has none): on /estop
-      # (std_msgs/Bool) true hold and refuse every command until /estop false, and publish
-      # the state latched on sim/estopped, which the learner pauses on. Subscribe to /estop
-      # so that every publisher matches (sim_node: latched reliable, and volatile best
-      # effort: a transient-local subscription alone misses default-QoS publishers).
+      # trajectory's end hold its final point as the set-point (not the posture reached).
+      # E-stop: on /estop (std_msgs/Bool) true hold and refuse every command until a
+      # /sim/estop false call (/estop false releases nothing), and publish the state latched
+      # on /sim/estopped, which the learner pauses on. Subscribe to /estop so that every
+      # publisher matches (latched reliable, and volatile best effort: a transient-local
+      # subscription alone misses default-QoS publishers). tools/standin_driver.py does all
+      # of it through rpgpe_common.trajectory, the code sim_node uses;
+      # tests/test_conformance.py checks a driver against the contract (docs/hardware.md).
       limits:
         max_velocity: 20.0          # rad/s (the learner's own policy clips at 4 and 12)
         command_timeout: 0.2        # s

@@ -67,6 +67,27 @@ def to_ns(stamp: Any) -> int:
     return int(stamp.sec) * NS + int(stamp.nanosec)
 
 
+def homing_command(q: FloatArray, speed: float) -> tuple[Any, float]:
+    """The homing trajectory from the posture ``q`` (every joint, ``JOINT_NAMES`` order) and
+    its duration (s): one point, the home posture (``robot_model.HOME_POSTURE``), due when
+    the joint furthest from home gets there at ``speed`` rad/s (at least 10 ms), no
+    velocities (a driver moves each joint at its segment's constant speed); header stamp 0,
+    so it starts at its reception."""
+    from builtin_interfaces.msg import Duration
+    from robot_sim_bridge.robot_model import HOME_POSTURE, JOINT_NAMES
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    duration = max(float(np.max(np.abs(HOME_POSTURE - np.asarray(q)))) / speed, 0.01)
+    sec, nanosec = divmod(round(duration * NS), NS)
+    msg = JointTrajectory(joint_names=list(JOINT_NAMES))
+    msg.points = [
+        JointTrajectoryPoint(
+            positions=HOME_POSTURE.tolist(), time_from_start=Duration(sec=sec, nanosec=nanosec)
+        )
+    ]
+    return msg, duration
+
+
 def joint_limits(scene: str) -> tuple[FloatArray, FloatArray]:
     """(q_min, q_max) of the 15 joints from the robot model (no simulation is built)."""
     from robot_sim_bridge import sim
@@ -106,6 +127,12 @@ class _OverRos:
         #: one it would have had
         self.attempts = 1 + TRIAL_RETRIES
         self.retried = 0
+        #: homing before each trial (``home``): learner_node's ros.home_speed (rad/s; 0: off,
+        #: the simulator's sim/reset restores the home posture), ros.home_settle (s) and
+        #: ros.home_tolerance (rad)
+        self.home_speed = 0.0
+        self.home_settle = 0.5
+        self.home_tolerance = 0.05
 
     def _retry_note(self, iteration: int, row: int, why: str | None, attempt: int) -> None:
         self.retried += 1
@@ -128,6 +155,52 @@ class _OverRos:
         ``trials[j]`` and was drawn from rho = (mean, std)."""
         self._iteration, self._rho = int(iteration), (mean.copy(), std.copy())
         self._trial_ids = [int(i) for i in trials]
+
+    def home(self) -> None:
+        """Hardware (``ros.home_speed`` > 0): bring the robot to its home posture before a
+        trial, with what every driver executes anyway (the contract, docs/hardware.md): one
+        trajectory of one point, the home posture of every joint
+        (``robot_model.HOME_POSTURE``), due after ``max |home - q| / home_speed`` s (so no
+        joint moves faster than ``home_speed``), then ``home_settle`` s of holding; the
+        trial is invalid (and run again) if a joint is then further than
+        ``home_tolerance`` rad from home. Messages meanwhile are not recorded."""
+        if self.home_speed <= 0.0:
+            return
+        from robot_sim_bridge.robot_model import HOME_POSTURE, JOINT_NAMES
+
+        link = self.link
+        link.rejected = []  # a new trial: what was refused in the last one stays counted
+        box = link.inbox["/joint_states"]
+        box.clear()
+        if not link.spin_until(lambda: bool(box)):
+            raise TrialStalled(f"homing: no joint_states within {link.step_timeout} s")
+        msg, duration = homing_command(self._posture(box[max(box)], JOINT_NAMES), self.home_speed)
+        self.pub_cmd.publish(msg)
+        end = time.monotonic() + duration + self.home_settle
+        if not link.spin_until(lambda: time.monotonic() >= end):
+            raise TrialStalled(f"homing: no joint_states within {link.step_timeout} s")
+        q = self._posture(box[max(box)], JOINT_NAMES)
+        box.clear()
+        off = np.abs(q - HOME_POSTURE)
+        worst = int(np.argmax(off))
+        if off[worst] > self.home_tolerance:
+            raise TrialStalled(
+                f"homing: expected every joint within ros.home_tolerance = "
+                f"{self.home_tolerance:g} rad of home {duration + self.home_settle:.2f} s "
+                f"after the homing trajectory, got {JOINT_NAMES[worst]} {off[worst]:.3f} rad "
+                "away"
+            )
+
+    @staticmethod
+    def _posture(msg: Any, joints: Any) -> FloatArray:
+        """The positions of ``joints`` in a JointState, by name."""
+        names = list(msg.name)
+        try:
+            return np.array([msg.position[names.index(j)] for j in joints], dtype=float)
+        except ValueError:
+            raise TrialStalled(
+                f"joint_states: expected the joints {list(joints)}, got {names}"
+            ) from None
 
     def _wait_matched(self, publishers: list[Any]) -> None:
         """Before a trial: discovery done once, and no foreign publisher on the run's topics
@@ -333,14 +406,15 @@ class CartPoleOverRos(_OverRos):
         dt_ns = round(self.task.dt * NS)
         commands: list[tuple[int, FloatArray, FloatArray]] = []
         ep: CartPoleEpisode | None = None
-        if self.record:
-            link.start_recording()
         why: str | None = None
         try:
+            self._wait_matched([self.pub_cmd])
+            self.home()
+            if self.record:
+                link.start_recording()
             js_box.clear()
             cp_box.clear()
             self.latest_js = None
-            self._wait_matched([self.pub_cmd])
             services = ["/sim/reset", "/cartpole/reset"] if self.reset_sim else ["/cartpole/reset"]
             link.reset(services)
             if self.mode == "lockstep":
@@ -494,12 +568,13 @@ class BasketballOverRos(_OverRos):
                 why: str | None = None
                 messages: list[tuple[str, int, Any]] = []
                 t_end = 0
-                if self.record:
-                    link.start_recording()
                 try:
+                    self._wait_matched([self.pub_cmd])
+                    self.home()
+                    if self.record:
+                        link.start_recording()
                     js_box.clear()
                     self.crossing = self.done = None
-                    self._wait_matched([self.pub_cmd])
                     # the tracker first: sim/reset already publishes the frame at t = 0
                     services = ["/ball/reset", "/sim/reset"] if self.reset_sim else ["/ball/reset"]
                     link.reset(services)

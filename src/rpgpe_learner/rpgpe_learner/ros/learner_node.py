@@ -11,6 +11,10 @@ The node exits with code 0 when the requested iterations are done. Parameters (o
     ros.reset_sim        call sim/reset before each trial (false: no simulator)
     ros.step_timeout     s without an awaited message before a trial is invalid (watchdog)
     ros.heartbeat_lease  s without a node's heartbeat before it is reported hung (>= 1)
+    ros.home_speed       rad/s of the homing trajectory before each trial (0: none; the
+                         hardware profile's 0.5: nothing else homes a real robot)
+    ros.home_settle      s held at home before the trial
+    ros.home_tolerance   rad from home after homing still accepted
 
 Progress lines are logged as ``progress: <line>`` (``ros.transport`` shows them).
 """
@@ -58,6 +62,9 @@ PARAMETERS: tuple[tuple[str, Any], ...] = (
     ("ros.step_timeout", 5.0),
     ("ros.sensor_reliability", "reliable"),
     ("ros.heartbeat_lease", 1.0),
+    ("ros.home_speed", 0.0),
+    ("ros.home_settle", 0.5),
+    ("ros.home_tolerance", 0.05),
 )
 #: declared ranges (inclusive) of the learner's scalar keys: ros2 param describe shows them
 #: and a value outside is refused at start-up (one line, exit 2); the task's own keys are
@@ -69,6 +76,9 @@ BOUNDS: dict[str, tuple[float, float]] = {
     # at least the nodes' offered lease (rpgpe_common.node.HEARTBEAT_LEASE): a shorter one
     # would match no heartbeat, and then no hung node would be seen
     "ros.heartbeat_lease": (1.0, 3600.0),
+    "ros.home_speed": (0.0, 20.0),
+    "ros.home_settle": (0.0, 60.0),
+    "ros.home_tolerance": (1e-6, 3.2),
 }
 #: descriptions of the parameters (ros2 param describe); all are read once at start-up
 DESCRIPTIONS = {
@@ -86,6 +96,12 @@ DESCRIPTIONS = {
     "ros.heartbeat_lease": "s without a heartbeat of sim_node, bridge_node or tracker_node "
     "before the node is reported hung and the run stops (their liveliness lease; >= the 1 s "
     "they offer)",
+    "ros.home_speed": "rad/s: before each trial bring every joint to the home posture with "
+    "one trajectory no joint of which is faster than this (hardware: nothing else homes the "
+    "robot); 0: no homing (the simulator's sim/reset restores it)",
+    "ros.home_settle": "s of holding the home posture after the homing trajectory's end",
+    "ros.home_tolerance": "rad: a joint further than this from home after homing makes the "
+    "trial invalid (run again)",
     "ros.sensor_reliability": "how the sensor streams (psmove/imu, the stereo images and "
     "camera_info) are subscribed to for recording: reliable (simulation: no message may be "
     "lost) | best_effort (a sensor driver's sensor-data QoS; matches reliable ones too)",
@@ -168,6 +184,9 @@ class LearnerNode(Node):
             backend = CartPoleOverRos(task, self, executor, self.run_dir, **kwargs)
         else:
             backend = BasketballOverRos(task, self, executor, self.run_dir, **kwargs)
+        backend.home_speed = float(self.params["ros.home_speed"])
+        backend.home_settle = float(self.params["ros.home_settle"])
+        backend.home_tolerance = float(self.params["ros.home_tolerance"])
         backend.link.log = self.progress  # an e-stop pause is shown where rpgpe learn runs
         return backend
 
