@@ -152,7 +152,10 @@ def test_the_hardware_arguments_give_the_hardware_profile() -> None:
     from rpgpe_learner.ros.transport import hardware_profile
 
     hw = hardware_profile()
-    args = dict(sim=False, mode="realtime", reset_sim=False, step_timeout=0.5, use_sim_time=False)
+    args = dict(
+        sim=False, mode="realtime", reset_sim=False, step_timeout=0.5, use_sim_time=False,
+        home_speed=0.5,
+    )  # fmt: skip
     best = {"sensor_reliability": "best_effort"}
     for task, extra in (("cartpole", {"bridge_qos_depth": 10, **best}), ("basketball", best)):
         params = _params(task, **args, **extra)

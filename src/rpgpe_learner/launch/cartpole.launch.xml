@@ -3,7 +3,7 @@
      On a ROS 2 install:
        ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run
      With the hardware drivers instead of the simulator (config/hardware.yaml):
-       ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5 bridge_qos_depth:=10 sensor_reliability:=best_effort
+       ros2 launch rpgpe_learner cartpole.launch.xml run_dir:=/tmp/run sim:=false mode:=realtime use_sim_time:=false reset_sim:=false step_timeout:=0.5 bridge_qos_depth:=10 sensor_reliability:=best_effort home_speed:=0.5
      rpgpe learn over ROS (transport "ros") reads this file itself (rpgpe_learner/launch_xml.py) and
      starts the same nodes with the same parameters under its supervisor. -->
 <launch>
@@ -22,6 +22,9 @@
   <arg name="bridge_qos_depth" default="1000" description="bridge_node's queue depth (hardware.yaml: 10)"/>
   <arg name="sensor_reliability" default="reliable" description="how bridge_node and the learner subscribe to psmove/imu: reliable (simulation) | best_effort (a sensor driver's QoS; hardware.yaml)"/>
   <arg name="heartbeat_lease" default="1.0" description="s without a node's heartbeat before it is reported hung and the run stops (>= 1; hardware.yaml)"/>
+  <arg name="home_speed" default="0.0" description="rad/s of the learner's homing trajectory before each trial (0: none, sim/reset homes the simulator; hardware.yaml: 0.5)"/>
+  <arg name="home_settle" default="0.5" description="s held at home before a trial (hardware.yaml)"/>
+  <arg name="home_tolerance" default="0.05" description="rad from home still accepted after homing (hardware.yaml)"/>
   <include file="$(find-pkg-share robot_sim_bridge)/launch/sim_node.launch.xml" if="$(var sim)">
     <arg name="scene" value="cartpole"/>
     <arg name="mode" value="$(var mode)"/>
@@ -47,6 +50,9 @@
     <arg name="step_timeout" value="$(var step_timeout)"/>
     <arg name="sensor_reliability" value="$(var sensor_reliability)"/>
     <arg name="heartbeat_lease" value="$(var heartbeat_lease)"/>
+    <arg name="home_speed" value="$(var home_speed)"/>
+    <arg name="home_settle" value="$(var home_settle)"/>
+    <arg name="home_tolerance" value="$(var home_tolerance)"/>
     <arg name="use_sim_time" value="$(var use_sim_time)"/>
   </include>
 </launch>

@@ -15,6 +15,9 @@
   <arg name="step_timeout" default="5.0" description="s without an awaited message before a trial is retried"/>
   <arg name="sensor_reliability" default="reliable" description="how the sensor streams (psmove/imu, the stereo images) are subscribed to for recording: reliable | best_effort"/>
   <arg name="heartbeat_lease" default="1.0" description="s without a node's heartbeat before it is reported hung and the run stops (>= 1)"/>
+  <arg name="home_speed" default="0.0" description="rad/s of the homing trajectory before each trial (0: none; hardware: 0.5)"/>
+  <arg name="home_settle" default="0.5" description="s held at home before a trial"/>
+  <arg name="home_tolerance" default="0.05" description="rad from home still accepted after homing"/>
   <arg name="use_sim_time" default="false" description="stamps from /clock (true) or the wall clock"/>
   <node pkg="rpgpe_learner" exec="learner_node" name="learner_node" output="screen" on_exit="shutdown">
     <param name="task" value="$(var task)"/>
@@ -30,6 +33,9 @@
     <param name="ros.step_timeout" value="$(var step_timeout)"/>
     <param name="ros.sensor_reliability" value="$(var sensor_reliability)"/>
     <param name="ros.heartbeat_lease" value="$(var heartbeat_lease)"/>
+    <param name="ros.home_speed" value="$(var home_speed)"/>
+    <param name="ros.home_settle" value="$(var home_settle)"/>
+    <param name="ros.home_tolerance" value="$(var home_tolerance)"/>
     <param name="use_sim_time" value="$(var use_sim_time)"/>
   </node>
 </launch>

@@ -73,19 +73,13 @@ def homing_command(q: FloatArray, speed: float) -> tuple[Any, float]:
     the joint furthest from home gets there at ``speed`` rad/s (at least 10 ms), no
     velocities (a driver moves each joint at its segment's constant speed); header stamp 0,
     so it starts at its reception."""
-    from builtin_interfaces.msg import Duration
     from robot_sim_bridge.robot_model import HOME_POSTURE, JOINT_NAMES
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     duration = max(float(np.max(np.abs(HOME_POSTURE - np.asarray(q)))) / speed, 0.01)
-    sec, nanosec = divmod(round(duration * NS), NS)
-    msg = JointTrajectory(joint_names=list(JOINT_NAMES))
-    msg.points = [
-        JointTrajectoryPoint(
-            positions=HOME_POSTURE.tolist(), time_from_start=Duration(sec=sec, nanosec=nanosec)
-        )
-    ]
-    return msg, duration
+    point = JointTrajectoryPoint(positions=HOME_POSTURE.tolist())
+    point.time_from_start.sec, point.time_from_start.nanosec = divmod(round(duration * NS), NS)
+    return JointTrajectory(joint_names=list(JOINT_NAMES), points=[point]), duration
 
 
 def joint_limits(scene: str) -> tuple[FloatArray, FloatArray]:
