@@ -234,3 +234,32 @@ def test_a_nan_from_the_driver_reruns_the_trial_and_the_run_completes(
         assert ep.trial_record.valid and np.isfinite(ep.trial_record.ret)
         for _, msg in ep.messages["/joint_states"]:
             assert np.all(np.isfinite(msg.position))  # the refused message is not recorded
+
+
+def test_a_driver_with_a_qos_the_learner_cannot_match_stops_the_run_naming_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A driver offering /joint_states best effort (the learner requests reliable): no
+    message of it can arrive. The run stops at once with one line naming the topic and
+    the policy (it used to retry stalled trials until the run gave up, naming nothing)."""
+    from rpgpe_learner.ros.transport import RosTransportError
+
+    domain = 91 + (os.getpid() + 3) % 10
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = workspace_environment(DEFAULT_INSTALL_DIR)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    args = [sys.executable, str(STANDIN), "--joint-states-reliability", "best_effort"]
+    with open(tmp_path / "standin.log", "wb") as log:
+        driver = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
+        t0 = time.monotonic()
+        try:
+            with pytest.raises(RosTransportError) as err:
+                _hardware_run(tmp_path / "run", domain)
+        finally:
+            driver.terminate()
+            driver.wait(timeout=10)
+    text = str(err.value)
+    assert "a QoS mismatch stopped the run: /joint_states: a publisher" in text, text
+    assert "policy RELIABILITY; the learner requests reliability reliable" in text, text
+    assert time.monotonic() - t0 < 60  # not a retry loop
+    assert store.list_episodes(tmp_path / "run") == []  # nothing half-recorded

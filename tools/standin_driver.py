@@ -31,7 +31,8 @@ publishes, generated from the cart-pole scene's MJCF).
         [--command-timeout 0.2] [--nan-after N]
 
 ``--nan-after N`` injects a driver fault for the tests: the joint state published after
-the N-th command carries a NaN position (once).
+the N-th command carries a NaN position (once); ``--joint-states-reliability best_effort``
+another: /joint_states offered with a QoS the learner's reliable subscription cannot match.
 """
 
 from __future__ import annotations
@@ -101,6 +102,7 @@ class StandinDriver(Node):
         nan_after: int = 0,
         urdf: str = "",
         command_timeout: float = 0.2,
+        joint_states_reliability: str = "reliable",
     ) -> None:
         super().__init__("standin_driver", enable_rosout=False, start_parameter_services=False)
         self.dt, self.tau = 1.0 / rate, tau
@@ -115,7 +117,10 @@ class StandinDriver(Node):
         self.stale_at: float = math.inf  # tick at which the watchdog holds
         self.refused = 0
         qos = QoSProfile(depth=10)
-        self.pub_js = self.create_publisher(JointState, "/joint_states", qos)
+        js_qos = QoSProfile(depth=10)
+        if joint_states_reliability == "best_effort":  # a fault for the tests: the learner
+            js_qos.reliability = ReliabilityPolicy.BEST_EFFORT  # requests reliable
+        self.pub_js = self.create_publisher(JointState, "/joint_states", js_qos)
         # best effort, as most IMU drivers publish (sensor-data QoS): bridge_node's
         # hardware profile subscribes best effort (ros.imu_reliability), which matches it
         sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -287,6 +292,10 @@ def main() -> None:
     parser.add_argument(
         "--nan-after", type=int, default=0, help="fault: one NaN position after N commands"
     )
+    parser.add_argument(
+        "--joint-states-reliability", choices=["reliable", "best_effort"], default="reliable",
+        help="fault: best_effort offers /joint_states with a QoS the learner cannot match",
+    )  # fmt: skip
     args, ros_args = parser.parse_known_args()
     urdf = ""
     if args.urdf is not None:
@@ -298,7 +307,14 @@ def main() -> None:
     # inside the 500 Hz timer callback), the node destroyed and rclpy shut down
     run_node(
         "standin_driver",
-        lambda: StandinDriver(args.rate, args.tau, args.nan_after, urdf, args.command_timeout),
+        lambda: StandinDriver(
+            args.rate,
+            args.tau,
+            args.nan_after,
+            urdf,
+            args.command_timeout,
+            args.joint_states_reliability,
+        ),
         ros_args,
     )
 

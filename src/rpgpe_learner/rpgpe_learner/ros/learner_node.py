@@ -38,10 +38,12 @@ from rpgpe_learner.ros.link import (
     EXIT_FOREIGN,
     EXIT_HUNG,
     EXIT_INCOMPLETE,
+    EXIT_QOS,
     EXIT_RECORDING,
     EXIT_RESUME,
     PULSE_FILE,
     ForeignPublishers,
+    IncompatibleQos,
     NodeHung,
     PulsingExecutor,
 )
@@ -234,6 +236,9 @@ def _run(node: LearnerNode, executor: Any) -> int:
     except ForeignPublishers as exc:
         node.get_logger().error(f"foreign publishers: {exc}")
         return EXIT_FOREIGN
+    except IncompatibleQos as exc:  # a driver no message of which would ever arrive
+        node.get_logger().error(f"incompatible qos: {exc}")
+        return EXIT_QOS
     except loop.IterationIncomplete as exc:  # a trial stayed invalid after its retries
         node.get_logger().error(f"incomplete iteration: {exc}")
         return EXIT_INCOMPLETE

@@ -41,6 +41,13 @@ class ForeignPublishers(RuntimeError):
     gone)."""
 
 
+class IncompatibleQos(RuntimeError):
+    """A publisher on a topic of the run offers a QoS the learner's subscription cannot
+    match (a best-effort driver where the learner requests reliable, say): no message of it
+    would ever arrive, so the run stops at once, naming the topic and the policy, instead
+    of retrying stalled trials (issue 22)."""
+
+
 #: learner_node's exit code when a bag could not be written (or the disk is nearly full)
 EXIT_RECORDING = 4
 #: learner_node's exit code when foreign publishers on the run's topics stopped the run
@@ -53,6 +60,8 @@ EXIT_INCOMPLETE = 7
 #: learner_node's exit code when ``--resume`` refused the run directory
 #: (``runtime.resume.ResumeError``: what was expected and what was found)
 EXIT_RESUME = 8
+#: learner_node's exit code when a publisher offers a QoS the run cannot match
+EXIT_QOS = 9
 #: s: liveliness lease of the nodes' ``~/heartbeat`` (sim_node, bridge_node, tracker_node
 #: offer it and publish every quarter of it from their own executor; docs/ros_protocol.md):
 #: the learner's default. Fast DDS reports a node not alive after the lease the learner
@@ -246,17 +255,25 @@ class RosLink:
                 raw=True,
             )
             self.checked.append(sub)
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        #: topic -> why: a publisher offers a QoS this subscription cannot match
+        self.incompatible: dict[str, str] = {}
         for topic in dict.fromkeys([*record, *decode]):
             if topic == TRIAL_TOPIC or topic in STATIC_TOPICS:
                 continue
             cls = decode.get(topic) or message_class(record[topic])
+            requested = sensor if topic in SENSOR_TOPICS else qos
             self.subscriptions[topic] = subscribe_with_info(
                 node,
                 cls,
                 topic,
                 self._on_raw(topic, cls if topic in decode else None),
-                sensor if topic in SENSOR_TOPICS else qos,
+                requested,
                 raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=functools.partial(self._on_incompatible, topic, requested)
+                ),
             )
         self.checked += self.subscriptions.values()
         for topic in DROP_TOPICS:
@@ -319,6 +336,28 @@ class RosLink:
             self.hung.setdefault(name, time.monotonic())
         elif info.alive_count_change > 0:
             self.hung.pop(name, None)
+
+    def _on_incompatible(self, topic: str, requested: Any, info: Any) -> None:
+        """A publisher on ``topic`` offers a QoS that ``requested`` cannot match."""
+        kind = getattr(info, "last_policy_kind", None)
+        policy = getattr(kind, "name", str(kind)).removeprefix("RMW_QOS_POLICY_")
+        wanted = {
+            "RELIABILITY": f"reliability {requested.reliability.name.lower()}",
+            "DURABILITY": f"durability {requested.durability.name.lower()}",
+        }.get(policy, f"the learner's {policy.lower()}")
+        self.incompatible[topic] = (
+            f"{topic}: a publisher ({self._publisher_names(topic)}) offers a QoS this "
+            f"learner's subscription cannot match (policy {policy}; the learner requests "
+            f"{wanted}): none of its messages would arrive; make the driver offer it"
+            + (" or set ros.sensor_reliability best_effort" if topic in SENSOR_TOPICS else "")
+            + " (docs/hardware.md)"
+        )
+
+    def check_qos(self) -> None:
+        """Raise :class:`IncompatibleQos` once a publisher with an unmatchable QoS was seen."""
+        if self.incompatible:
+            why = [self.incompatible[t] for t in sorted(self.incompatible)]
+            raise IncompatibleQos("; ".join(why))
 
     def check_alive(self) -> None:
         """Raise :class:`NodeHung` while a watched node's heartbeat lease has expired."""
@@ -497,6 +536,7 @@ class RosLink:
                 raise TrialStalled(f"{topic}: input rejected: {why}")
             self.check_estop()
             self.check_alive()
+            self.check_qos()
             now = time.monotonic()
             if self.received != seen:  # progress: the watchdog restarts
                 seen, deadline = self.received, now + limit

@@ -252,9 +252,16 @@ def learn_over_ros(
                 EXIT_FOREIGN,
                 EXIT_HUNG,
                 EXIT_INCOMPLETE,
+                EXIT_QOS,
                 EXIT_RECORDING,
                 EXIT_RESUME,
             )
+
+            if exc.name == "learner_node" and exc.returncode == EXIT_QOS:
+                raise RosTransportError(
+                    f"a QoS mismatch stopped the run: {_logged(exc, 'incompatible qos: ')}; "
+                    f"then continue with rpgpe learn --resume {run}"
+                ) from None
 
             if exc.name == "learner_node" and exc.returncode == EXIT_INCOMPLETE:
                 raise RosTransportError(_logged(exc, "incomplete iteration: ")) from None
