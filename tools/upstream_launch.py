@@ -16,6 +16,10 @@ Cases (each on a free ROS domain, after ``make build``):
 - ``cartpole``, ``basketball``: the system launch file, one iteration of two short trials;
   it must end by itself when the learner finishes (learner_node is ``on_exit="shutdown"``),
   with exit code 0, a summary of that iteration, and no traceback.
+- ``cartpole-hardware``: the README's hardware command line (``sim:=false`` and the rest of
+  config/hardware.yaml's values) against tools/standin_driver.py, one iteration of two
+  short trials: it must end by itself as the simulated system does (the stand-in is
+  stopped afterwards).
 - ``cartpole-sigint``: the cart-pole system with sim_node in real time
   (``mode:=realtime``), a long run interrupted by SIGINT (Ctrl-C) after 8 s: every process
   must end, with no traceback and no FATAL line.
@@ -123,8 +127,15 @@ def main() -> int:
         env["ROS_LOG_DIR"] = str(work / "ros_log")
         env.pop("PYTHONUNBUFFERED", None)
         short = 'overrides:={"trials": 2, "duration": 0.2}'
+        hardware = [
+            "sim:=false", "mode:=realtime", "use_sim_time:=false", "reset_sim:=false",
+            "step_timeout:=0.5", "bridge_qos_depth:=10", "sensor_reliability:=best_effort",
+            "home_speed:=0.5",
+        ]  # fmt: skip
         cases = [
             ("cartpole", "cartpole.launch.xml", ["iterations:=1", short], None),
+            ("cartpole-hardware", "cartpole.launch.xml", ["iterations:=1", short, *hardware],
+             None),
             ("basketball", "basketball.launch.xml", ["iterations:=1", 'overrides:={"trials": 2}'],
              None),
             ("cartpole-sigint", "cartpole.launch.xml", ["iterations:=50", "mode:=realtime"], 8.0),
@@ -134,6 +145,13 @@ def main() -> int:
             run = work / name
             cmd = [sys.executable, "-c", RUNNER, str(share / file), f"run_dir:={run}", *extra]
             t0 = time.monotonic()
+            driver = None
+            if name.endswith("-hardware"):
+                standin = Path(__file__).resolve().parent / "standin_driver.py"
+                driver = subprocess.Popen(
+                    [sys.executable, str(standin)], env={**env, "ROS_DOMAIN_ID": str(domain)},
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                )  # fmt: skip
             with open(work / f"{name}.log", "wb") as log:
                 proc = subprocess.Popen(
                     cmd, env={**env, "ROS_DOMAIN_ID": str(domain)}, stdout=log,
@@ -147,6 +165,10 @@ def main() -> int:
                 except subprocess.TimeoutExpired:
                     os.killpg(proc.pid, signal.SIGKILL)
                     code = None
+                finally:
+                    if driver is not None:
+                        driver.terminate()
+                        driver.wait(timeout=10)
             seconds = time.monotonic() - t0
             text = (work / f"{name}.log").read_text(errors="replace")
             problems = []
