@@ -19,8 +19,7 @@ crossing be predicted from the feedforward policy well enough to search in?
    the tracker's ball positions after it with gravity 9.81 m/s^2) as a ridge map of the
    arm's state, then the ballistic flight to the goal plane.
 3. Around the final mean policy, shoots ``--probe`` shots at each of four perturbation
-   sizes (per-parameter standard deviations 0.1, 0.3, 0.6, 1.2; the search distribution's
-   is about 0.5 by then) and reports the share of dropped shots (crossing nearer than 1 m
+   sizes (per-parameter standard deviations 0.1, 0.3, 0.6, 1.2) and reports the share of dropped shots (crossing nearer than 1 m
    to the robot: the ball fell out of the hand instead of flying), the spread of the
    thrown ones and a linear model's held-out RMSE on three quarters of them.
 
