@@ -183,22 +183,44 @@ def test_a_viewer_who_connects_late_still_sees_the_robot_move(learned: Path, loo
     assert seen == [recorded[(start + i) % len(recorded)] for i in range(len(seen))]
 
 
-def test_the_server_speaks_the_sdk_subprotocol_only(learned: Path) -> None:
-    """What the README says of the subprotocols (issue 22, item 8, measured): a client that
-    offers only the older foxglove.websocket.v1 is refused with HTTP 400; one that offers both
-    gets foxglove.sdk.v1."""
-    from websockets.exceptions import InvalidStatus
-
+def test_clients_of_either_subprotocol_name_are_served(learned: Path) -> None:
+    """Issue 22, item 8: a client that offers only the older foxglove.websocket.v1 (older
+    Foxglove apps, Lichtblick) was refused with HTTP 400 by foxglove-sdk's server; the relay
+    in front of it (views.subprotocol) admits it under that name, and it gets the same
+    protocol (serverInfo, the channels). One offering foxglove.sdk.v1 gets it as before."""
     view = live.LiveView(learned, port=0, episodes=False)
     url = f"ws://127.0.0.1:{view.port}"
     try:
-        with pytest.raises(InvalidStatus) as err:
-            connect(url, subprotocols=["foxglove.websocket.v1"])
-        assert err.value.response.status_code == 400
-        with connect(url, subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"]) as ws:
-            assert ws.subprotocol == "foxglove.sdk.v1"
+        for offered, expected in (
+            (["foxglove.websocket.v1"], "foxglove.websocket.v1"),
+            (["foxglove.sdk.v1"], "foxglove.sdk.v1"),
+            (["foxglove.websocket.v1", "foxglove.sdk.v1"], "foxglove.sdk.v1"),
+        ):
+            with connect(url, subprotocols=offered) as ws:
+                assert ws.subprotocol == expected, offered
+                client = _Client(ws)
+                client.pump(0.5)
+                assert client.server_info is not None, offered
+                topics = {c["topic"] for c in client.channels.values()}
+                assert live.PROGRESS_TOPIC in topics, offered
     finally:
         view.close()
+
+
+def test_the_subprotocol_rewrite_touches_only_legacy_handshakes() -> None:
+    from rpgpe_learner.views import subprotocol as sp
+
+    head = (
+        b"GET / HTTP/1.1\r\nHost: x\r\nSec-WebSocket-Protocol: foxglove.websocket.v1\r\n"
+        b"Sec-WebSocket-Key: abc\r\n\r\n"
+    )
+    out, legacy = sp.rewrite_request(head)
+    assert legacy and b"Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n" in out
+    assert out.replace(b"foxglove.sdk.v1", b"foxglove.websocket.v1") == head
+    both = head.replace(b"foxglove.websocket.v1", b"foxglove.websocket.v1, foxglove.sdk.v1")
+    assert sp.rewrite_request(both) == (both, False)
+    answer = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
+    assert sp.rewrite_response(answer) == answer.replace(b"sdk.v1", b"websocket.v1")
 
 
 def test_layouts_are_the_generated_ones_and_name_only_topics_the_system_has() -> None:

@@ -157,16 +157,25 @@ class LiveView:
         self._shown: set[int] = set()  # iterations whose best episode was replayed
         self._last_republish = -math.inf
         self.summary: dict[str, Any] | None = None
+        from rpgpe_learner.views.subprotocol import SubprotocolRelay
+
+        # foxglove-sdk's server on a free local port, and in front of it, on the user's
+        # port, the relay that also admits foxglove.websocket.v1 clients (views.subprotocol)
         try:
             self.server = foxglove.start_server(
-                name=f"rpgpe live {self.run}", host=host, port=port, context=self._ctx
+                name=f"rpgpe live {self.run}", host="127.0.0.1", port=0, context=self._ctx
             )
-        except Exception as exc:  # e.g. the port is taken: one line
+        except Exception as exc:  # one line
+            raise LiveViewError(f"cannot start the Foxglove server: {exc}") from None
+        try:
+            self.relay = SubprotocolRelay(host, port, int(self.server.port))
+        except OSError as exc:  # e.g. the port is taken: one line
+            self.server.stop()
             raise LiveViewError(f"cannot serve on {host}:{port}: {exc}") from None
 
     @property
     def port(self) -> int:
-        return int(self.server.port)
+        return self.relay.port
 
     @property
     def url(self) -> str:
@@ -299,6 +308,7 @@ class LiveView:
             time.sleep(poll_s)
 
     def close(self) -> None:
+        self.relay.close()
         self.server.stop()
 
 
