@@ -332,10 +332,12 @@ def test_estop_holds_the_posture_refuses_commands_until_released(
     stray = Node("stray_script", context=L.ctx)
     release = stray.create_publisher(Bool, "/estop", 10)
     log_path = tmp_path / "logs" / "sim_node.log"
-    for _ in range(50):  # 10 Hz until sim_node says it refused one
+    for _ in range(80):  # 10 Hz until sim_node says it refused one, naming the publisher
+        # (the refusal is logged at most once a second; under load the first can come before
+        # sim_node's graph knows the stray node's name)
         release.publish(Bool(data=False))
         L.spin_until(lambda: False, 0.1)
-        if "/estop false refused" in log_path.read_text():
+        if "/stray_script" in log_path.read_text():
             break
     L.command(0, target)
     assert L.spin_until(lambda: L.dropped.get("/sim/dropped") == 4)
