@@ -63,6 +63,22 @@ def stamped_joint_states(learner: Any) -> dict[int, Any]:
 
 
 @contextlib.contextmanager
+def lockstep_sim(tmp_path: Path) -> Iterator[tuple[Bringup, Learner, dict[int, Any]]]:
+    """A lockstep sim_node with deep queues on a free domain, the test's learner, and every
+    joint state by stamp from a deep subscription matched before a trajectory's burst
+    (:func:`_deep_joint_states`)."""
+    dom = domain_id()
+    with Bringup(tmp_path, dom) as b:
+        b.start("robot_sim_bridge", "sim_node", params={"ros.qos_depth": 2000})
+        b.wait_ready(timeout=40)
+        learner = Learner(dom)
+        try:
+            yield b, learner, _deep_joint_states(learner)
+        finally:
+            learner.close()
+
+
+@contextlib.contextmanager
 def realtime_sim(
     tmp_path: Path, params: dict[str, object] | None = None
 ) -> Iterator[tuple[Bringup, Learner, dict[int, Any]]]:
@@ -742,15 +758,8 @@ def test_a_trajectory_is_executed_at_its_time_from_start(tmp_path: Path) -> None
     """Two points at 0.5 s and 1.0 s: sim_node interpolates from the posture at reception,
     reaches each point at its time_from_start (within the PD's tracking lag) and holds the
     last one after 1.0 s, as joint_trajectory_controller does."""
-    dom = domain_id()
-    with Bringup(tmp_path, dom) as b:
-        b.start("robot_sim_bridge", "sim_node", params={"ros.qos_depth": 2000})
-        b.wait_ready(timeout=40)
-        L = Learner(dom)
-        try:
-            _trajectory_timing(b, L)
-        finally:
-            L.close()
+    with lockstep_sim(tmp_path) as (b, L, js):
+        _trajectory_timing(b, L, js)
 
 
 def _deep_joint_states(L: Learner) -> dict[int, JointState]:
@@ -771,8 +780,8 @@ def _deep_joint_states(L: Learner) -> dict[int, JointState]:
     return js
 
 
-def _trajectory_timing(b: Bringup, L: Learner) -> None:
-    L.js = _deep_joint_states(L)
+def _trajectory_timing(b: Bringup, L: Learner, js: dict[int, JointState]) -> None:
+    L.js = js
     home = np.array([L.js[0].position[L.js[0].name.index(n)] for n in ARM])
     a, c = home.copy(), home.copy()
     a[1] += 0.15  # l_shoulder_pitch
@@ -808,36 +817,28 @@ def test_a_future_start_is_waited_for_holding_and_one_point_keeps_its_time(
     first segment's velocity was commanded while it waited, and the arm drifted); a
     one-point trajectory with a time_from_start > 0 is reached at that time (lockstep took
     it for a set-point, and dropped it for its stamp)."""
-    dom = domain_id()
-    with Bringup(tmp_path, dom) as b:
-        b.start("robot_sim_bridge", "sim_node", params={"ros.qos_depth": 2000})
-        b.wait_ready(timeout=40)
-        L = Learner(dom)
-        try:
-            js = _deep_joint_states(L)
+    with lockstep_sim(tmp_path) as (b, L, js):
 
-            def q_at(t_s: float) -> np.ndarray:
-                m = js[round(t_s / 0.002) * DT_NS]
-                return np.array([m.position[m.name.index(n)] for n in ARM])
+        def q_at(t_s: float) -> np.ndarray:
+            m = js[round(t_s / 0.002) * DT_NS]
+            return np.array([m.position[m.name.index(n)] for n in ARM])
 
-            home = q_at(0.0)
-            a = home.copy()
-            a[1] += 0.2  # l_shoulder_pitch
-            msg = JointTrajectory(joint_names=ARM)
-            msg.header.stamp.nanosec = 100_000_000  # starts at t = 0.1 s (now: 0)
-            pt = JointTrajectoryPoint(positions=a.tolist())
-            pt.time_from_start.nanosec = 200_000_000  # one point, reached 0.2 s later
-            msg.points.append(pt)
-            L.cmd.publish(msg)
-            end = 151 * DT_NS  # the 0.3 s of the plan, then one step holding its point
-            assert L.spin_until(lambda: end in js, 20.0), L.dropped
-            assert np.allclose(q_at(0.1), home, atol=0.005)  # held while it waited
-            assert abs(q_at(0.2)[1] - (home[1] + a[1]) / 2) < 0.03  # half way at half time
-            assert np.allclose(q_at(0.3), a, atol=0.03)
-            assert L.dropped.get("/sim/dropped", 0) == 0
-            b.check_alive()
-        finally:
-            L.close()
+        home = q_at(0.0)
+        a = home.copy()
+        a[1] += 0.2  # l_shoulder_pitch
+        msg = JointTrajectory(joint_names=ARM)
+        msg.header.stamp.nanosec = 100_000_000  # starts at t = 0.1 s (now: 0)
+        pt = JointTrajectoryPoint(positions=a.tolist())
+        pt.time_from_start.nanosec = 200_000_000  # one point, reached 0.2 s later
+        msg.points.append(pt)
+        L.cmd.publish(msg)
+        end = 151 * DT_NS  # the 0.3 s of the plan, then one step holding its point
+        assert L.spin_until(lambda: end in js, 20.0), L.dropped
+        assert np.allclose(q_at(0.1), home, atol=0.005)  # held while it waited
+        assert abs(q_at(0.2)[1] - (home[1] + a[1]) / 2) < 0.03  # half way at half time
+        assert np.allclose(q_at(0.3), a, atol=0.03)
+        assert L.dropped.get("/sim/dropped", 0) == 0
+        b.check_alive()
 
 
 def test_in_real_time_a_trajectory_stamped_in_the_future_waits_for_its_stamp(

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rpgpe_common.node import latched_qos, run_node
+from rpgpe_common.node import estop_answer, latched_qos, run_node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
@@ -173,11 +173,7 @@ class StandinDriver(Node):
     def on_estop_service(self, request: SetBool.Request, response: SetBool.Response) -> Any:
         self.set_estop(bool(request.data), f"a /sim/estop {str(bool(request.data)).lower()} call")
         response.success = True
-        response.message = (
-            "e-stop engaged: holding the posture, refusing every command"
-            if request.data
-            else "e-stop released: commands accepted again"
-        )
+        response.message = estop_answer(bool(request.data))
         return response
 
     def set_estop(self, engage: bool, how: str) -> None:

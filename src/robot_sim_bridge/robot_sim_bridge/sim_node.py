@@ -32,6 +32,7 @@ from rpgpe_common.node import (
     DropCounter,
     config_rows,
     declare_read_only,
+    estop_answer,
     latched_qos,
     run_node,
     start_heartbeat,
@@ -393,11 +394,7 @@ class SimNode(Node):
     ) -> SetBool.Response:
         self.set_estop(bool(request.data), f"a sim/estop {str(bool(request.data)).lower()} call")
         response.success = True
-        response.message = (
-            "e-stop engaged: holding the posture, refusing every command"
-            if request.data
-            else "e-stop released: commands accepted again"
-        )
+        response.message = estop_answer(bool(request.data))
         return response
 
     def on_command(self, msg: JointTrajectory, info: dict[str, Any] | None) -> None:

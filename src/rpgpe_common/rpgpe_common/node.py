@@ -167,6 +167,14 @@ class DropCounter:
         self._logger.warning(f"{self.what} #{self.count}: {why}", throttle_duration_sec=1.0)
 
 
+def estop_answer(engage: bool) -> str:
+    """The answer of a driver's ``sim/estop`` service (std_srvs/SetBool) once the e-stop is
+    engaged (``engage``) or released: sim_node's and the stand-in driver's."""
+    if engage:
+        return "e-stop engaged: holding the posture, refusing every command"
+    return "e-stop released: commands accepted again"
+
+
 def subscribe_with_info(
     node: Node,
     msg_type: Any,
