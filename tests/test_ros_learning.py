@@ -56,7 +56,7 @@ class Listener:
 
     def __init__(self, domain_id: int, topics: dict[str, str]) -> None:
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile
+        from rclpy.qos import DurabilityPolicy, QoSProfile
         from rpgpe_learner.ros.player import message_class
 
         self.context = rclpy.Context()
@@ -65,11 +65,19 @@ class Listener:
         self.received: dict[str, list[bytes]] = {t: [] for t in topics}
         self.lock = threading.Lock()
         for topic, msgtype in topics.items():
+            # the trial records are kept for late joiners (transient local, the last 100): a
+            # listener matched only after the first trial (discovery under load) still gets
+            # it; volatile, it missed one in a full make test (19 of 20)
+            durability = (
+                DurabilityPolicy.TRANSIENT_LOCAL
+                if topic == TRIAL_TOPIC
+                else DurabilityPolicy.VOLATILE
+            )
             self.node.create_subscription(
                 message_class(msgtype),
                 topic,
                 self._store(topic),
-                QoSProfile(depth=5000),
+                QoSProfile(depth=5000, durability=durability),
                 raw=True,
             )
         self.executor = SingleThreadedExecutor(context=self.context)
