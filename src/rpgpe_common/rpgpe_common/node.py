@@ -276,6 +276,9 @@ def run_node(
         executor.add_node(node)
         code = run(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
+        # a second Ctrl-C (ros2 launch forwards one to a node the terminal already
+        # interrupted) must not break the teardown with a KeyboardInterrupt traceback
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         code = interrupted
     finally:
         if node is not None:
